@@ -1,0 +1,82 @@
+"""Shared helpers: the scripts as modules, a tiny environment with known rewards, TensorBoard readers."""
+import importlib
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+
+CAPO = ["capo_discrete", "capo_continuous"]
+PPO = ["ppo_discrete", "ppo_continuous"]
+ALL = CAPO + PPO
+DISCRETE_ENVS = ["CartPole-v1", "Acrobot-v1", "LunarLander-v3"]
+CONTINUOUS_ENVS = ["MountainCarContinuous-v0", "LunarLanderContinuous-v3", "BipedalWalker-v3"]
+
+
+def script(name):
+    return importlib.import_module(name)
+
+
+def is_continuous(name):
+    return name.endswith("continuous")
+
+
+class CountingEnv(gym.Env):
+    """Observation = steps taken in this episode; reward 1 on every real step; terminates after `terminate_at` steps
+    if given. An ignored autoreset step would show up as a reward of 0 or an observation equal to the episode length."""
+
+    def __init__(self, terminate_at=None, continuous=False):
+        self.terminate_at = terminate_at
+        self.observation_space = gym.spaces.Box(-np.inf, np.inf, (1,), np.float32)
+        self.action_space = gym.spaces.Box(-1.0, 1.0, (1,), np.float32) if continuous else gym.spaces.Discrete(2)
+        self.t = 0
+
+    def reset(self, seed=None, options=None):
+        super().reset(seed=seed)
+        self.t = 0
+        return np.array([0.0], np.float32), {}
+
+    def step(self, action):
+        self.t += 1
+        return np.array([self.t], np.float32), 1.0, self.t == self.terminate_at, False, {}
+
+
+for _kind in ("Discrete", "Continuous"):
+    gym.register(f"CountTrunc{_kind}-v0", entry_point=CountingEnv, max_episode_steps=3,
+                 kwargs=dict(continuous=_kind == "Continuous"))
+    gym.register(f"CountTerm{_kind}-v0", entry_point=CountingEnv, max_episode_steps=100,
+                 kwargs=dict(terminate_at=3, continuous=_kind == "Continuous"))
+
+
+class StubAgent:
+    """Acts 0 always; V(s) = 10 * obs + 1, so each value says which observation it saw."""
+
+    def __init__(self, continuous):
+        self.continuous = continuous
+
+    def get_value(self, x):
+        return 10 * x[:, 0] + 1
+
+    def act(self, x):
+        n = x.shape[0]
+        action = torch.zeros(n, 1) if self.continuous else torch.zeros(n, dtype=torch.long)
+        return action, torch.zeros(n), self.get_value(x)
+
+
+def read_scalars(run_dir):
+    """All TensorBoard scalars under run_dir: {tag: [(step, value), ...]}."""
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    acc = EventAccumulator(str(run_dir))
+    acc.Reload()
+    return {tag: [(e.step, e.value) for e in acc.Scalars(tag)] for tag in acc.Tags()["scalars"]}
+
+
+@pytest.fixture(params=ALL)
+def module(request):
+    return script(request.param)
+
+
+@pytest.fixture(params=CAPO)
+def capo(request):
+    return script(request.param)
