@@ -1,0 +1,383 @@
+"""A2C (synchronous n-step advantage actor-critic), CleanRL-style, on the gymnasium 1.x vector API.
+
+One script for both action spaces: a Categorical policy for Discrete actions, a Gaussian one for Box actions.
+Defaults are Stable-Baselines3's A2C (n_steps 5, RMSprop, lr 7e-4, no advantage normalisation) with
+RL Zoo's 8 environments for CartPole-v1; the networks, rollout and logging are those of the PPO and CAPO scripts.
+    python a2c.py --env-id CartPole-v1
+"""
+import os
+import random
+import sys
+import time
+from dataclasses import dataclass
+
+import gymnasium as gym
+import numpy as np
+import torch
+import torch.nn as nn
+import tyro
+from torch.utils.tensorboard import SummaryWriter
+
+PAPER_IDS = {"LunarLander-v2": "LunarLander-v3", "LunarLanderContinuous-v2": "LunarLanderContinuous-v3"}
+ETA = 1e-8
+
+
+PAPER_IDS = {"LunarLander-v2": "LunarLander-v3", "LunarLanderContinuous-v2": "LunarLanderContinuous-v3"}
+ETA = 1e-8
+LOG_SQRT_2PI = 0.5 * np.log(2 * np.pi)
+
+
+@dataclass
+class Args:
+    exp_name: str = os.path.basename(__file__)[: -len(".py")]
+    """the name of this experiment, part of the run name"""
+    seed: int = 1
+    """seed of python, numpy, torch and the environments"""
+    num_threads: int = 1
+    """torch CPU threads (one is fastest for networks this small)"""
+    run_dir: str = "runs"
+    """TensorBoard logs go to {run_dir}/{run_name}/"""
+    run_name: str | None = None
+    """the run's name; default {env_id}__{exp_name}__{seed}__{unix time}"""
+    save_model: bool = False
+    """save the agent (and normalisation statistics) to {run_dir}/{run_name}/{exp_name}.pt"""
+
+    # Algorithm specific arguments
+    env_id: str = "CartPole-v1"
+    """the gymnasium environment id (the paper's -v2 ids run their -v3 successors)"""
+    total_timesteps: int = 500000
+    """total environment steps of the experiment"""
+    learning_rate: float = 7e-4
+    """learning rate of the RMSprop optimizer"""
+    num_envs: int = 8
+    """number of parallel environments"""
+    num_steps: int = 5
+    """steps per environment per update (SB3's n_steps)"""
+    anneal_lr: bool = False
+    """anneal the learning rate linearly to zero"""
+    gamma: float = 0.99
+    """discount factor"""
+    norm_obs: bool = False
+    """normalise observations by running statistics, clipped to [-10, 10]"""
+    norm_reward: bool = False
+    """scale rewards by the running std of the discounted return, clipped to [-10, 10]"""
+    gae_lambda: float = 1.0
+    """GAE lambda; 1.0 gives plain n-step returns"""
+    norm_adv: bool = False
+    """normalise advantages over the batch"""
+    ent_coef: float = 0.0
+    """entropy coefficient"""
+    vf_coef: float = 0.5
+    """value-loss coefficient"""
+    max_grad_norm: float = 0.5
+    """maximum norm of the gradient"""
+    rms_prop_alpha: float = 0.99
+    """RMSprop smoothing constant"""
+    rms_prop_eps: float = 1e-5
+    """RMSprop epsilon"""
+
+
+def check_args(args: Args) -> None:
+    """Stop with one sentence naming the flag when settings are inconsistent."""
+    batch_size = args.num_envs * args.num_steps
+    rules = [
+        (args.num_envs >= 1, f"--num-envs must be at least 1 (got {args.num_envs})."),
+        (args.num_steps >= 1, f"--num-steps must be at least 1 (got {args.num_steps})."),
+        (args.num_threads >= 1, f"--num-threads must be at least 1 (got {args.num_threads})."),
+        (args.total_timesteps >= batch_size,
+         f"--total-timesteps {args.total_timesteps} is smaller than one batch of {batch_size} steps."),
+        (args.learning_rate > 0, f"--learning-rate must be positive (got {args.learning_rate})."),
+        (0 <= args.gamma <= 1, f"--gamma must lie in [0, 1] (got {args.gamma})."),
+        (0 <= args.gae_lambda <= 1, f"--gae-lambda must lie in [0, 1] (got {args.gae_lambda})."),
+        (0 <= args.rms_prop_alpha < 1, f"--rms-prop-alpha must lie in [0, 1) (got {args.rms_prop_alpha})."),
+        (args.rms_prop_eps > 0, f"--rms-prop-eps must be positive (got {args.rms_prop_eps})."),
+    ]
+    for ok, message in rules:
+        if not ok:
+            sys.exit(f"error: {message}")
+
+
+def resolve_env_id(env_id: str) -> str:
+    if env_id in PAPER_IDS:
+        print(f"note: {env_id} is not in gymnasium 1.x; running its successor {PAPER_IDS[env_id]}.")
+        env_id = PAPER_IDS[env_id]
+    if env_id not in gym.registry:
+        sys.exit(f"error: --env-id {env_id} is not a registered gymnasium environment.")
+    return env_id
+
+
+def make_env(env_id: str):
+    def thunk():
+        env = gym.make(env_id)
+        return gym.wrappers.ClipAction(env) if isinstance(env.action_space, gym.spaces.Box) else env
+
+    return thunk
+
+
+def make_envs(env_id: str, num_envs: int) -> gym.vector.SyncVectorEnv:
+    # SAME_STEP autoreset: a finished env resets inside the step that ended it, so every step's action counts
+    try:
+        envs = gym.vector.SyncVectorEnv(
+            [make_env(env_id) for _ in range(num_envs)], autoreset_mode=gym.vector.AutoresetMode.SAME_STEP
+        )
+    except gym.error.Error as e:
+        sys.exit(f"error: --env-id {env_id} cannot be made: {e}")
+    if not isinstance(envs.single_action_space, (gym.spaces.Discrete, gym.spaces.Box)):
+        sys.exit(f"error: --env-id {env_id} has {type(envs.single_action_space).__name__} actions; this script needs Discrete or Box ones.")
+    return envs
+
+
+def layer_init(layer: nn.Linear, std: float = np.sqrt(2), bias_const: float = 0.0) -> nn.Linear:
+    torch.nn.init.orthogonal_(layer.weight, std)
+    torch.nn.init.constant_(layer.bias, bias_const)
+    return layer
+
+
+class DiscreteAgent(nn.Module):
+    """Categorical policy (the Agent of ppo_discrete.py)."""
+
+    def __init__(self, obs_dim: int, n_actions: int):
+        super().__init__()
+        self.critic = nn.Sequential(
+            layer_init(nn.Linear(obs_dim, 64)), nn.Tanh(),
+            layer_init(nn.Linear(64, 64)), nn.Tanh(),
+            layer_init(nn.Linear(64, 1), std=1.0),
+        )
+        self.actor = nn.Sequential(
+            layer_init(nn.Linear(obs_dim, 64)), nn.Tanh(),
+            layer_init(nn.Linear(64, 64)), nn.Tanh(),
+            layer_init(nn.Linear(64, n_actions), std=0.01),
+        )
+
+    def get_value(self, x: torch.Tensor) -> torch.Tensor:
+        return self.critic(x).squeeze(-1)
+
+    def act(self, x: torch.Tensor):
+        """Sample an action; returns (action, its log-probability, value)."""
+        logp_all = torch.log_softmax(self.actor(x), dim=-1)
+        action = torch.multinomial(logp_all.exp(), 1)
+        return action.squeeze(-1), logp_all.gather(-1, action).squeeze(-1), self.get_value(x)
+
+    def evaluate(self, x: torch.Tensor, action: torch.Tensor):
+        """Returns (log-probability of action, entropy, value) under the current parameters."""
+        logp_all = torch.log_softmax(self.actor(x), dim=-1)
+        logprob = logp_all.gather(-1, action.long().unsqueeze(-1)).squeeze(-1)
+        return logprob, -(logp_all.exp() * logp_all).sum(-1), self.get_value(x)
+
+
+class ContinuousAgent(nn.Module):
+    """Gaussian policy (the Agent of ppo_continuous.py) with a state-independent log-std; the action is clipped to the bounds by the env wrapper."""
+
+    def __init__(self, obs_dim: int, action_dim: int):
+        super().__init__()
+        self.critic = nn.Sequential(
+            layer_init(nn.Linear(obs_dim, 64)), nn.Tanh(),
+            layer_init(nn.Linear(64, 64)), nn.Tanh(),
+            layer_init(nn.Linear(64, 1), std=1.0),
+        )
+        self.actor_mean = nn.Sequential(
+            layer_init(nn.Linear(obs_dim, 64)), nn.Tanh(),
+            layer_init(nn.Linear(64, 64)), nn.Tanh(),
+            layer_init(nn.Linear(64, action_dim), std=0.01),
+        )
+        self.actor_logstd = nn.Parameter(torch.zeros(1, action_dim))
+
+    def get_value(self, x: torch.Tensor) -> torch.Tensor:
+        return self.critic(x).squeeze(-1)
+
+    def log_prob(self, action: torch.Tensor, mean: torch.Tensor) -> torch.Tensor:
+        z = (action - mean) * torch.exp(-self.actor_logstd)
+        return (-0.5 * z * z - self.actor_logstd - LOG_SQRT_2PI).sum(-1)
+
+    def act(self, x: torch.Tensor):
+        """Sample an action; returns (action, its log-probability, value)."""
+        mean = self.actor_mean(x)
+        action = mean + torch.exp(self.actor_logstd) * torch.randn_like(mean)
+        return action, self.log_prob(action, mean), self.get_value(x)
+
+    def evaluate(self, x: torch.Tensor, action: torch.Tensor):
+        """Returns (log-probability of action, entropy, value) under the current parameters."""
+        entropy = (0.5 + LOG_SQRT_2PI + self.actor_logstd).sum(-1).expand(x.shape[0])
+        return self.log_prob(action, self.actor_mean(x)), entropy, self.get_value(x)
+
+
+class RunningMeanStd:
+    """Running mean and variance over batches (parallel algorithm), as gymnasium's normalisation wrappers keep them."""
+
+    def __init__(self, shape: tuple = ()):
+        self.mean, self.var, self.count = np.zeros(shape), np.ones(shape), 1e-4
+
+    def update(self, x: np.ndarray) -> None:
+        batch_mean, batch_var, n = x.mean(0), x.var(0), x.shape[0]
+        delta, total = batch_mean - self.mean, self.count + n
+        self.mean = self.mean + delta * n / total
+        self.var = (self.var * self.count + batch_var * n + delta**2 * self.count * n / total) / total
+        self.count = total
+
+
+class Rollout:
+    """Steps the vector env and fills the (num_steps, num_envs) batch.
+
+    Normalisation follows CleanRL's wrappers (NormalizeObservation, NormalizeReward, both clipped to 10),
+    with one set of statistics shared by all envs so it can be saved with the model. Returns are logged raw.
+    """
+
+    def __init__(self, envs: gym.vector.VectorEnv, num_steps: int, gamma: float, norm_obs: bool, norm_reward: bool, seed: int):
+        self.envs, self.num_steps, self.gamma = envs, num_steps, gamma
+        self.obs_rms = RunningMeanStd(envs.single_observation_space.shape) if norm_obs else None
+        self.return_rms = RunningMeanStd() if norm_reward else None
+        n = envs.num_envs
+        self.discounted_return, self.episode_return, self.episode_length = np.zeros(n), np.zeros(n), np.zeros(n, dtype=np.int64)
+        self.next_obs = self.normalize_obs(envs.reset(seed=seed)[0], update=True)
+
+    def normalize_obs(self, obs: np.ndarray, update: bool) -> np.ndarray:
+        if self.obs_rms is None:
+            return obs.astype(np.float32)
+        if update:
+            self.obs_rms.update(obs)
+        return np.clip((obs - self.obs_rms.mean) / np.sqrt(self.obs_rms.var + ETA), -10, 10).astype(np.float32)
+
+    def scale_reward(self, reward: np.ndarray, terminated: np.ndarray) -> np.ndarray:
+        if self.return_rms is None:
+            return reward
+        self.discounted_return = self.discounted_return * self.gamma * (1 - terminated) + reward
+        self.return_rms.update(self.discounted_return)
+        return np.clip(reward / np.sqrt(self.return_rms.var + ETA), -10, 10)
+
+    def collect(self, agent: nn.Module):
+        """Returns the batch as a dict of tensors and the finished episodes as (step index, return, length)."""
+        T, n = self.num_steps, self.envs.num_envs
+        space = self.envs.single_action_space
+        obs = torch.zeros((T, n) + self.envs.single_observation_space.shape)
+        actions = torch.zeros((T, n) + space.shape, dtype=torch.long if space.shape == () else torch.float32)
+        logprobs, rewards, values, final_values = (torch.zeros(T, n) for _ in range(4))
+        terminated, truncated = torch.zeros(T, n, dtype=torch.bool), torch.zeros(T, n, dtype=torch.bool)
+        episodes = []
+        for t in range(T):
+            obs[t] = ob = torch.from_numpy(self.next_obs)
+            with torch.no_grad():
+                actions[t], logprobs[t], values[t] = agent.act(ob)
+            next_obs, reward, term, trunc, infos = self.envs.step(actions[t].numpy())
+            rewards[t] = torch.from_numpy(self.scale_reward(reward, term))
+            terminated[t], truncated[t] = torch.from_numpy(term), torch.from_numpy(trunc)
+            self.episode_return += reward
+            self.episode_length += 1
+            done = term | trunc
+            if done.any():
+                for i in np.flatnonzero(done):
+                    episodes.append((t, self.episode_return[i], self.episode_length[i]))
+                self.episode_return[done], self.episode_length[done] = 0, 0
+                cut = np.flatnonzero(trunc & ~term)
+                if len(cut):  # time limit: bootstrap from the true final observation, not the reset one
+                    final_obs = self.normalize_obs(np.stack(infos["final_obs"][cut]), update=False)
+                    with torch.no_grad():
+                        final_values[t, cut] = agent.get_value(torch.from_numpy(final_obs))
+            self.next_obs = self.normalize_obs(next_obs, update=True)
+        with torch.no_grad():
+            next_values = torch.cat([values[1:], agent.get_value(torch.from_numpy(self.next_obs))[None]])
+        next_values = torch.where(truncated & ~terminated, final_values, next_values)
+        batch = dict(obs=obs, actions=actions, logprobs=logprobs, rewards=rewards, values=values,
+                     next_values=next_values, terminated=terminated.float(), episode_ends=(terminated | truncated).float())
+        return batch, episodes
+
+
+# ALGO LOGIC: advantages and loss, pure functions over (num_steps, num_envs) tensors
+def td_residuals(rewards, values, next_values, terminated, gamma):
+    """Eq. 9: delta_t = r_t + gamma (1 - terminated_t) V'_t - V(s_t)."""
+    return rewards + gamma * (1.0 - terminated.float()) * next_values - values
+
+
+def gae(deltas, episode_ends, gamma, lam):
+    """A_t = delta_t + gamma lam (1 - end_t) A_{t+1}, A_T = 0: one backward pass over T."""
+    decay = gamma * lam * (1.0 - episode_ends.float())
+    advantages = torch.zeros_like(deltas)
+    last = torch.zeros_like(deltas[0])
+    for t in reversed(range(deltas.shape[0])):
+        advantages[t] = last = deltas[t] + decay[t] * last
+    return advantages
+
+
+def main(args: Args) -> nn.Module:
+    check_args(args)
+    env_id = resolve_env_id(args.env_id)
+    batch_size = args.num_envs * args.num_steps
+    num_iterations = args.total_timesteps // batch_size
+    run_name = args.run_name or f"{env_id}__{args.exp_name}__{args.seed}__{int(time.time())}"
+
+    random.seed(args.seed)
+    np.random.seed(args.seed)
+    torch.manual_seed(args.seed)
+    torch.set_num_threads(args.num_threads)
+
+    envs = make_envs(env_id, args.num_envs)
+    rollout = Rollout(envs, args.num_steps, args.gamma, args.norm_obs, args.norm_reward, args.seed)
+    obs_dim = int(np.prod(envs.single_observation_space.shape))
+    if isinstance(envs.single_action_space, gym.spaces.Discrete):
+        agent = DiscreteAgent(obs_dim, int(envs.single_action_space.n))
+    else:
+        agent = ContinuousAgent(obs_dim, int(np.prod(envs.single_action_space.shape)))
+    optimizer = torch.optim.RMSprop(agent.parameters(), lr=args.learning_rate, alpha=args.rms_prop_alpha, eps=args.rms_prop_eps)
+    writer = SummaryWriter(os.path.join(args.run_dir, run_name))
+    writer.add_text("hyperparameters", "|param|value|\n|-|-|\n" + "\n".join(f"|{k}|{v}|" for k, v in vars(args).items()))
+
+    global_step, start_time, recent_returns, shown = 0, time.time(), [], 0
+    for iteration in range(1, num_iterations + 1):
+        lr = (1.0 - (iteration - 1.0) / num_iterations) * args.learning_rate if args.anneal_lr else args.learning_rate
+        optimizer.param_groups[0]["lr"] = lr
+
+        batch, episodes = rollout.collect(agent)
+        for t, episode_return, episode_length in episodes:
+            writer.add_scalar("charts/episodic_return", episode_return, global_step + (t + 1) * args.num_envs)
+            writer.add_scalar("charts/episodic_length", episode_length, global_step + (t + 1) * args.num_envs)
+            recent_returns = (recent_returns + [episode_return])[-20:]
+        global_step += batch_size
+
+        deltas = td_residuals(batch["rewards"], batch["values"], batch["next_values"], batch["terminated"], args.gamma)
+        advantages = gae(deltas, batch["episode_ends"], args.gamma, args.gae_lambda)
+        returns = advantages + batch["values"]
+
+        b_obs = batch["obs"].reshape((batch_size,) + envs.single_observation_space.shape)
+        b_actions = batch["actions"].reshape((batch_size,) + envs.single_action_space.shape)
+        b_advantages, b_returns, b_values = (x.reshape(-1) for x in (advantages, returns, batch["values"]))
+        if args.norm_adv:
+            b_advantages = (b_advantages - b_advantages.mean()) / (b_advantages.std() + ETA)
+
+        # ALGO LOGIC: one gradient step on the whole n-step batch
+        logprob, entropy, newvalue = agent.evaluate(b_obs, b_actions)
+        pg_loss = -(b_advantages * logprob).mean()
+        v_loss = ((newvalue - b_returns) ** 2).mean()
+        entropy_loss = entropy.mean()
+        loss = pg_loss + args.vf_coef * v_loss - args.ent_coef * entropy_loss
+        if not torch.isfinite(loss):
+            sys.exit(f"error: the loss became non-finite at iteration {iteration}; stopping rather than training on NaN.")
+        optimizer.zero_grad()
+        loss.backward()
+        nn.utils.clip_grad_norm_(agent.parameters(), args.max_grad_norm)
+        optimizer.step()
+        if not all(torch.isfinite(p).all() for p in agent.parameters()):
+            sys.exit(f"error: a parameter became non-finite at iteration {iteration}; stopping.")
+
+        var_y = b_returns.var().item() if batch_size > 1 else 0.0
+        explained_var = np.nan if var_y == 0 else 1 - (b_returns - b_values).var().item() / var_y
+        sps = int(global_step / (time.time() - start_time))
+        for name, value in [("charts/learning_rate", lr), ("losses/value_loss", v_loss.item()), ("losses/policy_loss", pg_loss.item()),
+                            ("losses/entropy", entropy_loss.item()), ("losses/explained_variance", explained_var), ("charts/SPS", sps)]:
+            writer.add_scalar(name, value, global_step)
+        if iteration * 20 // num_iterations > shown or iteration == num_iterations:
+            shown = iteration * 20 // num_iterations
+            mean_return = f"{np.mean(recent_returns):.1f}" if recent_returns else "n/a"
+            print(f"{global_step}/{num_iterations * batch_size} steps | SPS {sps} | mean return (last 20 episodes) {mean_return}")
+
+    if args.save_model:
+        path = os.path.join(args.run_dir, run_name, f"{args.exp_name}.pt")
+        obs_rms = rollout.obs_rms and {"mean": torch.tensor(rollout.obs_rms.mean), "var": torch.tensor(rollout.obs_rms.var),
+                                       "count": float(rollout.obs_rms.count)}
+        torch.save({"model": agent.state_dict(), "args": vars(args), "env_id": env_id, "obs_rms": obs_rms}, path)
+        print(f"model saved to {path}")
+    envs.close()
+    writer.close()
+    return agent
+
+
+if __name__ == "__main__":
+    main(tyro.cli(Args))

@@ -1,0 +1,49 @@
+"""Summarise TensorBoard runs: the final-stage return (the paper's metric) and the speed of each run.
+
+    python scripts/summarize_runs.py runs/CartPole-v1__capo_discrete__1__* runs/CartPole-v1__ppo_discrete__1__*
+
+Final-stage return: the mean episodic return of the episodes that ended in the last 30% of the run's steps.
+"""
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import tyro
+
+
+@dataclass
+class Args:
+    runs: tyro.conf.Positional[tuple[Path, ...]]
+    """run folders (each holding one run's TensorBoard event file)"""
+    final_fraction: float = 0.3
+    """the share of training at the end over which returns are averaged"""
+
+
+def final_stage_return(steps: np.ndarray, returns: np.ndarray, total_steps: float, final_fraction: float = 0.3) -> float:
+    """Mean of the returns of episodes that ended after (1 - final_fraction) * total_steps; nan if none did."""
+    last = returns[steps > (1 - final_fraction) * total_steps]
+    return float(last.mean()) if len(last) else float("nan")
+
+
+def main(args: Args) -> None:
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    print(f"{'run':60s} {'steps':>9s} {'episodes':>8s} {'final-stage return':>18s} {'SPS':>6s}")
+    for run in args.runs:
+        if not run.is_dir():
+            sys.exit(f"error: {run} is not a run folder.")
+        acc = EventAccumulator(str(run), size_guidance={"scalars": 0})
+        acc.Reload()
+        if "charts/episodic_return" not in acc.Tags()["scalars"]:
+            print(f"{run.name:60s} no finished episode logged")
+            continue
+        episodes = acc.Scalars("charts/episodic_return")
+        steps, returns = np.array([e.step for e in episodes]), np.array([e.value for e in episodes])
+        sps = acc.Scalars("charts/SPS")
+        total = sps[-1].step
+        print(f"{run.name:60s} {total:9d} {len(returns):8d} {final_stage_return(steps, returns, total, args.final_fraction):18.2f} {sps[-1].value:6.0f}")
+
+
+if __name__ == "__main__":
+    main(tyro.cli(Args))
