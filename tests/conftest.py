@@ -9,6 +9,9 @@ import torch
 CAPO = ["capo_discrete", "capo_continuous"]
 PPO = ["ppo_discrete", "ppo_continuous"]
 ALL = CAPO + PPO
+SCRIPTS = ALL + ["a2c"]
+# (script, action kind) pairs: a2c runs both kinds
+KINDS = [(n, "Continuous" if n.endswith("continuous") else "Discrete") for n in ALL] + [("a2c", "Discrete"), ("a2c", "Continuous")]
 DISCRETE_ENVS = ["CartPole-v1", "Acrobot-v1", "LunarLander-v3"]
 CONTINUOUS_ENVS = ["MountainCarContinuous-v0", "LunarLanderContinuous-v3", "BipedalWalker-v3"]
 
