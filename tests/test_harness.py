@@ -1,0 +1,143 @@
+"""The sweep runner and the report: statistics by hand, a tiny real sweep, kill-and-resume, failures, SLURM."""
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT / "scripts"))
+import report  # noqa: E402
+
+TINY = ["--envs", "CartPole-v1", "--total-timesteps", "1024"]
+
+
+def sweep(tmp_path, *flags, wait=True):
+    cmd = [sys.executable, str(ROOT / "scripts" / "benchmark.py"), "--results-dir", str(tmp_path / "results"),
+           "--run-dir", str(tmp_path / "runs"), *flags]
+    if not wait:
+        return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    return subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+
+
+def results(tmp_path):
+    return sorted(p.relative_to(tmp_path / "results").as_posix() for p in (tmp_path / "results").rglob("*") if p.is_file())
+
+
+# --- statistics by hand -------------------------------------------------------------------------------
+def test_final_stage_return_by_hand():
+    steps, returns = np.array([100, 500, 800, 900, 1000]), np.array([1.0, 2, 3, 4, 5])
+    assert report.final_stage_return(steps, returns, 1000) == 4.0  # episodes after step 700: 3, 4, 5
+    assert report.final_stage_return(steps, returns, 1000, final_fraction=0.5) == 4.0
+    assert np.isnan(report.final_stage_return(np.array([10]), np.array([1.0]), 1000))
+
+
+def test_curve_and_steps_to_threshold_by_hand():
+    grid = np.array([10, 20, 30, 40, 50, 60])
+    c = report.curve(np.array([10, 20, 50]), np.array([1.0, 3, 5]), grid, window=15)
+    assert c.tolist() == [1, 2, 3, 3, 5, 5]  # (g-15, g] means; 40 carries 30's value forward
+    assert report.steps_to_threshold(grid, c, 3) == 30
+    assert report.steps_to_threshold(grid, c, 6) is None  # never reached
+    assert report.steps_to_threshold(grid[:3], np.array([-500.0, -150, -90]), -100) == 30  # Acrobot-style
+
+
+def test_iqm_and_bootstrap_by_hand():
+    assert report.iqm(np.array([1, 2, 3, 4, 5, 6, 7, 100])) == 4.5
+    rng = np.random.default_rng(0)
+    assert report.bootstrap_diff_ci(np.array([1.0, 1, 1]), np.array([0.0, 0, 0]), 100, rng) == (1.0, 1.0)
+    lo, hi = report.bootstrap_diff_ci(np.array([1.0, 2, 3]), np.array([0.0, 0, 0]), 2000, rng)
+    assert 1.0 <= lo < 2.0 < hi <= 3.0
+    point, lo, hi = report.stratified_bootstrap_iqm([np.array([0.0, 1, 1, 1]), np.array([1.0, 1, 1, 0])], 200, rng)
+    assert point == 1.0 and lo <= point <= hi
+
+
+def write_fixture(results_dir, env_id, algo, seed, returns, total=1000):
+    path = results_dir / env_id / algo / f"seed{seed}.json"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    meta = {"args": {"total_timesteps": total}, "wall_time_s": 1.0, "sps": 1000, "git_commit": "abcdef1234"}
+    path.write_text(json.dumps({"returns": returns, "meta": meta}))
+
+
+def test_report_tables_on_fixture_results(tmp_path):
+    res = tmp_path / "results"
+    write_fixture(res, "CartPole-v1", "capo", 1, [[100, 0], [800, 390], [1000, 400]])   # final 395, reaches 380
+    write_fixture(res, "CartPole-v1", "capo", 2, [[100, 0], [800, 380], [1000, 380]])   # final 380
+    write_fixture(res, "CartPole-v1", "ppo", 1, [[500, 10], [900, 20]])                 # final 20, never reaches
+    out = tmp_path / "RESULTS.md"
+    report.main(report.Args(results_dir=res, out=out, figures_dir=tmp_path / "fig", envs=("CartPole-v1",),
+                            algos=("capo", "ppo"), seeds=(1, 2), grid_points=10, window_fraction=0.1, bootstrap=200))
+    text = out.read_text()
+    assert "| CartPole-v1 | capo | 395.00, 380.00 | 387.50 ± 10.61 (n=2) | 394.58 ± 4.90 |" in text
+    assert "| CartPole-v1 | ppo | 20.00 | 20.00 | 371.73 ± 13.79 |" in text
+    assert "| CartPole-v1 | 380 | 1k | – | 63k | 72k |" in text  # seed-mean (390+380)/2 = 385 >= 380 first at step 800 -> 1k
+    assert "- CartPole-v1 / ppo / seed 2" in text  # missing, listed
+    assert (tmp_path / "fig" / "figure4_returns.png").stat().st_size > 1000
+
+
+# --- the runner ---------------------------------------------------------------------------------------
+def test_tiny_sweep_end_to_end_then_resume_skips(tmp_path):
+    r = sweep(tmp_path, *TINY, "--algos", "capo", "ppo", "--seeds", "1", "2", "--workers", "2")
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert results(tmp_path) == [f"CartPole-v1/{a}/seed{s}.json" for a in ("capo", "ppo") for s in (1, 2)]
+    data = json.loads((tmp_path / "results/CartPole-v1/capo/seed1.json").read_text())
+    assert data["meta"]["args"]["lambda_s"] == 0.85 and data["meta"]["args"]["total_timesteps"] == 1024
+    assert [row[0] for row in data["mechanism"]["rows"]] == [512, 1024] and data["returns"][0][0] > 0
+    again = sweep(tmp_path, *TINY, "--algos", "capo", "ppo", "--seeds", "1", "2")
+    assert "4 runs, 4 already finished, 0 to do" in again.stdout
+    out = tmp_path / "R.md"
+    report.main(report.Args(results_dir=tmp_path / "results", out=out, figures_dir=tmp_path / "fig", envs=("CartPole-v1",),
+                            algos=("capo", "ppo"), seeds=(1, 2), bootstrap=100))
+    assert "## Missing runs\n\nnone" in out.read_text() and (tmp_path / "fig" / "capo_mechanism.png").exists()
+
+
+def test_kill_and_resume_loses_nothing(tmp_path):
+    flags = [*TINY, "--algos", "capo", "--seeds", "1", "2", "3", "--workers", "1"]
+    proc = sweep(tmp_path, *flags, wait=False)
+    first = tmp_path / "results/CartPole-v1/capo/seed1.json"
+    deadline = time.time() + 120
+    while not first.exists() and time.time() < deadline:
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGTERM)  # mid-sweep: seed 2 is training now
+    proc.wait(timeout=60)
+    assert proc.returncode != 0
+    assert results(tmp_path) == ["CartPole-v1/capo/seed1.json"]  # nothing half-written (no .tmp, no partial seed 2)
+    mtime = first.stat().st_mtime_ns
+    r = sweep(tmp_path, *flags)
+    assert r.returncode == 0 and "3 runs, 1 already finished, 2 to do" in r.stdout
+    assert first.stat().st_mtime_ns == mtime  # the finished run was not redone
+    assert results(tmp_path) == [f"CartPole-v1/capo/seed{s}.json" for s in (1, 2, 3)]
+
+
+def test_failed_run_is_reported_and_exit_is_nonzero(tmp_path):
+    presets = (ROOT / "scripts/presets.toml").read_text().replace("[CartPole-v1.a2c]\n", "[CartPole-v1.a2c]\nlearning_rate = -1.0\n")
+    (tmp_path / "presets.toml").write_text(presets)
+    r = sweep(tmp_path, *TINY, "--algos", "a2c", "ppo", "--seeds", "1", "--presets", str(tmp_path / "presets.toml"))
+    assert r.returncode == 1
+    log = tmp_path / "runs" / "CartPole-v1__a2c__seed1.log"
+    assert f"1 run(s) failed:\n  CartPole-v1__a2c__seed1 (exit 1): {log}" in r.stdout
+    assert "--learning-rate must be positive" in log.read_text()
+    assert results(tmp_path) == ["CartPole-v1/ppo/seed1.json"]
+
+
+def test_slurm_script_is_bash_and_names_every_run_once(tmp_path):
+    path = tmp_path / "sweep.sbatch"
+    r = sweep(tmp_path, "--envs", "CartPole-v1", "BipedalWalker-v3", "--seeds", "1", "2", "--slurm", str(path))
+    assert r.returncode == 0, r.stderr
+    text = path.read_text()
+    assert subprocess.run(["bash", "-n", str(path)]).returncode == 0
+    assert "#SBATCH --array=0-11" in text and '--only-index "$SLURM_ARRAY_TASK_ID"' in text
+    names = [f"{e}__{a}__seed{s}" for e in ("CartPole-v1", "BipedalWalker-v3") for a in ("capo", "ppo", "a2c") for s in (1, 2)]
+    assert all(text.count(f": {n}\n") == 1 for n in names)
+    assert not (tmp_path / "results").exists()  # nothing ran
+
+
+def test_bad_sweep_input(tmp_path):
+    r = sweep(tmp_path, "--envs", "Pong-v5", "--dry-run")
+    assert r.returncode == 1 and "--envs Pong-v5 has no entry in" in r.stderr
+    r = sweep(tmp_path, "--algos", "sac", "--dry-run")
+    assert r.returncode == 1 and "--algos sac is not one of capo, ppo, a2c." in r.stderr
