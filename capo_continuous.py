@@ -9,6 +9,7 @@ import random
 import sys
 import time
 from dataclasses import dataclass
+from typing import Literal
 
 import gymnasium as gym
 import numpy as np
@@ -36,6 +37,8 @@ class Args:
     """the run's name; default {env_id}__{exp_name}__{seed}__{unix time}"""
     save_model: bool = False
     """save the agent (and normalisation statistics) to {run_dir}/{run_name}/{exp_name}.pt"""
+    capture_video: bool = False
+    """record episodes of the first environment to videos/{run_name}/"""
 
     # Algorithm specific arguments
     env_id: str = "BipedalWalker-v3"
@@ -82,6 +85,16 @@ class Args:
     """CAPO: clip range at omega = 0 (Table 1)"""
     eps_max: float = 0.25
     """CAPO: clip range at omega = 1 (Table 1)"""
+    adaptive_advantage: bool = True
+    """CAPO: fuse the two GAEs by omega (Eq. 14); --no-adaptive-advantage: plain GAE with --gae-lambda (ablation)"""
+    adaptive_clip: bool = True
+    """CAPO: clip each sample at eps_t (Eq. 17); --no-adaptive-clip: the fixed --clip-coef (ablation)"""
+    omega_source: Literal["sample", "batch-mean", "shuffled"] = "sample"
+    """CAPO: per-sample omega (the paper), its batch mean everywhere, or omega permuted across the batch (ablations)"""
+    gae_lambda: float = 0.95
+    """GAE lambda of --no-adaptive-advantage"""
+    clip_coef: float = 0.2
+    """surrogate clip range epsilon of --no-adaptive-clip"""
 
 
 def check_args(args: Args) -> None:
@@ -106,6 +119,10 @@ def check_args(args: Args) -> None:
         (args.window >= 1, f"--window must be at least 1 (got {args.window})."),
         (args.eps_min > 0, f"--eps-min must be positive (got {args.eps_min})."),
         (args.eps_min <= args.eps_max, f"--eps-min {args.eps_min} must not exceed --eps-max {args.eps_max}."),
+        (args.omega_source in ("sample", "batch-mean", "shuffled"),
+         f"--omega-source must be sample, batch-mean or shuffled (got {args.omega_source})."),
+        (0 <= args.gae_lambda <= 1, f"--gae-lambda must lie in [0, 1] (got {args.gae_lambda})."),
+        (args.clip_coef > 0, f"--clip-coef must be positive (got {args.clip_coef})."),
     ]
     for ok, message in rules:
         if not ok:
@@ -121,22 +138,26 @@ def resolve_env_id(env_id: str) -> str:
     return env_id
 
 
-def make_env(env_id: str):
+def make_env(env_id: str, video_dir: str | None = None):
     def thunk():
-        env = gym.make(env_id)
+        if video_dir is None:
+            env = gym.make(env_id)
+        else:  # films episodes 0, 1, 8, 27, ... (gymnasium's capped cubic schedule), then every 1000th
+            env = gym.wrappers.RecordVideo(gym.make(env_id, render_mode="rgb_array"), video_dir)
         return gym.wrappers.ClipAction(env) if isinstance(env.action_space, gym.spaces.Box) else env
 
     return thunk
 
 
-def make_envs(env_id: str, num_envs: int) -> gym.vector.SyncVectorEnv:
+def make_envs(env_id: str, num_envs: int, video_dir: str | None = None) -> gym.vector.SyncVectorEnv:
     # SAME_STEP autoreset: a finished env resets inside the step that ended it, so every step's action counts
     try:
         envs = gym.vector.SyncVectorEnv(
-            [make_env(env_id) for _ in range(num_envs)], autoreset_mode=gym.vector.AutoresetMode.SAME_STEP
+            [make_env(env_id, video_dir if i == 0 else None) for i in range(num_envs)],
+            autoreset_mode=gym.vector.AutoresetMode.SAME_STEP,
         )
     except gym.error.Error as e:
-        sys.exit(f"error: --env-id {env_id} cannot be made: {e}")
+        sys.exit(f"error: --env-id {env_id} cannot be made{' with --capture-video' if video_dir else ''}: {e}")
     if not isinstance(envs.single_action_space, gym.spaces.Box):
         sys.exit(f"error: --env-id {env_id} has {type(envs.single_action_space).__name__} actions; this script needs continuous (Box) ones.")
     return envs
@@ -197,6 +218,10 @@ class RunningMeanStd:
         self.var = (self.var * self.count + batch_var * n + delta**2 * self.count * n / total) / total
         self.count = total
 
+    def normalize(self, x: np.ndarray) -> np.ndarray:
+        """(x - mean) / sqrt(var + 1e-8), clipped to [-10, 10], as float32."""
+        return np.clip((x - self.mean) / np.sqrt(self.var + ETA), -10, 10).astype(np.float32)
+
 
 class Rollout:
     """Steps the vector env and fills the (num_steps, num_envs) batch.
@@ -218,7 +243,7 @@ class Rollout:
             return obs.astype(np.float32)
         if update:
             self.obs_rms.update(obs)
-        return np.clip((obs - self.obs_rms.mean) / np.sqrt(self.obs_rms.var + ETA), -10, 10).astype(np.float32)
+        return self.obs_rms.normalize(obs)
 
     def scale_reward(self, reward: np.ndarray, terminated: np.ndarray) -> np.ndarray:
         if self.return_rms is None:
@@ -292,18 +317,37 @@ def temporal_coherence(deltas, episode_ends, window, eta=1e-8):
     return torch.clamp(s.abs() / (b + eta), 0.0, 1.0)
 
 
-def capo_advantages(deltas, episode_ends, gamma, lambda_s, lambda_l, window, eta=1e-8):
-    """CAPO: Eq. 12-14. GAE(lambda_s) and GAE(lambda_l) in one backward pass, fused by omega.
-    Returns (advantages, omega)."""
+def dual_gae(deltas, episode_ends, gamma, lambda_s, lambda_l):
+    """CAPO: Eq. 12-13. GAE(lambda_s) and GAE(lambda_l) in one backward pass; returns (A_s, A_l)."""
     shape = (2,) + (1,) * (deltas.dim() - 1)
     decay = (1.0 - episode_ends.float()).unsqueeze(1) * torch.tensor([gamma * lambda_s, gamma * lambda_l]).view(shape)
     both = torch.zeros((deltas.shape[0], 2) + deltas.shape[1:])
     last = torch.zeros((2,) + deltas.shape[1:])
     for t in reversed(range(deltas.shape[0])):
-        both[t] = last = deltas[t] + decay[t] * last  # CAPO: Eq. 12-13
+        both[t] = last = deltas[t] + decay[t] * last
+    return both[:, 0], both[:, 1]
+
+
+def fuse_advantages(adv_s, adv_l, omega):
+    """CAPO: Eq. 14. omega A_l + (1 - omega) A_s, written so that A_l = A_s gives A_s exactly."""
+    return adv_s + omega * (adv_l - adv_s)
+
+
+def capo_advantages(deltas, episode_ends, gamma, lambda_s, lambda_l, window, eta=1e-8):
+    """CAPO: Eq. 10-14. Returns (advantages, omega)."""
     omega = temporal_coherence(deltas, episode_ends, window, eta)
-    # CAPO: Eq. 14, omega A_l + (1 - omega) A_s written so that A_l = A_s gives A_s exactly
-    return both[:, 0] + omega * (both[:, 1] - both[:, 0]), omega
+    return fuse_advantages(*dual_gae(deltas, episode_ends, gamma, lambda_s, lambda_l), omega), omega
+
+
+def ablate_omega(omega, source, generator):
+    """Ablations of the coherence signal: 'sample' keeps omega (the paper); 'batch-mean' puts its batch mean
+    everywhere (same average horizon and clip, no per-sample information); 'shuffled' permutes it across the
+    batch (same values, alignment with the samples destroyed)."""
+    if source == "batch-mean":
+        return torch.full_like(omega, omega.mean().item())
+    if source == "shuffled":
+        return omega.flatten()[torch.randperm(omega.numel(), generator=generator)].view_as(omega)
+    return omega
 
 
 def clip_range(omega, eps_min, eps_max):
@@ -328,8 +372,9 @@ def main(args: Args) -> Agent:
     np.random.seed(args.seed)
     torch.manual_seed(args.seed)
     torch.set_num_threads(args.num_threads)
+    omega_generator = torch.Generator().manual_seed(args.seed)  # CAPO: its own stream, for --omega-source shuffled
 
-    envs = make_envs(env_id, args.num_envs)
+    envs = make_envs(env_id, args.num_envs, f"videos/{run_name}" if args.capture_video else None)
     rollout = Rollout(envs, args.num_steps, args.gamma, args.norm_obs, args.norm_reward, args.seed)
     agent = Agent(int(np.prod(envs.single_observation_space.shape)), int(np.prod(envs.single_action_space.shape)))
     optimizer = torch.optim.Adam(agent.parameters(), lr=args.learning_rate, eps=1e-5)
@@ -349,8 +394,14 @@ def main(args: Args) -> Agent:
         global_step += batch_size
 
         deltas = td_residuals(batch["rewards"], batch["values"], batch["next_values"], batch["terminated"], args.gamma)
-        advantages, omega = capo_advantages(deltas, batch["episode_ends"], args.gamma, args.lambda_s, args.lambda_l, args.window)  # CAPO: Eq. 10-14
-        eps = clip_range(omega, args.eps_min, args.eps_max)  # CAPO: Eq. 17
+        adv_s, adv_l = dual_gae(deltas, batch["episode_ends"], args.gamma, args.lambda_s, args.lambda_l)  # CAPO: Eq. 12-13
+        omega = temporal_coherence(deltas, batch["episode_ends"], args.window)  # CAPO: Eq. 10-11
+        omega = ablate_omega(omega, args.omega_source, omega_generator)
+        if args.adaptive_advantage:
+            advantages = fuse_advantages(adv_s, adv_l, omega)  # CAPO: Eq. 14
+        else:
+            advantages = gae(deltas, batch["episode_ends"], args.gamma, args.gae_lambda)
+        eps = clip_range(omega, args.eps_min, args.eps_max) if args.adaptive_clip else torch.full_like(omega, args.clip_coef)  # CAPO: Eq. 17
         returns = advantages + batch["values"]
 
         b_obs = batch["obs"].reshape((batch_size,) + envs.single_observation_space.shape)
@@ -411,7 +462,8 @@ def main(args: Args) -> Agent:
         path = os.path.join(args.run_dir, run_name, f"{args.exp_name}.pt")
         obs_rms = rollout.obs_rms and {"mean": torch.tensor(rollout.obs_rms.mean), "var": torch.tensor(rollout.obs_rms.var),
                                        "count": float(rollout.obs_rms.count)}
-        torch.save({"model": agent.state_dict(), "args": vars(args), "env_id": env_id, "obs_rms": obs_rms}, path)
+        torch.save({"model": agent.state_dict(), "args": vars(args), "env_id": env_id, "obs_rms": obs_rms,
+                    "script": os.path.basename(__file__)}, path)
         print(f"model saved to {path}")
     envs.close()
     writer.close()

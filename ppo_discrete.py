@@ -34,6 +34,8 @@ class Args:
     """the run's name; default {env_id}__{exp_name}__{seed}__{unix time}"""
     save_model: bool = False
     """save the agent (and normalisation statistics) to {run_dir}/{run_name}/{exp_name}.pt"""
+    capture_video: bool = False
+    """record episodes of the first environment to videos/{run_name}/"""
 
     # Algorithm specific arguments
     env_id: str = "CartPole-v1"
@@ -109,22 +111,26 @@ def resolve_env_id(env_id: str) -> str:
     return env_id
 
 
-def make_env(env_id: str):
+def make_env(env_id: str, video_dir: str | None = None):
     def thunk():
-        env = gym.make(env_id)
+        if video_dir is None:
+            env = gym.make(env_id)
+        else:  # films episodes 0, 1, 8, 27, ... (gymnasium's capped cubic schedule), then every 1000th
+            env = gym.wrappers.RecordVideo(gym.make(env_id, render_mode="rgb_array"), video_dir)
         return gym.wrappers.ClipAction(env) if isinstance(env.action_space, gym.spaces.Box) else env
 
     return thunk
 
 
-def make_envs(env_id: str, num_envs: int) -> gym.vector.SyncVectorEnv:
+def make_envs(env_id: str, num_envs: int, video_dir: str | None = None) -> gym.vector.SyncVectorEnv:
     # SAME_STEP autoreset: a finished env resets inside the step that ended it, so every step's action counts
     try:
         envs = gym.vector.SyncVectorEnv(
-            [make_env(env_id) for _ in range(num_envs)], autoreset_mode=gym.vector.AutoresetMode.SAME_STEP
+            [make_env(env_id, video_dir if i == 0 else None) for i in range(num_envs)],
+            autoreset_mode=gym.vector.AutoresetMode.SAME_STEP,
         )
     except gym.error.Error as e:
-        sys.exit(f"error: --env-id {env_id} cannot be made: {e}")
+        sys.exit(f"error: --env-id {env_id} cannot be made{' with --capture-video' if video_dir else ''}: {e}")
     if not isinstance(envs.single_action_space, gym.spaces.Discrete):
         sys.exit(f"error: --env-id {env_id} has {type(envs.single_action_space).__name__} actions; this script needs Discrete ones.")
     return envs
@@ -179,6 +185,10 @@ class RunningMeanStd:
         self.var = (self.var * self.count + batch_var * n + delta**2 * self.count * n / total) / total
         self.count = total
 
+    def normalize(self, x: np.ndarray) -> np.ndarray:
+        """(x - mean) / sqrt(var + 1e-8), clipped to [-10, 10], as float32."""
+        return np.clip((x - self.mean) / np.sqrt(self.var + ETA), -10, 10).astype(np.float32)
+
 
 class Rollout:
     """Steps the vector env and fills the (num_steps, num_envs) batch.
@@ -200,7 +210,7 @@ class Rollout:
             return obs.astype(np.float32)
         if update:
             self.obs_rms.update(obs)
-        return np.clip((obs - self.obs_rms.mean) / np.sqrt(self.obs_rms.var + ETA), -10, 10).astype(np.float32)
+        return self.obs_rms.normalize(obs)
 
     def scale_reward(self, reward: np.ndarray, terminated: np.ndarray) -> np.ndarray:
         if self.return_rms is None:
@@ -280,7 +290,7 @@ def main(args: Args) -> Agent:
     torch.manual_seed(args.seed)
     torch.set_num_threads(args.num_threads)
 
-    envs = make_envs(env_id, args.num_envs)
+    envs = make_envs(env_id, args.num_envs, f"videos/{run_name}" if args.capture_video else None)
     rollout = Rollout(envs, args.num_steps, args.gamma, args.norm_obs, args.norm_reward, args.seed)
     agent = Agent(int(np.prod(envs.single_observation_space.shape)), int(envs.single_action_space.n))
     optimizer = torch.optim.Adam(agent.parameters(), lr=args.learning_rate, eps=1e-5)
@@ -357,7 +367,8 @@ def main(args: Args) -> Agent:
         path = os.path.join(args.run_dir, run_name, f"{args.exp_name}.pt")
         obs_rms = rollout.obs_rms and {"mean": torch.tensor(rollout.obs_rms.mean), "var": torch.tensor(rollout.obs_rms.var),
                                        "count": float(rollout.obs_rms.count)}
-        torch.save({"model": agent.state_dict(), "args": vars(args), "env_id": env_id, "obs_rms": obs_rms}, path)
+        torch.save({"model": agent.state_dict(), "args": vars(args), "env_id": env_id, "obs_rms": obs_rms,
+                    "script": os.path.basename(__file__)}, path)
         print(f"model saved to {path}")
     envs.close()
     writer.close()

@@ -27,13 +27,16 @@ ROOT = Path(__file__).resolve().parent.parent
 PAPER_ENVS = ("CartPole-v1", "Acrobot-v1", "LunarLander-v3", "MountainCarContinuous-v0", "LunarLanderContinuous-v3", "BipedalWalker-v3")
 CONTINUOUS = {"MountainCarContinuous-v0", "LunarLanderContinuous-v3", "BipedalWalker-v3"}
 ALGOS = ("capo", "ppo", "a2c")
+# Ablation arms (scripts/ablations.sh): CAPO with one switch thrown; each uses CAPO's presets.
+ABLATIONS = {"capo-adv-only": ["--no-adaptive-clip"], "capo-clip-only": ["--no-adaptive-advantage"],
+             "capo-batch-mean": ["--omega-source", "batch-mean"], "capo-shuffled": ["--omega-source", "shuffled"]}
 RUNNING: set[subprocess.Popen] = set()  # training processes in flight, stopped if the sweep is interrupted
 
 
 @dataclass
 class Args:
     algos: tuple[str, ...] = ALGOS
-    """algorithms to run: capo, ppo, a2c"""
+    """algorithms to run: capo, ppo, a2c, or an ablation arm (capo-adv-only, capo-clip-only, capo-batch-mean, capo-shuffled)"""
     envs: tuple[str, ...] = PAPER_ENVS
     """environments (keys of the presets file)"""
     seeds: tuple[int, ...] = (1, 2, 3, 4, 5, 6)
@@ -69,13 +72,18 @@ class Run:
         return f"{self.env_id}__{self.algo}__seed{self.seed}"
 
 
+def base_algo(algo: str) -> str:
+    return "capo" if algo in ABLATIONS else algo
+
+
 def script_for(algo: str, env_id: str) -> str:
-    return "a2c.py" if algo == "a2c" else f"{algo}_{'continuous' if env_id in CONTINUOUS else 'discrete'}.py"
+    return "a2c.py" if algo == "a2c" else f"{base_algo(algo)}_{'continuous' if env_id in CONTINUOUS else 'discrete'}.py"
 
 
 def preset_flags(preset: dict, algo: str, total_timesteps: int | None) -> list[str]:
-    """The command-line flags of one algorithm on one environment: all, then ppo_capo + own table (or a2c's)."""
-    tables = ["all", "a2c"] if algo == "a2c" else ["all", "ppo_capo", algo]
+    """The command-line flags of one algorithm on one environment: all, then ppo_capo + own table (or a2c's),
+    then an ablation arm's switch."""
+    tables = ["all", "a2c"] if algo == "a2c" else ["all", "ppo_capo", base_algo(algo)]
     values = {"total_timesteps": total_timesteps or preset["total_timesteps"]}
     for table in tables:
         values.update(preset.get(table, {}))
@@ -86,7 +94,7 @@ def preset_flags(preset: dict, algo: str, total_timesteps: int | None) -> list[s
             flags.append(flag if value else "--no-" + flag[2:])
         else:
             flags += [flag, str(value)]
-    return flags
+    return flags + ABLATIONS.get(algo, [])
 
 
 def build_grid(args: Args) -> list[Run]:
@@ -95,8 +103,8 @@ def build_grid(args: Args) -> list[Run]:
     except (OSError, tomllib.TOMLDecodeError) as e:
         sys.exit(f"error: --presets {args.presets} cannot be read: {e}")
     for algo in args.algos:
-        if algo not in ALGOS:
-            sys.exit(f"error: --algos {algo} is not one of {', '.join(ALGOS)}.")
+        if algo not in ALGOS and algo not in ABLATIONS:
+            sys.exit(f"error: --algos {algo} is not one of {', '.join((*ALGOS, *ABLATIONS))}.")
     for env_id in args.envs:
         if env_id not in presets:
             sys.exit(f"error: --envs {env_id} has no entry in {args.presets}.")

@@ -4,7 +4,7 @@
     python scripts/report.py --envs CartPole-v1 Acrobot-v1 --seeds 1 2 3
 
 Definitions (also written into the report):
-- final-stage return: mean return of the episodes that ended in the last 30% of a run's steps; then mean and
+- final-stage return: mean return of the episodes that ended in the last 30% of the steps a run trained; then mean and
   sample std (ddof 1) over seeds.
 - learning curve: on a grid of `grid_points` steps from 0 to the budget, the mean return of the episodes that
   ended in the trailing window of `window_fraction` x budget, carried forward where no episode ended; the
@@ -53,6 +53,8 @@ class Args:
     """algorithms (arms) expected in the report"""
     seeds: tuple[int, ...] = (1, 2, 3, 4, 5, 6)
     """seeds expected of each (environment, algorithm)"""
+    ablations: tuple[str, ...] = ("capo-adv-only", "capo-clip-only", "capo-batch-mean", "capo-shuffled")
+    """ablation arms (scripts/ablations.sh), compared with capo in an Ablations section when any has results"""
     final_fraction: float = 0.3
     """the share of training at the end that the final-stage return averages"""
     grid_points: int = 200
@@ -106,10 +108,10 @@ def stratified_bootstrap_iqm(groups: list[np.ndarray], n: int, rng: np.random.Ge
 
 
 # --- loading and writing ------------------------------------------------------------------------------
-def load(args: Args) -> tuple[dict, list[str]]:
+def load(args: Args, algos: tuple[str, ...]) -> tuple[dict, list[str]]:
     runs, missing = {}, []
     for env_id in args.envs:
-        for algo in args.algos:
+        for algo in algos:
             for seed in args.seeds:
                 path = args.results_dir / env_id / algo / f"seed{seed}.json"
                 if not path.exists():
@@ -122,6 +124,12 @@ def load(args: Args) -> tuple[dict, list[str]]:
     return runs, missing
 
 
+def trained_steps(run_args: dict) -> int:
+    """Steps a run actually trained: whole batches of num_envs x num_steps up to total_timesteps."""
+    batch = run_args.get("num_envs", 1) * run_args.get("num_steps", 1)
+    return run_args["total_timesteps"] // batch * batch
+
+
 def fmt(x: float | None, digits: int = 2) -> str:
     return "–" if x is None or np.isnan(x) else f"{x:.{digits}f}"
 
@@ -131,12 +139,13 @@ def fmt_steps(x: float | None) -> str:
 
 
 def main(args: Args) -> None:
-    runs, missing = load(args)
+    ablations = [a for a in args.ablations if a not in args.algos and any((args.results_dir / e / a).is_dir() for e in args.envs)]
+    runs, missing = load(args, (*args.algos, *ablations))
     rng = np.random.default_rng(0)
     finals, curves, grids = {}, {}, {}
     for (env_id, algo, seed), r in runs.items():
         steps_returns = np.array(r["returns"], dtype=float).reshape(-1, 2)
-        total = r["meta"]["args"]["total_timesteps"]
+        total = trained_steps(r["meta"]["args"])
         finals[env_id, algo, seed] = final_stage_return(steps_returns[:, 0], steps_returns[:, 1], total, args.final_fraction)
         grid = grids.setdefault(env_id, np.linspace(0, total, args.grid_points + 1)[1:])
         curves[env_id, algo, seed] = curve(steps_returns[:, 0], steps_returns[:, 1], grid, args.window_fraction * total)
@@ -196,11 +205,31 @@ def main(args: Args) -> None:
             point, ci_lo, ci_hi = stratified_bootstrap_iqm(groups, min(args.bootstrap, 2000), rng)
             lines.append(f"| {algo} | {point:.3f} | [{ci_lo:.3f}, {ci_hi:.3f}] |")
 
+    if ablations:
+        lines += ["", "## Ablations", "", "CAPO with one part switched off (`scripts/ablations.sh`): `capo-adv-only` keeps the fused "
+                  "advantage with the fixed clip 0.2, `capo-clip-only` keeps the per-sample clip with GAE(0.95), `capo-batch-mean` "
+                  "gives every sample the batch-mean omega, `capo-shuffled` permutes omega across the batch. Difference to capo "
+                  "with a 95% bootstrap interval over seeds.", "",
+                  "| environment | arm | per seed | mean ± std | arm − capo | 95% CI |", "|---|---|---|---|---|---|"]
+        for env_id in args.envs:
+            base_vals = np.array([finals[env_id, "capo", s] for s in seeds_of(env_id, "capo")])
+            for arm in ["capo", *ablations, *[a for a in args.algos if a not in ("capo",)]]:
+                vals = np.array([finals[env_id, arm, s] for s in seeds_of(env_id, arm)])
+                if not len(vals):
+                    lines.append(f"| {env_id} | {arm} | no runs | | | |")
+                    continue
+                spread = f"{vals.mean():.2f} ± {vals.std(ddof=1):.2f}" if len(vals) > 1 else fmt(vals[0])
+                diff = ci = ""
+                if arm != "capo" and len(vals) > 1 and len(base_vals) > 1:
+                    lo, hi = bootstrap_diff_ci(vals, base_vals, args.bootstrap, rng)
+                    diff, ci = f"{vals.mean() - base_vals.mean():.2f}", f"[{lo:.2f}, {hi:.2f}]"
+                lines.append(f"| {env_id} | {arm} | {', '.join(fmt(v) for v in vals)} | {spread} | {diff} | {ci} |")
+
     lines += ["", "## Missing runs", ""] + ([f"- {m}" for m in missing] or ["none"])
     lines += ["", "## Runs", "", "| environment | algorithm | seed | steps | wall time (s) | SPS | commit |", "|---|---|---|---|---|---|---|"]
     for (env_id, algo, seed), r in sorted(runs.items()):
         m = r["meta"]
-        lines.append(f"| {env_id} | {algo} | {seed} | {m['args']['total_timesteps']} | {m['wall_time_s']} | {m['sps']} | {m['git_commit'][:8]} |")
+        lines.append(f"| {env_id} | {algo} | {seed} | {m['args']['total_timesteps']} | {m['wall_time_s']} | {m['sps']:.0f} | {m['git_commit'][:8]} |")
 
     figures = plot(args, runs, grids, mean_curves)
     lines += ["", "## Figures", ""] + [f"![{f.stem}](figures/{f.name})" for f in figures]

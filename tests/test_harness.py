@@ -79,6 +79,21 @@ def test_report_tables_on_fixture_results(tmp_path):
     assert (tmp_path / "fig" / "figure4_returns.png").stat().st_size > 1000
 
 
+def test_report_ablation_section(tmp_path):
+    res = tmp_path / "results"
+    for seed, (capo_final, shuffled_final) in enumerate([(400, 300), (380, 310)], 1):
+        write_fixture(res, "CartPole-v1", "capo", seed, [[900, capo_final]])
+        write_fixture(res, "CartPole-v1", "capo-shuffled", seed, [[900, shuffled_final]])
+    out = tmp_path / "R.md"
+    args = dict(results_dir=res, out=out, figures_dir=tmp_path / "fig", envs=("CartPole-v1",), seeds=(1, 2), bootstrap=500)
+    report.main(report.Args(algos=("capo",), **args))
+    text = out.read_text()
+    assert "| CartPole-v1 | capo-shuffled | 300.00, 310.00 | 305.00 ± 7.07 | -85.00 | [" in text
+    assert "- CartPole-v1 / capo-batch-mean" not in text  # an arm never run is not a missing run of this report
+    report.main(report.Args(algos=("capo",), ablations=(), **args))
+    assert "## Ablations" not in out.read_text()
+
+
 # --- the runner ---------------------------------------------------------------------------------------
 def test_tiny_sweep_end_to_end_then_resume_skips(tmp_path):
     r = sweep(tmp_path, *TINY, "--algos", "capo", "ppo", "--seeds", "1", "2", "--workers", "2")
@@ -136,8 +151,16 @@ def test_slurm_script_is_bash_and_names_every_run_once(tmp_path):
     assert not (tmp_path / "results").exists()  # nothing ran
 
 
+def test_ablation_arms_run_capo_with_one_switch(tmp_path):
+    r = sweep(tmp_path, "--envs", "Acrobot-v1", "--seeds", "1", "--algos", "capo-clip-only", "capo-shuffled", "--dry-run")
+    lines = r.stdout.splitlines()[1:]
+    assert all("capo_discrete.py" in line for line in lines)
+    assert lines[0].endswith("--no-adaptive-advantage --num-threads 1 --run-dir " + str(tmp_path / "runs") + " --run-name Acrobot-v1__capo-clip-only__seed1")
+    assert "--omega-source shuffled" in lines[1] and "--num-envs 4 --num-steps 128" in lines[1]
+
+
 def test_bad_sweep_input(tmp_path):
     r = sweep(tmp_path, "--envs", "Pong-v5", "--dry-run")
     assert r.returncode == 1 and "--envs Pong-v5 has no entry in" in r.stderr
     r = sweep(tmp_path, "--algos", "sac", "--dry-run")
-    assert r.returncode == 1 and "--algos sac is not one of capo, ppo, a2c." in r.stderr
+    assert r.returncode == 1 and "--algos sac is not one of capo, ppo, a2c, capo-adv-only," in r.stderr

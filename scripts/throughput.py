@@ -1,0 +1,179 @@
+"""Throughput benchmark: training SPS of each script beside the raw speed of its environments.
+
+    python scripts/throughput.py                                   # every script on every paper env it runs on
+    python scripts/throughput.py --envs CartPole-v1 BipedalWalker-v3 --json throughput.json
+
+For each (script, environment), at the presets' settings, one process trains for `--iterations` iterations and
+times where the wall clock goes: environment stepping, policy inference (act and bootstrap values), the rest of
+the rollout loop, advantage computation, and the update (with logging). Beside it, the same vectorised env (same
+wrappers and num_envs) steps under random actions. Scripts are measured alternately `--repeats` times in one
+process and the median is reported, so ratios such as CAPO/PPO compare like with like on a noisy machine.
+This is a benchmark that prints figures, not a test.
+"""
+import contextlib
+import dataclasses
+import functools
+import json
+import statistics
+import sys
+import tempfile
+import time
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+import tyro
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from benchmark import PAPER_ENVS, ROOT, preset_flags, script_for  # noqa: E402
+from evaluate import load_script  # noqa: E402
+
+PHASES = ("env", "inference", "rollout_other", "advantages", "update")
+
+
+@dataclass
+class Args:
+    envs: tuple[str, ...] = PAPER_ENVS
+    """environments (keys of the presets file)"""
+    algos: tuple[str, ...] = ("capo", "ppo", "a2c")
+    """algorithms; each runs the script for the env's action space"""
+    iterations: int = 0
+    """training iterations per measurement; 0: enough for about `min_steps` steps"""
+    min_steps: int = 8192
+    """with --iterations 0, the smallest number of training steps per measurement"""
+    raw_steps: int = 8192
+    """steps of the random-action env measurement"""
+    repeats: int = 3
+    """alternating repetitions; the median is reported"""
+    presets: Path = ROOT / "scripts" / "presets.toml"
+    """the per-environment settings"""
+    json: Path | None = None
+    """also write the table as JSON here"""
+
+
+class Timer:
+    """Accumulates the wall time of the functions it wraps, by phase."""
+
+    def __init__(self):
+        self.seconds = dict.fromkeys(PHASES, 0.0)
+
+    def wrap(self, phase, fn):
+        @functools.wraps(fn)
+        def timed(*a, **k):
+            start = time.perf_counter()
+            try:
+                return fn(*a, **k)
+            finally:
+                self.seconds[phase] += time.perf_counter() - start
+
+        return timed
+
+
+@contextlib.contextmanager
+def instrumented(module, timer: Timer):
+    """Patch the script's env factory, agent calls, rollout and advantage functions with timers."""
+    saved = {}
+
+    def patch(owner, name, phase):
+        if hasattr(owner, name):
+            saved[owner, name] = getattr(owner, name)
+            setattr(owner, name, timer.wrap(phase, saved[owner, name]))
+
+    make_envs = module.make_envs
+
+    def timed_make_envs(*a, **k):
+        envs = make_envs(*a, **k)
+        envs.step = timer.wrap("env", envs.step)
+        return envs
+
+    saved[module, "make_envs"] = make_envs
+    module.make_envs = timed_make_envs
+    for cls in (getattr(module, n) for n in ("Agent", "DiscreteAgent", "ContinuousAgent") if hasattr(module, n)):
+        patch(cls, "act", "inference")
+        patch(cls, "get_value", "inference")
+    patch(module.Rollout, "collect", "rollout_other")
+    for fn in ("td_residuals", "gae", "dual_gae", "temporal_coherence", "ablate_omega", "fuse_advantages"):
+        patch(module, fn, "advantages")
+    try:
+        yield
+    finally:
+        for (owner, name), fn in saved.items():
+            setattr(owner, name, fn)
+
+
+def train_once(module, flags: list[str], env_id: str, iterations: int, min_steps: int) -> tuple[float, dict]:
+    args = tyro.cli(module.Args, args=["--env-id", env_id, *flags])
+    batch = args.num_envs * args.num_steps
+    n = iterations or max(2, -(-min_steps // batch))
+    timer = Timer()
+    with tempfile.TemporaryDirectory() as tmp, instrumented(module, timer), contextlib.redirect_stdout(None):
+        args = dataclasses.replace(args, total_timesteps=n * batch, run_dir=tmp, num_threads=1)
+        start = time.perf_counter()
+        module.main(args)
+        wall = time.perf_counter() - start
+    s = timer.seconds
+    # collect's own time includes env and inference (nested); get_value at bootstrap also counts as inference
+    s["rollout_other"] -= s["env"] + s["inference"]
+    s["update"] = wall - s["rollout_other"] - s["env"] - s["inference"] - s["advantages"]
+    return n * batch / wall, {p: s[p] / wall for p in PHASES}
+
+
+def raw_env_sps(module, env_id: str, num_envs: int, steps: int) -> float:
+    envs = module.make_envs(env_id, num_envs)
+    envs.reset(seed=0)
+    envs.action_space.seed(0)
+    actions = [envs.action_space.sample() for _ in range(256)]
+    n = max(1, steps // num_envs)
+    start = time.perf_counter()
+    for i in range(n):
+        envs.step(actions[i % 256])
+    sps = n * num_envs / (time.perf_counter() - start)
+    envs.close()
+    return sps
+
+
+def main(args: Args) -> list[dict]:
+    torch.set_num_threads(1)
+    presets = tomllib.loads(args.presets.read_text())
+    for env_id in args.envs:
+        if env_id not in presets:
+            sys.exit(f"error: --envs {env_id} has no entry in {args.presets}.")
+    rows = []
+    for env_id in args.envs:
+        jobs = []
+        for algo in args.algos:
+            flags = preset_flags(presets[env_id], algo, None)
+            i = flags.index("--total-timesteps")
+            del flags[i : i + 2]
+            module = load_script(script_for(algo, env_id))
+            jobs.append((algo, script_for(algo, env_id), module, flags))
+        samples = {algo: [] for algo, *_ in jobs}
+        for _ in range(args.repeats):
+            for algo, _, module, flags in jobs:  # alternate, so drifts in machine speed hit every script alike
+                samples[algo].append(train_once(module, flags, env_id, args.iterations, args.min_steps))
+        for algo, script, module, flags in jobs:
+            sps = statistics.median(s for s, _ in samples[algo])
+            shares = {p: statistics.median(sh[p] for _, sh in samples[algo]) for p in PHASES}
+            num_envs = tyro.cli(module.Args, args=["--env-id", env_id, *flags]).num_envs
+            raw = statistics.median(raw_env_sps(module, env_id, num_envs, args.raw_steps) for _ in range(args.repeats))
+            rows.append(dict(env=env_id, script=script, num_envs=num_envs, train_sps=round(sps), raw_env_sps=round(raw),
+                             train_over_raw=round(sps / raw, 3), shares={p: round(v, 3) for p, v in shares.items()}))
+        by_algo = {r["script"].split("_")[0]: r for r in rows if r["env"] == env_id}
+        if "capo" in by_algo and "ppo" in by_algo:
+            by_algo["capo"]["capo_over_ppo"] = round(by_algo["capo"]["train_sps"] / by_algo["ppo"]["train_sps"], 3)
+
+    header = f"{'env':26s} {'script':20s} {'train SPS':>9s} {'raw env SPS':>11s} {'train/raw':>9s} {'CAPO/PPO':>8s}  " + \
+             " ".join(f"{p:>13s}" for p in PHASES)
+    print(header)
+    for r in rows:
+        print(f"{r['env']:26s} {r['script']:20s} {r['train_sps']:9d} {r['raw_env_sps']:11d} {r['train_over_raw']:9.3f} "
+              f"{r.get('capo_over_ppo', ''):>8}  " + " ".join(f"{r['shares'][p]:13.1%}" for p in PHASES))
+    if args.json:
+        args.json.write_text(json.dumps(rows, indent=1))
+    return rows
+
+
+if __name__ == "__main__":
+    main(tyro.cli(Args))
