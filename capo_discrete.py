@@ -38,6 +38,8 @@ class Args:
     """save the agent (and normalisation statistics) to {run_dir}/{run_name}/{exp_name}.pt"""
     capture_video: bool = False
     """record episodes of the first environment to videos/{run_name}/"""
+    env_backend: Literal["gymnasium", "envpool"] = "gymnasium"
+    """the environments' implementation: gymnasium's, or envpool's C++ one (pip install -e ".[envpool]")"""
 
     # Algorithm specific arguments
     env_id: str = "CartPole-v1"
@@ -148,13 +150,54 @@ def make_env(env_id: str, video_dir: str | None = None):
     return thunk
 
 
-def make_envs(env_id: str, num_envs: int, video_dir: str | None = None) -> gym.vector.SyncVectorEnv:
+class EnvpoolVecEnv:
+    """envpool's vector env with gymnasium's SAME_STEP autoreset semantics: a finished env is reset within the
+    step that ended it and its final observation is in infos["final_obs"], so the rollout treats both alike."""
+
+    def __init__(self, env_id: str, num_envs: int, seed: int):
+        try:
+            import envpool
+        except ImportError:
+            sys.exit('error: --env-backend envpool needs the envpool package: pip install -e ".[envpool]".')
+        if env_id not in envpool.list_all_envs():
+            sys.exit(f"error: --env-id {env_id} is not provided by envpool; use --env-backend gymnasium.")
+        self.env = envpool.make(env_id, env_type="gymnasium", num_envs=num_envs, seed=seed)
+        self.num_envs, self.single_observation_space, self.single_action_space = num_envs, self.env.observation_space, self.env.action_space
+        box = isinstance(self.single_action_space, gym.spaces.Box)
+        self.bounds = (self.single_action_space.low, self.single_action_space.high) if box else None
+
+    def reset(self, seed: int | None = None):
+        return self.env.reset()  # seeded when made, env i with seed + i
+
+    def step(self, actions: np.ndarray):
+        if self.bounds is not None:
+            actions = np.clip(actions, *self.bounds)  # as gymnasium's ClipAction
+        obs, reward, terminated, truncated, _ = self.env.step(actions)
+        infos, done = {}, terminated | truncated
+        if done.any():  # reset now; without it envpool would ignore the next action of these envs
+            ids = np.flatnonzero(done)
+            infos["final_obs"], infos["_final_obs"] = np.empty(self.num_envs, dtype=object), done
+            infos["final_obs"][ids] = list(obs[ids])
+            obs = obs.copy()
+            obs[ids] = self.env.reset(ids)[0]
+        return obs, reward, terminated, truncated, infos
+
+    def close(self) -> None:
+        self.env.close()
+
+
+def make_envs(env_id: str, num_envs: int, video_dir: str | None = None, backend: str = "gymnasium", seed: int = 0):
     # SAME_STEP autoreset: a finished env resets inside the step that ended it, so every step's action counts
     try:
-        envs = gym.vector.SyncVectorEnv(
-            [make_env(env_id, video_dir if i == 0 else None) for i in range(num_envs)],
-            autoreset_mode=gym.vector.AutoresetMode.SAME_STEP,
-        )
+        if backend == "envpool":
+            if video_dir is not None:
+                sys.exit("error: --capture-video needs --env-backend gymnasium.")
+            envs = EnvpoolVecEnv(env_id, num_envs, seed)
+        else:
+            envs = gym.vector.SyncVectorEnv(
+                [make_env(env_id, video_dir if i == 0 else None) for i in range(num_envs)],
+                autoreset_mode=gym.vector.AutoresetMode.SAME_STEP,
+            )
     except gym.error.Error as e:
         sys.exit(f"error: --env-id {env_id} cannot be made{' with --capture-video' if video_dir else ''}: {e}")
     if not isinstance(envs.single_action_space, gym.spaces.Discrete):
@@ -198,6 +241,10 @@ class Agent(nn.Module):
         return logprob, -(logp_all.exp() * logp_all).sum(-1), self.get_value(x)
 
 
+def clip10(x: np.ndarray) -> np.ndarray:
+    return np.minimum(np.maximum(x, -10.0), 10.0)  # np.clip's wrapper is slow on small arrays
+
+
 class RunningMeanStd:
     """Running mean and variance over batches (parallel algorithm), as gymnasium's normalisation wrappers keep them."""
 
@@ -205,7 +252,8 @@ class RunningMeanStd:
         self.mean, self.var, self.count = np.zeros(shape), np.ones(shape), 1e-4
 
     def update(self, x: np.ndarray) -> None:
-        batch_mean, batch_var, n = x.mean(0), x.var(0), x.shape[0]
+        n = x.shape[0]
+        batch_mean, batch_var = x.mean(0), x.var(0) if n > 1 else 0.0  # numpy's var costs more than the env step
         delta, total = batch_mean - self.mean, self.count + n
         self.mean = self.mean + delta * n / total
         self.var = (self.var * self.count + batch_var * n + delta**2 * self.count * n / total) / total
@@ -213,7 +261,7 @@ class RunningMeanStd:
 
     def normalize(self, x: np.ndarray) -> np.ndarray:
         """(x - mean) / sqrt(var + 1e-8), clipped to [-10, 10], as float32."""
-        return np.clip((x - self.mean) / np.sqrt(self.var + ETA), -10, 10).astype(np.float32)
+        return clip10((x - self.mean) / np.sqrt(self.var + ETA)).astype(np.float32)
 
 
 class Rollout:
@@ -243,42 +291,42 @@ class Rollout:
             return reward
         self.discounted_return = self.discounted_return * self.gamma * (1 - terminated) + reward
         self.return_rms.update(self.discounted_return)
-        return np.clip(reward / np.sqrt(self.return_rms.var + ETA), -10, 10)
+        return clip10(reward / np.sqrt(self.return_rms.var + ETA))
 
     def collect(self, agent: Agent):
         """Returns the batch as a dict of tensors and the finished episodes as (step index, return, length)."""
         T, n = self.num_steps, self.envs.num_envs
-        space = self.envs.single_action_space
-        obs = torch.zeros((T, n) + self.envs.single_observation_space.shape)
-        actions = torch.zeros((T, n) + space.shape, dtype=torch.long if space.shape == () else torch.float32)
-        logprobs, rewards, values, final_values = (torch.zeros(T, n) for _ in range(4))
-        terminated, truncated = torch.zeros(T, n, dtype=torch.bool), torch.zeros(T, n, dtype=torch.bool)
-        episodes = []
-        for t in range(T):
-            obs[t] = ob = torch.from_numpy(self.next_obs)
-            with torch.no_grad():
-                actions[t], logprobs[t], values[t] = agent.act(ob)
-            next_obs, reward, term, trunc, infos = self.envs.step(actions[t].numpy())
-            rewards[t] = torch.from_numpy(self.scale_reward(reward, term))
-            terminated[t], truncated[t] = torch.from_numpy(term), torch.from_numpy(trunc)
-            self.episode_return += reward
-            self.episode_length += 1
-            done = term | trunc
-            if done.any():
-                for i in np.flatnonzero(done):
-                    episodes.append((t, self.episode_return[i], self.episode_length[i]))
-                self.episode_return[done], self.episode_length[done] = 0, 0
-                cut = np.flatnonzero(trunc & ~term)
-                if len(cut):  # time limit: bootstrap from the true final observation, not the reset one
-                    final_obs = self.normalize_obs(np.stack(infos["final_obs"][cut]), update=False)
-                    with torch.no_grad():
-                        final_values[t, cut] = agent.get_value(torch.from_numpy(final_obs))
-            self.next_obs = self.normalize_obs(next_obs, update=True)
+        # numpy buffers and lists of tensors: indexing torch tensors per step costs more than the math
+        obs = np.zeros((T, n) + self.envs.single_observation_space.shape, dtype=np.float32)
+        rewards, final_values = np.zeros((T, n), dtype=np.float32), np.zeros((T, n), dtype=np.float32)
+        terminated, truncated = np.zeros((T, n), dtype=bool), np.zeros((T, n), dtype=bool)
+        actions, logprobs, values, episodes = [], [], [], []
         with torch.no_grad():
-            next_values = torch.cat([values[1:], agent.get_value(torch.from_numpy(self.next_obs))[None]])
-        next_values = torch.where(truncated & ~terminated, final_values, next_values)
-        batch = dict(obs=obs, actions=actions, logprobs=logprobs, rewards=rewards, values=values,
-                     next_values=next_values, terminated=terminated.float(), episode_ends=(terminated | truncated).float())
+            for t in range(T):
+                obs[t] = self.next_obs
+                action, logprob, value = agent.act(torch.from_numpy(self.next_obs))
+                actions.append(action), logprobs.append(logprob), values.append(value)
+                next_obs, reward, term, trunc, infos = self.envs.step(action.numpy())
+                rewards[t], terminated[t], truncated[t] = self.scale_reward(reward, term), term, trunc
+                self.episode_return += reward
+                self.episode_length += 1
+                done = term | trunc
+                if done.any():
+                    for i in np.flatnonzero(done):
+                        episodes.append((t, self.episode_return[i], self.episode_length[i]))
+                    self.episode_return[done], self.episode_length[done] = 0, 0
+                    cut = np.flatnonzero(trunc & ~term)
+                    if len(cut):  # time limit: bootstrap from the true final observation, not the reset one
+                        final_obs = self.normalize_obs(np.stack(infos["final_obs"][cut]), update=False)
+                        final_values[t, cut] = agent.get_value(torch.from_numpy(final_obs)).numpy()
+                self.next_obs = self.normalize_obs(next_obs, update=True)
+            values.append(agent.get_value(torch.from_numpy(self.next_obs)))
+        values = torch.stack(values)
+        terminated, truncated = torch.from_numpy(terminated), torch.from_numpy(truncated)
+        next_values = torch.where(truncated & ~terminated, torch.from_numpy(final_values), values[1:])
+        batch = dict(obs=torch.from_numpy(obs), actions=torch.stack(actions), logprobs=torch.stack(logprobs),
+                     rewards=torch.from_numpy(rewards), values=values[:-1], next_values=next_values,
+                     terminated=terminated.float(), episode_ends=(terminated | truncated).float())
         return batch, episodes
 
 
@@ -289,13 +337,13 @@ def td_residuals(rewards, values, next_values, terminated, gamma):
 
 
 def gae(deltas, episode_ends, gamma, lam):
-    """A_t = delta_t + gamma lam (1 - end_t) A_{t+1}, A_T = 0: one backward pass over T."""
-    decay = gamma * lam * (1.0 - episode_ends.float())
-    advantages = torch.zeros_like(deltas)
-    last = torch.zeros_like(deltas[0])
-    for t in reversed(range(deltas.shape[0])):
-        advantages[t] = last = deltas[t] + decay[t] * last
-    return advantages
+    """A_t = delta_t + gamma lam (1 - end_t) A_{t+1}, A_T = 0: one backward pass over T (in numpy: a
+    per-step loop over torch tensors costs ten times more)."""
+    d, decay = deltas.numpy(), (gamma * lam * (1.0 - episode_ends.float())).numpy()
+    advantages, last = np.zeros_like(d), np.zeros_like(d[0])
+    for t in reversed(range(d.shape[0])):
+        advantages[t] = last = d[t] + decay[t] * last
+    return torch.from_numpy(advantages)
 
 
 def temporal_coherence(deltas, episode_ends, window, eta=1e-8):
@@ -313,12 +361,12 @@ def temporal_coherence(deltas, episode_ends, window, eta=1e-8):
 def dual_gae(deltas, episode_ends, gamma, lambda_s, lambda_l):
     """CAPO: Eq. 12-13. GAE(lambda_s) and GAE(lambda_l) in one backward pass; returns (A_s, A_l)."""
     shape = (2,) + (1,) * (deltas.dim() - 1)
-    decay = (1.0 - episode_ends.float()).unsqueeze(1) * torch.tensor([gamma * lambda_s, gamma * lambda_l]).view(shape)
-    both = torch.zeros((deltas.shape[0], 2) + deltas.shape[1:])
-    last = torch.zeros((2,) + deltas.shape[1:])
-    for t in reversed(range(deltas.shape[0])):
-        both[t] = last = deltas[t] + decay[t] * last
-    return both[:, 0], both[:, 1]
+    coef = torch.tensor([gamma * lambda_s, gamma * lambda_l]).view(shape)
+    d, decay = deltas.numpy(), ((1.0 - episode_ends.float()).unsqueeze(1) * coef).numpy()
+    both, last = np.zeros((d.shape[0], 2) + d.shape[1:], dtype=d.dtype), np.zeros((2,) + d.shape[1:], dtype=d.dtype)
+    for t in reversed(range(d.shape[0])):
+        both[t] = last = d[t] + decay[t] * last
+    return torch.from_numpy(both[:, 0]), torch.from_numpy(both[:, 1])
 
 
 def fuse_advantages(adv_s, adv_l, omega):
@@ -367,10 +415,10 @@ def main(args: Args) -> Agent:
     torch.set_num_threads(args.num_threads)
     omega_generator = torch.Generator().manual_seed(args.seed)  # CAPO: its own stream, for --omega-source shuffled
 
-    envs = make_envs(env_id, args.num_envs, f"videos/{run_name}" if args.capture_video else None)
+    envs = make_envs(env_id, args.num_envs, f"videos/{run_name}" if args.capture_video else None, args.env_backend, args.seed)
     rollout = Rollout(envs, args.num_steps, args.gamma, args.norm_obs, args.norm_reward, args.seed)
     agent = Agent(int(np.prod(envs.single_observation_space.shape)), int(envs.single_action_space.n))
-    optimizer = torch.optim.Adam(agent.parameters(), lr=args.learning_rate, eps=1e-5)
+    optimizer = torch.optim.Adam(agent.parameters(), lr=args.learning_rate, eps=1e-5, foreach=True)
     writer = SummaryWriter(os.path.join(args.run_dir, run_name))
     writer.add_text("hyperparameters", "|param|value|\n|-|-|\n" + "\n".join(f"|{k}|{v}|" for k, v in vars(args).items()))
 
@@ -423,7 +471,7 @@ def main(args: Args) -> Agent:
                     sys.exit(f"error: the loss became non-finite at iteration {iteration}; stopping rather than training on NaN.")
                 optimizer.zero_grad()
                 loss.backward()
-                nn.utils.clip_grad_norm_(agent.parameters(), args.max_grad_norm)
+                nn.utils.clip_grad_norm_(agent.parameters(), args.max_grad_norm, foreach=True)
                 optimizer.step()
                 with torch.no_grad():
                     approx_kl = ((ratio - 1) - logratio).mean()
@@ -456,7 +504,8 @@ def main(args: Args) -> Agent:
         obs_rms = rollout.obs_rms and {"mean": torch.tensor(rollout.obs_rms.mean), "var": torch.tensor(rollout.obs_rms.var),
                                        "count": float(rollout.obs_rms.count)}
         torch.save({"model": agent.state_dict(), "args": vars(args), "env_id": env_id, "obs_rms": obs_rms,
-                    "script": os.path.basename(__file__)}, path)
+                    "script": os.path.basename(__file__)}, path + ".tmp")
+        os.replace(path + ".tmp", path)  # a killed save leaves no half-written model
         print(f"model saved to {path}")
     envs.close()
     writer.close()

@@ -39,9 +39,11 @@ class Args:
     """environments (keys of the presets file)"""
     algos: tuple[str, ...] = ("capo", "ppo", "a2c")
     """algorithms; each runs the script for the env's action space"""
+    backends: tuple[str, ...] = ("gymnasium",)
+    """environment backends to measure: gymnasium, envpool"""
     iterations: int = 0
     """training iterations per measurement; 0: enough for about `min_steps` steps"""
-    min_steps: int = 8192
+    min_steps: int = 16384
     """with --iterations 0, the smallest number of training steps per measurement"""
     raw_steps: int = 8192
     """steps of the random-action env measurement"""
@@ -58,15 +60,20 @@ class Timer:
 
     def __init__(self):
         self.seconds = dict.fromkeys(PHASES, 0.0)
+        self.active = set()  # phases being timed now: a nested call (act calling get_value) counts once
 
     def wrap(self, phase, fn):
         @functools.wraps(fn)
         def timed(*a, **k):
+            if phase in self.active:
+                return fn(*a, **k)
+            self.active.add(phase)
             start = time.perf_counter()
             try:
                 return fn(*a, **k)
             finally:
                 self.seconds[phase] += time.perf_counter() - start
+                self.active.discard(phase)
 
         return timed
 
@@ -120,8 +127,8 @@ def train_once(module, flags: list[str], env_id: str, iterations: int, min_steps
     return n * batch / wall, {p: s[p] / wall for p in PHASES}
 
 
-def raw_env_sps(module, env_id: str, num_envs: int, steps: int) -> float:
-    envs = module.make_envs(env_id, num_envs)
+def raw_env_sps(module, env_id: str, num_envs: int, steps: int, backend: str) -> float:
+    envs = module.make_envs(env_id, num_envs, backend=backend)
     envs.reset(seed=0)
     envs.action_space.seed(0)
     actions = [envs.action_space.sample() for _ in range(256)]
@@ -144,12 +151,14 @@ def main(args: Args) -> list[dict]:
     for env_id in args.envs:
         jobs = []
         for algo in args.algos:
-            flags = preset_flags(presets[env_id], algo, None)
-            i = flags.index("--total-timesteps")
-            del flags[i : i + 2]
-            module = load_script(script_for(algo, env_id))
-            jobs.append((algo, script_for(algo, env_id), module, flags))
+            for backend in args.backends:
+                flags = preset_flags(presets[env_id], algo, None) + ["--env-backend", backend]
+                i = flags.index("--total-timesteps")
+                del flags[i : i + 2]
+                jobs.append(((algo, backend), script_for(algo, env_id), load_script(script_for(algo, env_id)), flags))
         samples = {algo: [] for algo, *_ in jobs}
+        for algo, _, module, flags in jobs:  # warm-up: first calls into torch and tensorboard are slow
+            train_once(module, flags, env_id, 2, 0)
         for _ in range(args.repeats):
             for algo, _, module, flags in jobs:  # alternate, so drifts in machine speed hit every script alike
                 samples[algo].append(train_once(module, flags, env_id, args.iterations, args.min_steps))
@@ -157,18 +166,19 @@ def main(args: Args) -> list[dict]:
             sps = statistics.median(s for s, _ in samples[algo])
             shares = {p: statistics.median(sh[p] for _, sh in samples[algo]) for p in PHASES}
             num_envs = tyro.cli(module.Args, args=["--env-id", env_id, *flags]).num_envs
-            raw = statistics.median(raw_env_sps(module, env_id, num_envs, args.raw_steps) for _ in range(args.repeats))
-            rows.append(dict(env=env_id, script=script, num_envs=num_envs, train_sps=round(sps), raw_env_sps=round(raw),
+            raw = statistics.median(raw_env_sps(module, env_id, num_envs, args.raw_steps, algo[1]) for _ in range(args.repeats))
+            rows.append(dict(env=env_id, script=script, backend=algo[1], num_envs=num_envs, train_sps=round(sps), raw_env_sps=round(raw),
                              train_over_raw=round(sps / raw, 3), shares={p: round(v, 3) for p, v in shares.items()}))
-        by_algo = {r["script"].split("_")[0]: r for r in rows if r["env"] == env_id}
-        if "capo" in by_algo and "ppo" in by_algo:
-            by_algo["capo"]["capo_over_ppo"] = round(by_algo["capo"]["train_sps"] / by_algo["ppo"]["train_sps"], 3)
+        for backend in args.backends:
+            by_algo = {r["script"].split("_")[0]: r for r in rows if r["env"] == env_id and r["backend"] == backend}
+            if "capo" in by_algo and "ppo" in by_algo:
+                by_algo["capo"]["capo_over_ppo"] = round(by_algo["capo"]["train_sps"] / by_algo["ppo"]["train_sps"], 3)
 
-    header = f"{'env':26s} {'script':20s} {'train SPS':>9s} {'raw env SPS':>11s} {'train/raw':>9s} {'CAPO/PPO':>8s}  " + \
+    header = f"{'env':26s} {'script':20s} {'backend':9s} {'train SPS':>9s} {'raw env SPS':>11s} {'train/raw':>9s} {'CAPO/PPO':>8s}  " + \
              " ".join(f"{p:>13s}" for p in PHASES)
     print(header)
     for r in rows:
-        print(f"{r['env']:26s} {r['script']:20s} {r['train_sps']:9d} {r['raw_env_sps']:11d} {r['train_over_raw']:9.3f} "
+        print(f"{r['env']:26s} {r['script']:20s} {r['backend']:9s} {r['train_sps']:9d} {r['raw_env_sps']:11d} {r['train_over_raw']:9.3f} "
               f"{r.get('capo_over_ppo', ''):>8}  " + " ".join(f"{r['shares'][p]:13.1%}" for p in PHASES))
     if args.json:
         args.json.write_text(json.dumps(rows, indent=1))
