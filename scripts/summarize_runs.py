@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import tyro
+from report import final_stage_return
 
 
 @dataclass
@@ -18,12 +19,6 @@ class Args:
     """run folders (each holding one run's TensorBoard event file)"""
     final_fraction: float = 0.3
     """the share of training at the end over which returns are averaged"""
-
-
-def final_stage_return(steps: np.ndarray, returns: np.ndarray, total_steps: float, final_fraction: float = 0.3) -> float:
-    """Mean of the returns of episodes that ended after (1 - final_fraction) * total_steps; nan if none did."""
-    last = returns[steps > (1 - final_fraction) * total_steps]
-    return float(last.mean()) if len(last) else float("nan")
 
 
 def main(args: Args) -> None:

@@ -130,8 +130,9 @@ def train_once(module, flags: list[str], env_id: str, iterations: int, min_steps
 def raw_env_sps(module, env_id: str, num_envs: int, steps: int, backend: str) -> float:
     envs = module.make_envs(env_id, num_envs, backend=backend)
     envs.reset(seed=0)
-    envs.action_space.seed(0)
-    actions = [envs.action_space.sample() for _ in range(256)]
+    space = envs.single_action_space
+    space.seed(0)
+    actions = [np.stack([space.sample() for _ in range(num_envs)]) for _ in range(256)]
     n = max(1, steps // num_envs)
     start = time.perf_counter()
     for i in range(n):
