@@ -500,7 +500,7 @@ def main(args: Args) -> Agent:
             writer.add_scalar(name, value, global_step)
         for name, value in [("capo/omega_mean", omega.mean()), ("capo/omega_std", omega.std()), ("capo/eps_mean", eps.mean())]:
             writer.add_scalar(name, value.item(), global_step)  # CAPO: the mechanism, per iteration
-        writer.add_histogram("capo/omega", omega, global_step)
+        writer.add_histogram("capo/omega", omega, global_step, bins=np.linspace(0, 1, 21))  # 20 bins; the default 1500 cost 1 ms
         if iteration * 20 // num_iterations > shown or iteration == num_iterations:
             shown = iteration * 20 // num_iterations
             mean_return = f"{np.mean(recent_returns):.1f}" if recent_returns else "n/a"
