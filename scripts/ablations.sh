@@ -12,4 +12,4 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 python scripts/benchmark.py --envs CartPole-v1 Acrobot-v1 --seeds 1 2 3 \
     --algos capo capo-adv-only capo-clip-only capo-batch-mean capo-shuffled ppo "$@"
-python scripts/report.py --envs CartPole-v1 Acrobot-v1 --seeds 1 2 3
+python scripts/report.py   # the Ablations section appears once any ablation run exists

@@ -217,7 +217,7 @@ def main(args: Args) -> None:
                   "gives every sample the batch-mean omega, `capo-shuffled` permutes omega across the batch. Difference to capo "
                   "with a 95% bootstrap interval over seeds.", "",
                   "| environment | arm | per seed | mean ± std | arm − capo | 95% CI |", "|---|---|---|---|---|---|"]
-        for env_id in args.envs:
+        for env_id in [e for e in args.envs if any(seeds_of(e, a) for a in ablations)]:
             base_vals = np.array([finals[env_id, "capo", s] for s in seeds_of(env_id, "capo")])
             for arm in ["capo", *ablations, *[a for a in args.algos if a not in ("capo",)]]:
                 vals = np.array([finals[env_id, arm, s] for s in seeds_of(env_id, arm)])
