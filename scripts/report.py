@@ -9,7 +9,9 @@ Definitions (also written into the report):
 - learning curve: on a grid of `grid_points` steps from 0 to the budget, the mean return of the episodes that
   ended in the trailing window of `window_fraction` x budget, carried forward where no episode ended; the
   seed-mean curve averages seeds on that grid. Steps to threshold: the first grid step where the seed-mean
-  curve reaches the paper's threshold.
+  curve reaches the paper's threshold. Curves are built from episodes that have ended, so early on they see only
+  the short episodes; where short means successful (MountainCarContinuous) the first points and the steps to
+  threshold are optimistic.
 - intervals: 95% percentile bootstrap over seeds (CAPO - PPO per environment), and the interquartile mean of
   min-max normalised final-stage returns across environments with stratified bootstrap CIs (rliable's method).
 """
@@ -111,9 +113,9 @@ def stratified_bootstrap_iqm(groups: list[np.ndarray], n: int, rng: np.random.Ge
 
 
 # --- loading and writing ------------------------------------------------------------------------------
-def load(args: Args, algos: tuple[str, ...]) -> tuple[dict, list[str]]:
+def load(args: Args, envs: list[str], algos: list[str]) -> tuple[dict, list[str]]:
     runs, missing = {}, []
-    for env_id in args.envs:
+    for env_id in envs:
         for algo in algos:
             for seed in args.seeds:
                 path = args.results_dir / env_id / algo / f"seed{seed}.json"
@@ -142,8 +144,12 @@ def fmt_steps(x: float | None) -> str:
 
 
 def main(args: Args) -> None:
-    ablations = [a for a in args.ablations if a not in args.algos and any((args.results_dir / e / a).is_dir() for e in args.envs)]
-    runs, missing = load(args, (*args.algos, *ablations))
+    # ablation arms are expected only on the environments where some ablation run exists
+    present = {(e, a) for e in args.envs for a in args.ablations if a not in args.algos and (args.results_dir / e / a).is_dir()}
+    ablations = [a for a in args.ablations if any((e, a) in present for e in args.envs)]
+    runs, missing = load(args, list(args.envs), list(args.algos))
+    more, more_missing = load(args, [e for e in args.envs if any((e, a) in present for a in ablations)], ablations)
+    runs, missing = {**runs, **more}, missing + more_missing
     rng = np.random.default_rng(0)
     finals, curves, grids = {}, {}, {}
     for (env_id, algo, seed), r in runs.items():
