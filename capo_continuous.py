@@ -463,7 +463,7 @@ def main(args: Args) -> Agent:
 
         # ALGO LOGIC: optimise the policy and value network
         sums, num_updates = torch.zeros(5), 0
-        for epoch in range(args.update_epochs):
+        for _ in range(args.update_epochs):
             perm = torch.randperm(batch_size)
             for start in range(0, batch_size, minibatch_size):
                 mb = perm[start : start + minibatch_size]

@@ -189,7 +189,7 @@ def write_slurm(path: Path, grid: list[Run], args: Args) -> None:
                    "--presets", str(args.presets), "--results-dir", str(args.results_dir), "--run-dir", str(args.run_dir)]
     if args.total_timesteps is not None:
         passthrough += ["--total-timesteps", str(args.total_timesteps)]
-    lines = ["#!/bin/bash", f"#SBATCH --job-name=capo-sweep", f"#SBATCH --array=0-{len(grid) - 1}", "#SBATCH --cpus-per-task=1",
+    lines = ["#!/bin/bash", "#SBATCH --job-name=capo-sweep", f"#SBATCH --array=0-{len(grid) - 1}", "#SBATCH --cpus-per-task=1",
              f"#SBATCH --output={args.run_dir}/slurm-%A_%a.out", "# one array task per run; a task whose result exists exits at once",
              "# runs by index:"]
     lines += [f"#   {i}: {run.name}" for i, run in enumerate(grid)]

@@ -158,7 +158,7 @@ def main(args: Args) -> list[dict]:
                 del flags[i : i + 2]
                 jobs.append(((algo, backend), script_for(algo, env_id), load_script(script_for(algo, env_id)), flags))
         samples = {algo: [] for algo, *_ in jobs}
-        for algo, _, module, flags in jobs:  # warm-up: first calls into torch and tensorboard are slow
+        for _, _, module, flags in jobs:  # warm-up: first calls into torch and tensorboard are slow
             train_once(module, flags, env_id, 2, 0)
         for _ in range(args.repeats):
             for algo, _, module, flags in jobs:  # alternate, so drifts in machine speed hit every script alike

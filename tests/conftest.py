@@ -20,10 +20,6 @@ def script(name):
     return importlib.import_module(name)
 
 
-def is_continuous(name):
-    return name.endswith("continuous")
-
-
 class CountingEnv(gym.Env):
     """Observation = steps taken in this episode; reward 1 on every real step; terminates after `terminate_at` steps
     if given. An ignored autoreset step would show up as a reward of 0 or an observation equal to the episode length."""

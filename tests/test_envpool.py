@@ -5,7 +5,6 @@ import subprocess
 import sys
 
 import gymnasium as gym
-import numpy as np
 import pytest
 import torch
 from conftest import StubAgent, script

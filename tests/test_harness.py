@@ -1,6 +1,5 @@
 """The sweep runner and the report: statistics by hand, a tiny real sweep, kill-and-resume, failures, SLURM."""
 import json
-import os
 import signal
 import subprocess
 import sys
@@ -8,7 +7,6 @@ import time
 from pathlib import Path
 
 import numpy as np
-import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "scripts"))

@@ -1,7 +1,7 @@
 """Every script's copy of the advantage and loss math against hand-computed values (SPEC, Eq. 9-19)."""
 import pytest
 import torch
-from conftest import script, ALL, CAPO, SCRIPTS
+from conftest import script, CAPO, SCRIPTS
 
 EPS = 1e-8
 T = torch.tensor
@@ -19,20 +19,18 @@ def any_script(request):
 
 # --- Eq. 9: TD residuals -----------------------------------------------------------------------------
 def test_td_residuals_bootstraps_truncation_not_termination(any_script):
-    module = any_script
     rewards, values = col(1, 1, 1), col(0.5, 0.5, 0.5)
     next_values = col(0.5, 2.0, 0.25)  # step 1 ends; 2.0 is V(final_obs)
-    truncated_case = module.td_residuals(rewards, values, next_values, col(0, 0, 0), 0.9)
+    truncated_case = any_script.td_residuals(rewards, values, next_values, col(0, 0, 0), 0.9)
     assert torch.allclose(truncated_case, col(0.95, 2.3, 0.725))
-    terminated_case = module.td_residuals(rewards, values, next_values, col(0, 1, 0), 0.9)
+    terminated_case = any_script.td_residuals(rewards, values, next_values, col(0, 1, 0), 0.9)
     assert torch.allclose(terminated_case, col(0.95, 0.5, 0.725))
 
 
 # --- GAE ---------------------------------------------------------------------------------------------
 def test_gae_by_hand_with_truncation_bootstrap(any_script):
-    module = any_script
     # deltas from the truncation case above; the episode ends at step 1, so A_1 does not see A_2
-    adv = module.gae(col(0.95, 2.3, 0.725), col(0, 1, 0), 0.9, 0.8)
+    adv = any_script.gae(col(0.95, 2.3, 0.725), col(0, 1, 0), 0.9, 0.8)
     assert torch.allclose(adv, col(0.95 + 0.72 * 2.3, 2.3, 0.725))
 
 
@@ -49,10 +47,9 @@ def test_gae_lambda_zero_is_td_residual(any_script):
 def test_n_step_returns_by_hand_a2c_rollout(any_script):
     """A2C's 5-step rollout with lambda = 1: returns are n-step returns. Truncated at t=1 (V(final) = 2.0),
     terminated at t=3, bootstrapped from V = 0.5 at the rollout end; rewards 1, values 0, gamma 0.9."""
-    m = any_script
     values, next_values = col(0, 0, 0, 0, 0), col(0, 2.0, 0, 7.0, 0.5)  # 7.0 after the termination must not count
-    deltas = m.td_residuals(col(1, 1, 1, 1, 1), values, next_values, col(0, 0, 0, 1, 0), 0.9)
-    returns = m.gae(deltas, col(0, 1, 0, 1, 0), 0.9, 1.0) + values
+    deltas = any_script.td_residuals(col(1, 1, 1, 1, 1), values, next_values, col(0, 0, 0, 1, 0), 0.9)
+    returns = any_script.gae(deltas, col(0, 1, 0, 1, 0), 0.9, 1.0) + values
     expected = col(1 + 0.9 * (1 + 0.9 * 2.0), 1 + 0.9 * 2.0, 1 + 0.9 * 1, 1, 1 + 0.9 * 0.5)
     assert torch.allclose(returns, expected)
 
