@@ -5,6 +5,8 @@ Defaults are Stable-Baselines3's A2C (n_steps 5, RMSprop, lr 7e-4, no advantage 
 RL Zoo's 8 environments for CartPole-v1; the networks, rollout and logging are those of the PPO and CAPO scripts.
     python a2c.py --env-id CartPole-v1
 """
+import importlib
+import math
 import os
 import random
 import sys
@@ -91,7 +93,11 @@ def check_args(args: Args) -> None:
         (args.num_threads >= 1, f"--num-threads must be at least 1 (got {args.num_threads})."),
         (args.total_timesteps >= batch_size,
          f"--total-timesteps {args.total_timesteps} is smaller than one batch of {batch_size} steps."),
-        (args.learning_rate > 0, f"--learning-rate must be positive (got {args.learning_rate})."),
+        (args.learning_rate > 0 and math.isfinite(args.learning_rate),
+         f"--learning-rate must be positive and finite (got {args.learning_rate})."),
+        (args.max_grad_norm > 0, f"--max-grad-norm must be positive (got {args.max_grad_norm})."),
+        (0 <= args.vf_coef < math.inf, f"--vf-coef must be non-negative and finite (got {args.vf_coef})."),
+        (0 <= args.ent_coef < math.inf, f"--ent-coef must be non-negative and finite (got {args.ent_coef})."),
         (0 <= args.gamma <= 1, f"--gamma must lie in [0, 1] (got {args.gamma})."),
         (0 <= args.gae_lambda <= 1, f"--gae-lambda must lie in [0, 1] (got {args.gae_lambda})."),
         (0 <= args.rms_prop_alpha < 1, f"--rms-prop-alpha must lie in [0, 1) (got {args.rms_prop_alpha})."),
@@ -106,7 +112,13 @@ def resolve_env_id(env_id: str) -> str:
     if env_id in PAPER_IDS:
         print(f"note: {env_id} is not in gymnasium 1.x; running its successor {PAPER_IDS[env_id]}.")
         env_id = PAPER_IDS[env_id]
-    if env_id not in gym.registry:
+    module, _, name = env_id.rpartition(":")
+    if module:  # `my_module:MyEnv-v0`: import the module that registers it, as gym.make does
+        try:
+            importlib.import_module(module)
+        except Exception as e:
+            sys.exit(f"error: --env-id {env_id}: module {module} cannot be imported ({type(e).__name__}: {e}).")
+    if name not in gym.registry:
         sys.exit(f"error: --env-id {env_id} is not a registered gymnasium environment.")
     return env_id
 
@@ -172,6 +184,8 @@ def make_envs(env_id: str, num_envs: int, video_dir: str | None = None, backend:
             )
     except gym.error.Error as e:
         sys.exit(f"error: --env-id {env_id} cannot be made{' with --capture-video' if video_dir else ''}: {e}")
+    if not isinstance(envs.single_observation_space, gym.spaces.Box):
+        sys.exit(f"error: --env-id {env_id} has {type(envs.single_observation_space).__name__} observations; these scripts need Box (array) ones.")
     if not isinstance(envs.single_action_space, (gym.spaces.Discrete, gym.spaces.Box)):
         sys.exit(f"error: --env-id {env_id} has {type(envs.single_action_space).__name__} actions; this script needs Discrete or Box ones.")
     return envs
@@ -281,8 +295,11 @@ class Rollout:
     with one set of statistics shared by all envs so it can be saved with the model. Returns are logged raw.
     """
 
-    def __init__(self, envs: gym.vector.VectorEnv, num_steps: int, gamma: float, norm_obs: bool, norm_reward: bool, seed: int):
-        self.envs, self.num_steps, self.gamma = envs, num_steps, gamma
+    def __init__(self, envs: gym.vector.VectorEnv, num_steps: int, gamma: float, norm_obs: bool, norm_reward: bool, seed: int,
+                 bootstrap_truncation: bool = True):
+        self.envs, self.num_steps, self.gamma, self.bootstrap_truncation = envs, num_steps, gamma, bootstrap_truncation
+        space = envs.single_action_space  # Discrete(n, start=s) takes actions s..s+n-1; the policy indexes 0..n-1
+        self.action_start = int(space.start) if isinstance(space, gym.spaces.Discrete) else 0
         self.obs_rms = RunningMeanStd(envs.single_observation_space.shape) if norm_obs else None
         self.return_rms = RunningMeanStd() if norm_reward else None
         n = envs.num_envs
@@ -316,8 +333,11 @@ class Rollout:
                 obs[t] = self.next_obs
                 action, logprob, value = agent.act(torch.from_numpy(self.next_obs))
                 actions.append(action), logprobs.append(logprob), values.append(value)
-                next_obs, reward, term, trunc, infos = self.envs.step(action.numpy())
-                rewards[t], terminated[t], truncated[t] = self.scale_reward(reward, term), term, trunc
+                next_obs, reward, term, trunc, infos = self.envs.step(action.numpy() + self.action_start if self.action_start else action.numpy())
+                rewards[t] = self.scale_reward(reward, term)
+                if not self.bootstrap_truncation:  # --truncation terminal: a time limit ends the episode as a termination does
+                    term = term | trunc
+                terminated[t], truncated[t] = term, trunc
                 self.episode_return += reward
                 self.episode_length += 1
                 done = term | trunc
@@ -411,7 +431,7 @@ def main(args: Args) -> nn.Module:
             sys.exit(f"error: the loss became non-finite at iteration {iteration}; stopping rather than training on NaN.")
         optimizer.zero_grad()
         loss.backward()
-        nn.utils.clip_grad_norm_(agent.parameters(), args.max_grad_norm, foreach=True)
+        grad_norm = nn.utils.clip_grad_norm_(agent.parameters(), args.max_grad_norm, foreach=True)  # before clipping
         optimizer.step()
         if not all(torch.isfinite(p).all() for p in agent.parameters()):
             sys.exit(f"error: a parameter became non-finite at iteration {iteration}; stopping.")
@@ -420,7 +440,7 @@ def main(args: Args) -> nn.Module:
         explained_var = np.nan if var_y == 0 else 1 - (b_returns - b_values).var().item() / var_y
         sps = int(global_step / (time.time() - start_time))
         for name, value in [("charts/learning_rate", lr), ("losses/value_loss", v_loss.item()), ("losses/policy_loss", pg_loss.item()),
-                            ("losses/entropy", entropy_loss.item()), ("losses/explained_variance", explained_var), ("charts/SPS", sps)]:
+                            ("losses/entropy", entropy_loss.item()), ("losses/explained_variance", explained_var), ("losses/grad_norm", grad_norm.item()), ("charts/SPS", sps)]:
             writer.add_scalar(name, value, global_step)
         if iteration * 20 // num_iterations > shown or iteration == num_iterations:
             shown = iteration * 20 // num_iterations

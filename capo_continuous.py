@@ -4,6 +4,8 @@ PPO plus one number per sample, the temporal coherence omega_t of the TD residua
 long GAE and sets a per-sample clip range. `diff ppo_continuous.py capo_continuous.py` shows exactly that.
     python capo_continuous.py --env-id BipedalWalker-v3
 """
+import importlib
+import math
 import os
 import random
 import sys
@@ -66,13 +68,19 @@ class Args:
     update_epochs: int = 10
     """epochs of updates over each batch"""
     norm_adv: bool = True
-    """normalise advantages over the batch (Eq. 15)"""
+    """normalise advantages (Eq. 15), over the scope of --norm-adv-scope"""
+    norm_adv_scope: Literal["batch", "minibatch"] = "batch"
+    """normalise advantages over the whole batch (Eq. 15) or over each minibatch (CleanRL)"""
     adv_clip: float | None = None
     """clip normalised advantages to [-adv_clip, adv_clip]; off when None"""
     ent_coef: float = 0.01
     """entropy coefficient c_e"""
     vf_coef: float = 0.5
-    """value-loss coefficient c_v"""
+    """value-loss coefficient c_v (CleanRL's loss is halved: its 0.5 is 0.25 here)"""
+    clip_vloss: bool = False
+    """clip the value loss as CleanRL: max of (V - R)^2 and (V_old + clip(V - V_old, +-clip_coef) - R)^2; off: Eq. 21"""
+    truncation: Literal["bootstrap", "terminal"] = "bootstrap"
+    """a time-limit truncation bootstraps from V(final obs), or ends the episode as a termination (CleanRL)"""
     max_grad_norm: float = 0.5
     """maximum norm of the gradient"""
     target_kl: float | None = None
@@ -96,7 +104,7 @@ class Args:
     gae_lambda: float = 0.95
     """GAE lambda of --no-adaptive-advantage"""
     clip_coef: float = 0.2
-    """surrogate clip range epsilon of --no-adaptive-clip"""
+    """surrogate clip range epsilon of --no-adaptive-clip; --clip-vloss clips the value to V_old +- this"""
 
 
 def check_args(args: Args) -> None:
@@ -112,19 +120,28 @@ def check_args(args: Args) -> None:
          f"--num-minibatches {args.num_minibatches} does not divide the batch of {batch_size} (num_envs x num_steps)."),
         (args.total_timesteps >= batch_size,
          f"--total-timesteps {args.total_timesteps} is smaller than one batch of {batch_size} steps."),
-        (args.learning_rate > 0, f"--learning-rate must be positive (got {args.learning_rate})."),
+        (args.learning_rate > 0 and math.isfinite(args.learning_rate),
+         f"--learning-rate must be positive and finite (got {args.learning_rate})."),
+        (args.max_grad_norm > 0, f"--max-grad-norm must be positive (got {args.max_grad_norm})."),
+        (0 <= args.vf_coef < math.inf, f"--vf-coef must be non-negative and finite (got {args.vf_coef})."),
+        (0 <= args.ent_coef < math.inf, f"--ent-coef must be non-negative and finite (got {args.ent_coef})."),
+        (args.target_kl is None or args.target_kl > 0, f"--target-kl must be positive (got {args.target_kl})."),
         (0 <= args.gamma <= 1, f"--gamma must lie in [0, 1] (got {args.gamma})."),
         (args.adv_clip is None or args.adv_clip > 0, f"--adv-clip must be positive (got {args.adv_clip})."),
+        (args.adv_clip is None or args.norm_adv, "--adv-clip clips normalised advantages; it needs --norm-adv."),
+        (args.norm_adv_scope == "batch" or batch_size // max(args.num_minibatches, 1) > 1,
+         "--norm-adv-scope minibatch needs minibatches of at least 2 samples."),
         (0 <= args.lambda_s <= 1, f"--lambda-s must lie in [0, 1] (got {args.lambda_s})."),
         (0 <= args.lambda_l <= 1, f"--lambda-l must lie in [0, 1] (got {args.lambda_l})."),
         (args.lambda_s <= args.lambda_l, f"--lambda-s {args.lambda_s} must not exceed --lambda-l {args.lambda_l}."),
         (args.window >= 1, f"--window must be at least 1 (got {args.window})."),
         (args.eps_min > 0, f"--eps-min must be positive (got {args.eps_min})."),
         (args.eps_min <= args.eps_max, f"--eps-min {args.eps_min} must not exceed --eps-max {args.eps_max}."),
+        (args.eps_max < 1, f"--eps-max must be below 1 (got {args.eps_max})."),
         (args.omega_source in ("sample", "batch-mean", "shuffled"),
          f"--omega-source must be sample, batch-mean or shuffled (got {args.omega_source})."),
         (0 <= args.gae_lambda <= 1, f"--gae-lambda must lie in [0, 1] (got {args.gae_lambda})."),
-        (args.clip_coef > 0, f"--clip-coef must be positive (got {args.clip_coef})."),
+        (0 < args.clip_coef < 1, f"--clip-coef must lie in (0, 1) (got {args.clip_coef})."),
     ]
     for ok, message in rules:
         if not ok:
@@ -135,7 +152,13 @@ def resolve_env_id(env_id: str) -> str:
     if env_id in PAPER_IDS:
         print(f"note: {env_id} is not in gymnasium 1.x; running its successor {PAPER_IDS[env_id]}.")
         env_id = PAPER_IDS[env_id]
-    if env_id not in gym.registry:
+    module, _, name = env_id.rpartition(":")
+    if module:  # `my_module:MyEnv-v0`: import the module that registers it, as gym.make does
+        try:
+            importlib.import_module(module)
+        except Exception as e:
+            sys.exit(f"error: --env-id {env_id}: module {module} cannot be imported ({type(e).__name__}: {e}).")
+    if name not in gym.registry:
         sys.exit(f"error: --env-id {env_id} is not a registered gymnasium environment.")
     return env_id
 
@@ -201,6 +224,8 @@ def make_envs(env_id: str, num_envs: int, video_dir: str | None = None, backend:
             )
     except gym.error.Error as e:
         sys.exit(f"error: --env-id {env_id} cannot be made{' with --capture-video' if video_dir else ''}: {e}")
+    if not isinstance(envs.single_observation_space, gym.spaces.Box):
+        sys.exit(f"error: --env-id {env_id} has {type(envs.single_observation_space).__name__} observations; these scripts need Box (array) ones.")
     if not isinstance(envs.single_action_space, gym.spaces.Box):
         sys.exit(f"error: --env-id {env_id} has {type(envs.single_action_space).__name__} actions; this script needs continuous (Box) ones.")
     return envs
@@ -278,8 +303,11 @@ class Rollout:
     with one set of statistics shared by all envs so it can be saved with the model. Returns are logged raw.
     """
 
-    def __init__(self, envs: gym.vector.VectorEnv, num_steps: int, gamma: float, norm_obs: bool, norm_reward: bool, seed: int):
-        self.envs, self.num_steps, self.gamma = envs, num_steps, gamma
+    def __init__(self, envs: gym.vector.VectorEnv, num_steps: int, gamma: float, norm_obs: bool, norm_reward: bool, seed: int,
+                 bootstrap_truncation: bool = True):
+        self.envs, self.num_steps, self.gamma, self.bootstrap_truncation = envs, num_steps, gamma, bootstrap_truncation
+        space = envs.single_action_space  # Discrete(n, start=s) takes actions s..s+n-1; the policy indexes 0..n-1
+        self.action_start = int(space.start) if isinstance(space, gym.spaces.Discrete) else 0
         self.obs_rms = RunningMeanStd(envs.single_observation_space.shape) if norm_obs else None
         self.return_rms = RunningMeanStd() if norm_reward else None
         n = envs.num_envs
@@ -300,7 +328,7 @@ class Rollout:
         self.return_rms.update(self.discounted_return)
         return clip10(reward / np.sqrt(self.return_rms.var + ETA))
 
-    def collect(self, agent: Agent):
+    def collect(self, agent: nn.Module):
         """Returns the batch as a dict of tensors and the finished episodes as (step index, return, length)."""
         T, n = self.num_steps, self.envs.num_envs
         # numpy buffers and lists of tensors: indexing torch tensors per step costs more than the math
@@ -313,8 +341,11 @@ class Rollout:
                 obs[t] = self.next_obs
                 action, logprob, value = agent.act(torch.from_numpy(self.next_obs))
                 actions.append(action), logprobs.append(logprob), values.append(value)
-                next_obs, reward, term, trunc, infos = self.envs.step(action.numpy())
-                rewards[t], terminated[t], truncated[t] = self.scale_reward(reward, term), term, trunc
+                next_obs, reward, term, trunc, infos = self.envs.step(action.numpy() + self.action_start if self.action_start else action.numpy())
+                rewards[t] = self.scale_reward(reward, term)
+                if not self.bootstrap_truncation:  # --truncation terminal: a time limit ends the episode as a termination does
+                    term = term | trunc
+                terminated[t], truncated[t] = term, trunc
                 self.episode_return += reward
                 self.episode_length += 1
                 done = term | trunc
@@ -403,6 +434,22 @@ def clip_range(omega, eps_min, eps_max):
     return eps_min + omega * (eps_max - eps_min)
 
 
+def normalize_advantages(advantages, clip=None):
+    """Eq. 15: (A - mean) / (std + 1e-8) over the given samples, then clipped to [-clip, clip] if clip is set."""
+    advantages = (advantages - advantages.mean()) / (advantages.std() + ETA)
+    return advantages if clip is None else advantages.clamp(-clip, clip)
+
+
+def value_loss(values, old_values, returns, clip_coef=None):
+    """Eq. 21: mean((V - R)^2). With clip_coef, CleanRL's clipped form: mean(max((V - R)^2, (V_c - R)^2)),
+    V_c = V_old + clip(V - V_old, -clip_coef, clip_coef) (CleanRL also halves it; --vf-coef 0.25 here is its 0.5)."""
+    unclipped = (values - returns) ** 2
+    if clip_coef is None:
+        return unclipped.mean()
+    clipped = (old_values + torch.clamp(values - old_values, -clip_coef, clip_coef) - returns) ** 2
+    return torch.max(unclipped, clipped).mean()
+
+
 def clipped_surrogate_loss(ratio, advantages, eps):
     """Eq. 19: -mean(min(ratio A, clip(ratio, 1 - eps, 1 + eps) A)); eps a float or a per-sample tensor."""
     return -torch.min(ratio * advantages, torch.clamp(ratio, 1 - eps, 1 + eps) * advantages).mean()
@@ -423,7 +470,7 @@ def main(args: Args) -> Agent:
     omega_generator = torch.Generator().manual_seed(args.seed)  # CAPO: its own stream, for --omega-source shuffled
 
     envs = make_envs(env_id, args.num_envs, f"videos/{run_name}" if args.capture_video else None, args.env_backend, args.seed)
-    rollout = Rollout(envs, args.num_steps, args.gamma, args.norm_obs, args.norm_reward, args.seed)
+    rollout = Rollout(envs, args.num_steps, args.gamma, args.norm_obs, args.norm_reward, args.seed, args.truncation == "bootstrap")
     agent = Agent(int(np.prod(envs.single_observation_space.shape)), int(np.prod(envs.single_action_space.shape)))
     optimizer = torch.optim.Adam(agent.parameters(), lr=args.learning_rate, eps=1e-5, foreach=True)
     writer = SummaryWriter(os.path.join(args.run_dir, run_name))
@@ -456,13 +503,11 @@ def main(args: Args) -> Agent:
         b_actions = batch["actions"].reshape((batch_size,) + envs.single_action_space.shape)
         b_logprobs, b_advantages, b_returns, b_values = (x.reshape(-1) for x in (batch["logprobs"], advantages, returns, batch["values"]))
         b_eps = eps.reshape(-1)
-        if args.norm_adv:  # Eq. 15, over the whole batch
-            b_advantages = (b_advantages - b_advantages.mean()) / (b_advantages.std() + ETA)
-            if args.adv_clip is not None:
-                b_advantages = b_advantages.clamp(-args.adv_clip, args.adv_clip)
+        if args.norm_adv and args.norm_adv_scope == "batch":  # Eq. 15, over the whole batch
+            b_advantages = normalize_advantages(b_advantages, args.adv_clip)
 
         # ALGO LOGIC: optimise the policy and value network
-        sums, num_updates = torch.zeros(5), 0
+        sums, num_updates = torch.zeros(6), 0
         for _ in range(args.update_epochs):
             perm = torch.randperm(batch_size)
             for start in range(0, batch_size, minibatch_size):
@@ -470,33 +515,36 @@ def main(args: Args) -> Agent:
                 newlogprob, entropy, newvalue = agent.evaluate(b_obs[mb], b_actions[mb])
                 logratio = newlogprob - b_logprobs[mb]
                 ratio = logratio.exp()
-                pg_loss = clipped_surrogate_loss(ratio, b_advantages[mb], b_eps[mb])  # CAPO: Eq. 19, per-sample eps_t
-                v_loss = ((newvalue - b_returns[mb]) ** 2).mean()  # Eq. 21
+                mb_advantages = b_advantages[mb]
+                if args.norm_adv and args.norm_adv_scope == "minibatch":  # CleanRL's scope
+                    mb_advantages = normalize_advantages(mb_advantages, args.adv_clip)
+                pg_loss = clipped_surrogate_loss(ratio, mb_advantages, b_eps[mb])  # CAPO: Eq. 19, per-sample eps_t
+                v_loss = value_loss(newvalue, b_values[mb], b_returns[mb], args.clip_coef if args.clip_vloss else None)  # Eq. 21
                 entropy_loss = entropy.mean()
                 loss = pg_loss + args.vf_coef * v_loss - args.ent_coef * entropy_loss
                 if not torch.isfinite(loss):
                     sys.exit(f"error: the loss became non-finite at iteration {iteration}; stopping rather than training on NaN.")
                 optimizer.zero_grad()
                 loss.backward()
-                nn.utils.clip_grad_norm_(agent.parameters(), args.max_grad_norm, foreach=True)
+                grad_norm = nn.utils.clip_grad_norm_(agent.parameters(), args.max_grad_norm, foreach=True)  # before clipping
                 optimizer.step()
                 with torch.no_grad():
                     approx_kl = ((ratio - 1) - logratio).mean()
                     clipfrac = ((ratio - 1.0).abs() > b_eps[mb]).float().mean()  # CAPO: against each sample's eps_t
-                    sums += torch.stack([pg_loss, v_loss, entropy_loss, approx_kl, clipfrac])
+                    sums += torch.stack([pg_loss, v_loss, entropy_loss, approx_kl, clipfrac, grad_norm])
                 num_updates += 1
             if args.target_kl is not None and approx_kl > args.target_kl:
                 break
         if not all(torch.isfinite(p).all() for p in agent.parameters()):
             sys.exit(f"error: a parameter became non-finite at iteration {iteration}; stopping.")
 
-        pg_loss, v_loss, entropy_loss, approx_kl, clipfrac = (sums / num_updates).tolist()
+        pg_loss, v_loss, entropy_loss, approx_kl, clipfrac, grad_norm = (sums / num_updates).tolist()
         var_y = b_returns.var().item()
         explained_var = np.nan if var_y == 0 else 1 - (b_returns - b_values).var().item() / var_y
         sps = int(global_step / (time.time() - start_time))
         for name, value in [("charts/learning_rate", lr), ("losses/value_loss", v_loss), ("losses/policy_loss", pg_loss),
                             ("losses/entropy", entropy_loss), ("losses/approx_kl", approx_kl), ("losses/clipfrac", clipfrac),
-                            ("losses/explained_variance", explained_var), ("charts/SPS", sps)]:
+                            ("losses/explained_variance", explained_var), ("losses/grad_norm", grad_norm), ("charts/SPS", sps)]:
             writer.add_scalar(name, value, global_step)
         for name, value in [("capo/omega_mean", omega.mean()), ("capo/omega_std", omega.std()), ("capo/eps_mean", eps.mean())]:
             writer.add_scalar(name, value.item(), global_step)  # CAPO: the mechanism, per iteration

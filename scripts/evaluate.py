@@ -13,6 +13,7 @@ import sys
 from dataclasses import dataclass
 from pathlib import Path
 
+import gymnasium as gym
 import numpy as np
 import torch
 import tyro
@@ -98,11 +99,13 @@ def main(args: Args) -> dict:
     agent, rms = load_agent(args.model, saved, envs, module)
     torch.manual_seed(args.seed)
 
+    space = envs.single_action_space  # Discrete(n, start=s): the policy's action i is the env's s + i
+    start = int(space.start) if isinstance(space, gym.spaces.Discrete) else 0
     obs, _ = envs.reset(seed=args.seed)
     returns, lengths, ep_return, ep_length = [], [], 0.0, 0
     while len(returns) < args.episodes:
         x = torch.from_numpy(rms.normalize(obs) if rms else obs.astype(np.float32))
-        obs, reward, terminated, truncated, _ = envs.step(policy_action(agent, x, args.deterministic).numpy())
+        obs, reward, terminated, truncated, _ = envs.step(policy_action(agent, x, args.deterministic).numpy() + start)
         ep_return, ep_length = ep_return + float(reward[0]), ep_length + 1
         if terminated[0] or truncated[0]:
             returns.append(ep_return)

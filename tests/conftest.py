@@ -45,6 +45,7 @@ for _kind in ("Discrete", "Continuous"):
                  kwargs=dict(continuous=_kind == "Continuous"))
     gym.register(f"CountTerm{_kind}-v0", entry_point=CountingEnv, max_episode_steps=100,
                  kwargs=dict(terminate_at=3, continuous=_kind == "Continuous"))
+    gym.register(f"CountLong{_kind}-v0", entry_point=CountingEnv, max_episode_steps=100, kwargs=dict(continuous=_kind == "Continuous"))
 
 
 class StubAgent:

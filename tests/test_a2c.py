@@ -54,7 +54,7 @@ def test_bad_input(tmp_path):
             a2c.main(a2c.Args(run_dir=str(tmp_path), **flags))
         assert words in str(err.value.code), flags
     result = subprocess.run([sys.executable, "a2c.py", "--learning-rate", "-1", "--run-dir", str(tmp_path)], capture_output=True, text=True)
-    assert result.returncode == 1 and result.stderr == "error: --learning-rate must be positive (got -1.0).\n"
+    assert result.returncode == 1 and result.stderr == "error: --learning-rate must be positive and finite (got -1.0).\n"
     assert not any(tmp_path.iterdir())
 
 

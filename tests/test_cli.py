@@ -13,11 +13,22 @@ BAD = [  # (flags, words the message must contain)
     (["--learning-rate", "-1e-3"], "--learning-rate must be positive"),
     (["--num-envs", "0"], "--num-envs must be at least 1"),
     (["--gamma", "1.5"], "--gamma must lie in [0, 1]"),
+    (["--learning-rate", "inf"], "--learning-rate must be positive and finite (got inf)"),
+    (["--learning-rate", "nan"], "--learning-rate must be positive and finite (got nan)"),
+    (["--max-grad-norm", "-0.5"], "--max-grad-norm must be positive (got -0.5)"),  # was gradient ascent
+    (["--vf-coef", "-0.5"], "--vf-coef must be non-negative and finite (got -0.5)"),
+    (["--ent-coef", "-0.01"], "--ent-coef must be non-negative and finite (got -0.01)"),
+    (["--clip-coef", "1.0"], "--clip-coef must lie in (0, 1) (got 1.0)"),
+    (["--target-kl", "0"], "--target-kl must be positive (got 0.0)"),
+    (["--adv-clip", "2", "--no-norm-adv"], "--adv-clip clips normalised advantages; it needs --norm-adv."),  # was ignored
+    (["--norm-adv-scope", "minibatch", "--num-envs", "1", "--num-steps", "4", "--num-minibatches", "4", "--total-timesteps", "4"],
+     "--norm-adv-scope minibatch needs minibatches of at least 2 samples."),
 ]
 CAPO_BAD = [
     (["--lambda-s", "0.99"], "--lambda-s 0.99 must not exceed --lambda-l 0.97"),
     (["--eps-min", "0.3"], "--eps-min 0.3 must not exceed --eps-max 0.25"),
     (["--window", "0"], "--window must be at least 1"),
+    (["--eps-max", "1.0"], "--eps-max must be below 1 (got 1.0)"),
 ]
 WRONG_KIND = {"discrete": ("BipedalWalker-v3", "needs Discrete"), "continuous": ("CartPole-v1", "needs continuous")}
 

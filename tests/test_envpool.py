@@ -5,6 +5,7 @@ import subprocess
 import sys
 
 import gymnasium as gym
+import numpy as np
 import pytest
 import torch
 from conftest import StubAgent, script
@@ -24,13 +25,25 @@ def short_envpool(monkeypatch):
 def test_same_rollout_checks_on_both_backends(name, backend, short_envpool):
     m = script(name)
     envs = m.make_envs("CartPole3-v1" if backend == "gymnasium" else "CartPole-v1", 2, backend=backend, seed=0)
+    finals, step = [], envs.step
+
+    def recording_step(actions):  # keep each step's final observations, to check the bootstrap value against
+        out = step(actions)
+        if "final_obs" in out[4]:
+            finals.append(np.stack(out[4]["final_obs"][out[4]["_final_obs"]]))
+        return out
+
+    envs.step = recording_step
     batch, episodes = m.Rollout(envs, 8, 0.9, norm_obs=False, norm_reward=False, seed=0).collect(StubAgent(False))
     assert batch["rewards"].eq(1).all()  # no ignored-action (reward 0) step
     assert batch["episode_ends"][:, 0].tolist() == [0, 0, 1, 0, 0, 1, 0, 0] and batch["terminated"].eq(0).all()
     inside = batch["episode_ends"] == 0
     assert torch.equal(batch["next_values"][:-1][inside[:-1]], batch["values"][1:][inside[:-1]])
-    # at the time limit the bootstrap value is V(final obs), not V(the reset obs that follows)
-    assert (batch["next_values"][2] != batch["values"][3]).all()
+    # at the time limit the bootstrap value is V(final obs) = 10 x + 1 of the final observation, not V(the reset obs)
+    assert len(finals) == 2 and all(f.shape == (2, 4) for f in finals)
+    for t, final in zip((2, 5), finals):
+        assert batch["next_values"][t].tolist() == pytest.approx((10 * final[:, 0] + 1).tolist())
+        assert not torch.allclose(batch["next_values"][t], batch["values"][t + 1])
     assert batch["obs"][3].abs().max() <= 0.05  # CartPole's reset state
     assert [(t, r, n) for t, r, n in episodes] == [(2, 3.0, 3)] * 2 + [(5, 3.0, 3)] * 2
 

@@ -159,3 +159,42 @@ def test_every_script_has_the_same_signatures():
         m = script(name)
         for fn in capo_names if name in CAPO else names[:2] if name == "a2c" else names:
             assert str(inspect.signature(getattr(m, fn))) == str(inspect.signature(getattr(script(CAPO[0]), fn))), (name, fn)
+
+
+# --- Eq. 21 and CleanRL's clipped value loss; Eq. 15 ------------------------------------------------
+def test_value_loss_unclipped_and_clipped_by_hand(module):
+    values = T([1.0, 2.0, 0.0], requires_grad=True)
+    old, returns = T([0.5, 0.5, 0.5]), T([2.0, 0.0, 1.0])
+    assert module.value_loss(values, old, returns).item() == pytest.approx((1 + 4 + 1) / 3)
+    # clip 0.2: V_c = [0.7, 0.7, 0.3]; (V_c - R)^2 = [1.69, 0.49, 0.49]; max with [1, 4, 1] = [1.69, 4, 1]
+    loss = module.value_loss(values, old, returns, 0.2)
+    assert loss.item() == pytest.approx((1.69 + 4 + 1) / 3)
+    loss.backward()
+    # sample 0 takes the clipped branch, whose V_c does not move with V: exactly zero gradient there
+    assert values.grad.tolist() == pytest.approx([0.0, 2 * 2 / 3, 2 * -1 / 3])
+    assert values.grad[0].item() == 0.0
+
+
+def test_normalize_advantages_by_hand(module):
+    adv = T([1.0, 2.0, 3.0, 4.0])
+    std = (5 / 3) ** 0.5  # sample std (ddof 1), as torch.std
+    assert module.normalize_advantages(adv).tolist() == pytest.approx([(x - 2.5) / (std + EPS) for x in (1, 2, 3, 4)])
+    assert module.normalize_advantages(adv, clip=1.0).tolist() == pytest.approx([-1.0, -0.5 / std, 0.5 / std, 1.0])
+
+
+def test_shared_code_is_the_same_source_in_every_copy():
+    """The copies of the shared math and plumbing are meant to be identical: any drift fails here, not in a result."""
+    import inspect
+
+    shared = ["td_residuals", "gae", "clipped_surrogate_loss", "normalize_advantages", "value_loss", "layer_init", "clip10",
+              "RunningMeanStd", "Rollout", "EnvpoolVecEnv", "make_env", "resolve_env_id"]
+    capo_only = ["temporal_coherence", "dual_gae", "fuse_advantages", "capo_advantages", "ablate_omega", "clip_range"]
+    modules = {name: script(name) for name in SCRIPTS}
+    checked = 0
+    for fn in shared + capo_only:
+        sources = {name: inspect.getsource(getattr(m, fn)) for name, m in modules.items() if hasattr(m, fn)}
+        assert len(sources) >= 2, fn
+        reference = next(iter(sources.values()))
+        assert all(s == reference for s in sources.values()), (fn, [n for n, s in sources.items() if s != reference])
+        checked += len(sources)
+    assert checked == 4 * len(shared) + (len(shared) - 3) + 2 * len(capo_only)  # a2c: no clipped loss, normalisation, value clip

@@ -1,8 +1,11 @@
 """Rollout semantics on a purpose-built env: every batch step is a real step, truncation bootstraps from the final
 observation, termination does not bootstrap, both kinds of end cut GAE and the coherence window."""
+import gymnasium as gym
+import numpy as np
 import pytest
 import torch
 from conftest import StubAgent, KINDS, script
+from gymnasium.wrappers.utils import RunningMeanStd
 
 
 def collect(name, env_id, num_steps=8, num_envs=2):
@@ -53,10 +56,78 @@ def test_truncation_cuts_the_coherence_window(name, kind):
 
 
 @pytest.mark.parametrize("name,kind", KINDS)
-def test_reward_normalisation_logs_raw_returns(name, kind):
+def test_truncation_as_terminal_does_not_bootstrap(name, kind):
+    """--truncation terminal (CleanRL, the paper's d_t): the time limit ends the episode as a termination does."""
     m = script(name)
-    rollout = m.Rollout(m.make_envs(f"CountTrunc{kind}-v0", 2), 8, 0.9, norm_obs=True, norm_reward=True, seed=0)
+    rollout = m.Rollout(m.make_envs(f"CountTrunc{kind}-v0", 2), 8, 0.9, norm_obs=False, norm_reward=False, seed=0,
+                        bootstrap_truncation=False)
     batch, episodes = rollout.collect(StubAgent(kind == "Continuous"))
-    assert not batch["rewards"].eq(1).all()  # the batch holds scaled rewards ...
-    assert all(r == 3.0 for _, r, _ in episodes)  # ... the logged returns stay raw
-    assert rollout.obs_rms.count > 16 and batch["obs"].abs().max() <= 10
+    assert batch["terminated"][:, 0].tolist() == [0, 0, 1, 0, 0, 1, 0, 0]
+    assert torch.equal(batch["episode_ends"], batch["terminated"])
+    deltas = m.td_residuals(batch["rewards"], batch["values"], batch["next_values"], batch["terminated"], 0.9)
+    assert deltas[2, 0].item() == pytest.approx(1 - 21)  # r - V(s): the final observation's value 31 is not used
+    assert deltas[1, 0].item() == pytest.approx(1 + 0.9 * 21 - 11)
+    assert len(episodes) == 4 and all(r == 3.0 for _, r, _ in episodes)
+
+
+def gymnasium_normalized_stream(env_id, num_envs, steps, gamma, continuous):
+    """The same action stream (all zeros) through gymnasium's own vector NormalizeObservation and NormalizeReward,
+    clipped to 10 as CleanRL's TransformObservation / TransformReward do."""
+    envs = gym.vector.SyncVectorEnv([lambda: gym.make(env_id) for _ in range(num_envs)], autoreset_mode=gym.vector.AutoresetMode.NEXT_STEP)
+    envs = gym.wrappers.vector.NormalizeReward(gym.wrappers.vector.NormalizeObservation(envs), gamma=gamma)
+    obs, _ = envs.reset(seed=0)
+    all_obs, all_rewards = [], []
+    action = np.zeros((num_envs, 1), np.float32) if continuous else np.zeros(num_envs, np.int64)
+    for _ in range(steps):
+        all_obs.append(np.clip(obs, -10, 10))
+        obs, reward, *_ = envs.step(action)
+        all_rewards.append(np.clip(reward, -10, 10))
+    return np.array(all_obs), np.array(all_rewards)
+
+
+@pytest.mark.parametrize("name,kind", KINDS)
+def test_normalisation_equals_gymnasiums_wrappers(name, kind):
+    """No episode ends in these 8 steps (time limit 100), so the vector stream is the same under both autoreset modes
+    and gymnasium's vector wrappers (one set of statistics for all envs, as ours) must give the same numbers."""
+    m = script(name)
+    rollout = m.Rollout(m.make_envs(f"CountLong{kind}-v0", 2), 8, 0.9, norm_obs=True, norm_reward=True, seed=0)
+    batch, episodes = rollout.collect(StubAgent(kind == "Continuous"))
+    obs, rewards = gymnasium_normalized_stream(f"CountLong{kind}-v0", 2, 8, 0.9, kind == "Continuous")
+    np.testing.assert_allclose(batch["obs"].numpy(), obs, rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(batch["rewards"].numpy(), rewards, rtol=1e-5, atol=1e-6)
+    assert rewards[0, 0] == 10 and 0 < rewards[-1, 0] < 1  # the first step saturates the clip, later ones do not
+    assert episodes == []
+
+
+@pytest.mark.parametrize("name,kind", KINDS)
+def test_reward_scaling_across_terminations_equals_gymnasiums_wrapper(name, kind):
+    """Terminations every 3 steps, one env: gymnasium's single-env NormalizeReward (the wrapper CleanRL puts inside each
+    env) sees exactly our stream; the logged returns stay raw."""
+    m = script(name)
+    rollout = m.Rollout(m.make_envs(f"CountTerm{kind}-v0", 1), 8, 0.9, norm_obs=False, norm_reward=True, seed=0)
+    batch, episodes = rollout.collect(StubAgent(kind == "Continuous"))
+    env = gym.wrappers.NormalizeReward(gym.make(f"CountTerm{kind}-v0"), gamma=0.9)
+    env.reset(seed=0)
+    expected = []
+    for _ in range(8):
+        _, reward, term, trunc, _ = env.step(np.zeros(1, np.float32) if kind == "Continuous" else 0)
+        expected.append(min(reward, 10))
+        if term or trunc:
+            env.reset()
+    np.testing.assert_allclose(batch["rewards"][:, 0].numpy(), expected, rtol=1e-6)
+    assert [r for _, r, _ in episodes] == [3.0, 3.0]  # raw
+
+
+@pytest.mark.parametrize("name,kind", KINDS)
+def test_truncation_bootstraps_from_the_normalised_final_observation(name, kind):
+    """With --norm-obs the final observation is normalised by the statistics of the observations seen so far (not
+    updated with it): at the time limit, next value = V(normalise(3)) with the statistics of [0, 0], [1, 1], [2, 2]."""
+    m = script(name)
+    rollout = m.Rollout(m.make_envs(f"CountTrunc{kind}-v0", 2), 8, 0.9, norm_obs=True, norm_reward=False, seed=0)
+    batch, _ = rollout.collect(StubAgent(kind == "Continuous"))
+    rms = RunningMeanStd(shape=(1,))
+    for x in ([0.0, 0.0], [1.0, 1.0], [2.0, 2.0]):
+        rms.update(np.array(x)[:, None])
+    final = (3.0 - rms.mean[0]) / np.sqrt(rms.var[0] + 1e-8)
+    assert batch["next_values"][2].tolist() == pytest.approx([10 * final + 1] * 2, rel=1e-5)
+    assert batch["next_values"][2, 0].item() != pytest.approx(batch["values"][3, 0].item())  # not the reset obs's value

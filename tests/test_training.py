@@ -65,6 +65,14 @@ def test_save_and_load_round_trip(name, tmp_path):
     assert saved["env_id"] == ENV[name.split("_")[1]] and saved["args"]["total_timesteps"] == 512
 
 
-def test_non_finite_loss_stops_with_iteration(tmp_path):
+def test_non_finite_loss_stops_with_iteration(tmp_path, monkeypatch):
+    m = script("capo_discrete")
+    collect = m.Rollout.collect
+
+    def nan_rewards(self, agent):  # a broken environment: every reward NaN
+        batch, episodes = collect(self, agent)
+        return dict(batch, rewards=torch.full_like(batch["rewards"], float("nan"))), episodes
+
+    monkeypatch.setattr(m.Rollout, "collect", nan_rewards)
     with pytest.raises(SystemExit, match="non-finite at iteration 1"):
-        run("capo_discrete", tmp_path, learning_rate=float("inf"), anneal_lr=False, update_epochs=2)
+        run("capo_discrete", tmp_path)
