@@ -5,11 +5,24 @@
     python scripts/benchmark.py --slurm sweep.sbatch  # write a SLURM array job instead of running
 
 Each finished run writes {results_dir}/{env}/{algo}/seed{k}.json (returns with their steps, CAPO's mechanism
-per iteration, metadata) in one atomic rename, so a killed run leaves nothing and is redone on restart; a run
-whose file exists is skipped. TensorBoard events and a log per run go under {run_dir} (not committed).
+per iteration, and what made it: resolved arguments, presets entry, the script's SHA-256, commit) in one atomic
+rename, so a killed run leaves nothing and is redone on restart. A run is skipped only when its file records exactly
+what would run now; a file made with other settings or another version of the script is stale, and the sweep
+refuses to start until it is told to rerun it (--rerun-stale) or pointed at another store. A budget override
+(--total-timesteps) writes to runs/trial-results unless --results-dir is given. One sweep at a time per store.
+TensorBoard events and a log per run go under {run_dir} (not committed).
+
+Arms: an algorithm (capo, ppo, a2c), a CAPO ablation (capo-adv-only, ...), either followed by "+switch" parts that
+change what PPO and CAPO share (the sensitivity study): +term (time limits as terminations), +vclip (CleanRL's
+clipped, halved value loss), +mbnorm (advantages normalised per minibatch), +ref (all three: CleanRL's ppo.py).
 """
+import dataclasses
+import hashlib
 import json
 import os
+import threading
+import types
+import typing
 import shlex
 import signal
 import subprocess
@@ -28,9 +41,17 @@ PAPER_ENVS = ("CartPole-v1", "Acrobot-v1", "LunarLander-v3", "MountainCarContinu
 CONTINUOUS = {"MountainCarContinuous-v0", "LunarLanderContinuous-v3", "BipedalWalker-v3"}
 ALGOS = ("capo", "ppo", "a2c")
 # Ablation arms (scripts/ablations.sh): CAPO with one switch thrown; each uses CAPO's presets.
-ABLATIONS = {"capo-adv-only": ["--no-adaptive-clip"], "capo-clip-only": ["--no-adaptive-advantage"],
-             "capo-batch-mean": ["--omega-source", "batch-mean"], "capo-shuffled": ["--omega-source", "shuffled"]}
+ABLATIONS = {"capo-adv-only": {"adaptive_clip": False}, "capo-clip-only": {"adaptive_advantage": False},
+             "capo-batch-mean": {"omega_source": "batch-mean"}, "capo-shuffled": {"omega_source": "shuffled"}}
+# Switches of what PPO and CAPO share (issue 10's sensitivity study), appended to an arm as "+name".
+SWITCHES = {"term": {"truncation": "terminal"},                   # CleanRL (and the paper's d_t): time limits end episodes
+            "vclip": {"clip_vloss": True, "vf_coef": 0.25},      # CleanRL's value loss: clipped, and 0.5 x its vf_coef 0.5
+            "mbnorm": {"norm_adv_scope": "minibatch"}}           # CleanRL's advantage normalisation scope
+SWITCHES["ref"] = {**SWITCHES["term"], **SWITCHES["vclip"], **SWITCHES["mbnorm"]}  # CleanRL's ppo.py
+PRESET_TABLES = {"all": ("capo", "ppo", "a2c"), "ppo_capo": ("capo", "ppo"), "ppo": ("ppo",), "capo": ("capo",), "a2c": ("a2c",)}
+SET_BY_RUNNER = {"env_id", "seed", "run_dir", "run_name", "num_threads", "total_timesteps", "exp_name", "save_model", "capture_video"}
 RUNNING: set[subprocess.Popen] = set()  # training processes in flight, stopped if the sweep is interrupted
+START_LOCK, STOPPING = threading.Lock(), threading.Event()  # after a stop, no worker starts another run
 
 
 @dataclass
@@ -45,12 +66,14 @@ class Args:
     """runs at once, each with one torch thread"""
     presets: Path = ROOT / "scripts" / "presets.toml"
     """the per-environment settings"""
-    results_dir: Path = ROOT / "benchmark" / "results"
-    """where finished runs are recorded (committed)"""
+    results_dir: Path | None = None
+    """where finished runs are recorded; default benchmark/results (committed), or runs/trial-results under --total-timesteps"""
     run_dir: Path = ROOT / "runs" / "benchmark"
     """TensorBoard events and a log per run (not committed)"""
     total_timesteps: int | None = None
     """override every preset's budget (for quick trials); None keeps the presets'"""
+    rerun_stale: bool = False
+    """rerun finished runs whose record differs from what would run now (other settings or script version)"""
     dry_run: bool = False
     """print the commands of the runs still to do, run nothing"""
     slurm: Path | None = None
@@ -72,42 +95,116 @@ class Run:
         return f"{self.env_id}__{self.algo}__seed{self.seed}"
 
 
+def parse_arm(arm: str) -> tuple[str, dict]:
+    """An arm's base algorithm and the settings its name adds: 'capo-batch-mean+ref' -> ('capo', {...})."""
+    head, *switches = arm.split("+")
+    if head not in ALGOS and head not in ABLATIONS:
+        sys.exit(f"error: --algos {arm}{'' if head == arm else ': ' + head} is not one of {', '.join((*ALGOS, *ABLATIONS))}.")
+    for s in switches:
+        if s not in SWITCHES:
+            sys.exit(f"error: --algos {arm}: +{s} is not one of {', '.join('+' + k for k in SWITCHES)}.")
+    if head == "a2c" and switches:
+        sys.exit(f"error: --algos {arm}: the +switches change PPO and CAPO only.")
+    settings = dict(ABLATIONS.get(head, {}))
+    for s in switches:
+        settings.update(SWITCHES[s])
+    return ("capo" if head in ABLATIONS else head), settings
+
+
 def base_algo(algo: str) -> str:
-    return "capo" if algo in ABLATIONS else algo
+    return parse_arm(algo)[0]
 
 
 def script_for(algo: str, env_id: str) -> str:
-    return "a2c.py" if algo == "a2c" else f"{base_algo(algo)}_{'continuous' if env_id in CONTINUOUS else 'discrete'}.py"
+    return "a2c.py" if base_algo(algo) == "a2c" else f"{base_algo(algo)}_{'continuous' if env_id in CONTINUOUS else 'discrete'}.py"
 
 
-def preset_flags(preset: dict, algo: str, total_timesteps: int | None) -> list[str]:
-    """The command-line flags of one algorithm on one environment: all, then ppo_capo + own table (or a2c's),
-    then an ablation arm's switch."""
-    tables = ["all", "a2c"] if algo == "a2c" else ["all", "ppo_capo", base_algo(algo)]
+def preset_values(preset: dict, algo: str, total_timesteps: int | None) -> dict:
+    """The settings of one arm on one environment: the budget, all, then ppo_capo + own table (or a2c's), then the
+    arm's own (an ablation's switch, the +switches)."""
+    base, arm_settings = parse_arm(algo)
+    tables = ["all", "a2c"] if base == "a2c" else ["all", "ppo_capo", base]
     values = {"total_timesteps": total_timesteps or preset["total_timesteps"]}
     for table in tables:
         values.update(preset.get(table, {}))
+    return {**values, **arm_settings}
+
+
+def preset_flags(preset: dict, algo: str, total_timesteps: int | None) -> list[str]:
+    """preset_values as command-line flags."""
     flags = []
-    for key, value in values.items():
+    for key, value in preset_values(preset, algo, total_timesteps).items():
         flag = "--" + key.replace("_", "-")
         if isinstance(value, bool):
             flags.append(flag if value else "--no-" + flag[2:])
         else:
             flags += [flag, str(value)]
-    return flags + ABLATIONS.get(algo, [])
+    return flags
+
+
+def accepts(hint, value) -> bool:
+    """Whether a TOML value fits an Args field's type (bool is not an int here; an int is a float)."""
+    origin = typing.get_origin(hint)
+    if origin is typing.Literal:
+        return value in typing.get_args(hint)
+    if origin in (typing.Union, types.UnionType):
+        return any(accepts(h, value) for h in typing.get_args(hint) if h is not type(None))
+    if hint is bool:
+        return isinstance(value, bool)
+    if hint is int:
+        return isinstance(value, int) and not isinstance(value, bool)
+    if hint is float:
+        return isinstance(value, (int, float)) and not isinstance(value, bool)
+    return isinstance(value, hint) if isinstance(hint, type) else True
+
+
+def validate_presets(presets: dict, envs: tuple[str, ...], path: Path) -> None:
+    """Every key of every table used is a field of the scripts it reaches, of the right type; one sentence if not."""
+    for env_id in envs:
+        entry = presets[env_id]
+        where = f"{path} [{env_id}]"
+        if not isinstance(entry, dict):
+            sys.exit(f"error: {where} must be a table, not {type(entry).__name__}.")
+        budget = entry.get("total_timesteps")
+        if not (isinstance(budget, int) and not isinstance(budget, bool) and budget > 0):
+            sys.exit(f"error: {where} needs total_timesteps, a positive integer (got {budget!r}).")
+        for key, value in entry.items():
+            if key in ("total_timesteps", "budget"):
+                if key == "budget" and not isinstance(value, str):
+                    sys.exit(f"error: {where} budget must be a string (got {value!r}).")
+                continue
+            if key not in PRESET_TABLES:
+                sys.exit(f"error: {where} has an unknown key {key}; expected total_timesteps, budget or the tables {', '.join(PRESET_TABLES)}.")
+            if not isinstance(value, dict):
+                sys.exit(f"error: {where} {key} must be a table ([{env_id}.{key}]), not {type(value).__name__}.")
+            for field, v in value.items():
+                for algo in PRESET_TABLES[key]:
+                    script = script_for(algo, env_id)
+                    hints = typing.get_type_hints(load_args_class(script))
+                    if field in SET_BY_RUNNER:
+                        sys.exit(f"error: {path} [{env_id}.{key}] {field} is set by the runner, not by a presets table.")
+                    if field not in hints:
+                        sys.exit(f"error: {path} [{env_id}.{key}] {field} is not a setting of {script} (see python {script} --help).")
+                    if not accepts(hints[field], v):
+                        sys.exit(f"error: {path} [{env_id}.{key}] {field} = {v!r} does not fit {script}'s --{field.replace('_', '-')} "
+                                 f"({getattr(hints[field], '__name__', hints[field])}).")
+
+
+def read_presets(path: Path) -> dict:
+    try:
+        return tomllib.loads(path.read_text())
+    except (OSError, tomllib.TOMLDecodeError) as e:
+        sys.exit(f"error: --presets {path} cannot be read: {e}")
 
 
 def build_grid(args: Args) -> list[Run]:
-    try:
-        presets = tomllib.loads(args.presets.read_text())
-    except (OSError, tomllib.TOMLDecodeError) as e:
-        sys.exit(f"error: --presets {args.presets} cannot be read: {e}")
+    presets = read_presets(args.presets)
     for algo in args.algos:
-        if algo not in ALGOS and algo not in ABLATIONS:
-            sys.exit(f"error: --algos {algo} is not one of {', '.join((*ALGOS, *ABLATIONS))}.")
+        parse_arm(algo)
     for env_id in args.envs:
         if env_id not in presets:
             sys.exit(f"error: --envs {env_id} has no entry in {args.presets}.")
+    validate_presets(presets, args.envs, args.presets)
     return [Run(env_id, algo, seed, script_for(algo, env_id), tuple(preset_flags(presets[env_id], algo, args.total_timesteps)))
             for env_id in args.envs for algo in args.algos for seed in args.seeds]
 
@@ -136,14 +233,48 @@ def read_events(event_dir: Path) -> dict:
     return out
 
 
-def full_args(run: Run) -> dict:
-    """Every argument the script ran with: its defaults overridden by the run's flags."""
-    import importlib.util
+ARGS_CLASSES: dict[str, type] = {}
 
-    spec = importlib.util.spec_from_file_location(run.script[:-3], ROOT / run.script)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return vars(tyro.cli(module.Args, args=["--env-id", run.env_id, "--seed", str(run.seed), *run.flags]))
+
+def load_args_class(script: str) -> type:
+    """The script's Args dataclass (the module is loaded once per process)."""
+    if script not in ARGS_CLASSES:
+        import importlib.util
+
+        spec = importlib.util.spec_from_file_location(script[:-3], ROOT / script)
+        module = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(module)
+        ARGS_CLASSES[script] = module.Args
+    return ARGS_CLASSES[script]
+
+
+def full_args(run: Run) -> dict:
+    """Every argument the script runs with: its defaults overridden by the run's flags."""
+    return vars(tyro.cli(load_args_class(run.script), args=["--env-id", run.env_id, "--seed", str(run.seed), *run.flags]))
+
+
+def script_sha256(script: str) -> str:
+    return hashlib.sha256((ROOT / script).read_bytes()).hexdigest()
+
+
+def fingerprint(run: Run) -> dict:
+    """What determines a run's result: its script (name and content) and every argument it runs with."""
+    return {"script": run.script, "script_sha256": script_sha256(run.script), "args": full_args(run)}
+
+
+def staleness(run: Run, path: Path) -> str | None:
+    """None when the stored result records exactly what would run now; otherwise why not, in a few words."""
+    try:
+        meta = json.loads(path.read_text())["meta"]
+    except (OSError, ValueError, KeyError, TypeError):
+        return "unreadable or without a record"
+    now = fingerprint(run)
+    if meta.get("script") != now["script"] or meta.get("script_sha256") != now["script_sha256"]:
+        return f"made by another version of {run.script}" if meta.get("script_sha256") else "records no script hash"
+    stored = meta.get("args", {})
+    diffs = [f"{k} {stored.get(k)!r} -> {v!r}" for k, v in now["args"].items() if stored.get(k) != v]
+    diffs += [f"{k} {stored[k]!r} -> absent" for k in stored.keys() - now["args"].keys()]
+    return "settings differ: " + ", ".join(diffs) if diffs else None
 
 
 def git_commit() -> str:
@@ -161,18 +292,22 @@ def execute(run: Run, args: Args) -> tuple[Run, int, Path]:
         old.unlink()
     start = time.time()
     env = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
+    made = fingerprint(run)  # before the run: the script that is started is the one recorded
     with open(log_path, "w") as log:
-        proc = subprocess.Popen(command(run, args), stdout=log, stderr=subprocess.STDOUT, env=env)
-        RUNNING.add(proc)
+        with START_LOCK:
+            if STOPPING.is_set():
+                return run, "not started", log_path
+            proc = subprocess.Popen(command(run, args), stdout=log, stderr=subprocess.STDOUT, env=env)
+            RUNNING.add(proc)
         code = proc.wait()
         RUNNING.discard(proc)
     if code != 0:
         return run, code, log_path
     wall = time.time() - start
     result = read_events(event_dir)
-    run_args = full_args(run)
-    result["meta"] = {"env_id": run.env_id, "algo": run.algo, "seed": run.seed, "script": run.script,
-                      "args": run_args, "command": shlex.join(["python", run.script, *command(run, args)[2:]]),
+    presets = read_presets(args.presets)
+    result["meta"] = {"env_id": run.env_id, "algo": run.algo, "seed": run.seed, **made, "preset": presets.get(run.env_id),
+                      "arm_settings": parse_arm(run.algo)[1], "command": shlex.join(["python", run.script, *command(run, args)[2:]]),
                       "wall_time_s": round(wall, 1), "sps": result.pop("sps"), "git_commit": git_commit(),
                       "versions": {p: metadata.version(p) for p in ("torch", "gymnasium", "numpy")},
                       "python": sys.version.split()[0]}
@@ -189,19 +324,72 @@ def write_slurm(path: Path, grid: list[Run], args: Args) -> None:
                    "--presets", str(args.presets), "--results-dir", str(args.results_dir), "--run-dir", str(args.run_dir)]
     if args.total_timesteps is not None:
         passthrough += ["--total-timesteps", str(args.total_timesteps)]
+    if args.rerun_stale:
+        passthrough.append("--rerun-stale")
+    out_dir = args.run_dir.resolve()
+    out_dir.mkdir(parents=True, exist_ok=True)  # sbatch opens --output before the script runs and creates no folder
     lines = ["#!/bin/bash", "#SBATCH --job-name=capo-sweep", f"#SBATCH --array=0-{len(grid) - 1}", "#SBATCH --cpus-per-task=1",
-             f"#SBATCH --output={args.run_dir}/slurm-%A_%a.out", "# one array task per run; a task whose result exists exits at once",
+             f'#SBATCH --output="{out_dir}/slurm-%A_%a.out"', "# one array task per run; a task whose result is current exits at once",
              "# runs by index:"]
     lines += [f"#   {i}: {run.name}" for i, run in enumerate(grid)]
-    lines += ["set -euo pipefail", f"cd {shlex.quote(str(ROOT))}",
+    lines += ["set -euo pipefail", f"mkdir -p {shlex.quote(str(out_dir))}", f"cd {shlex.quote(str(ROOT))}",
               shlex.join([sys.executable, str(Path(__file__).resolve()), *passthrough, "--workers", "1"]) + ' --only-index "$SLURM_ARRAY_TASK_ID"']
     path.write_text("\n".join(lines) + "\n")
-    print(f"wrote {path}: {len(grid)} array tasks; submit with: sbatch {path}")
+    print(f"wrote {path}: {len(grid)} array tasks; submit with: sbatch {shlex.quote(str(path))}")
+
+
+def lock(directory: Path) -> Path:
+    """Take {directory}/.sweep.lock for this process; refuse if a live sweep holds it, replace it if its sweep is gone."""
+    directory.mkdir(parents=True, exist_ok=True)
+    path = directory / ".sweep.lock"
+    for _ in range(2):
+        try:
+            fd = os.open(path, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
+        except FileExistsError:
+            try:
+                pid = int(path.read_text().strip() or 0)
+            except (OSError, ValueError):
+                pid = 0
+            if pid and pid_alive(pid):
+                sys.exit(f"error: another sweep (pid {pid}) is using {directory}; wait for it to finish or stop it.")
+            print(f"note: removing the stale lock of a sweep that is no longer running (pid {pid}) in {directory}.")
+            path.unlink(missing_ok=True)
+            continue
+        with os.fdopen(fd, "w") as f:
+            f.write(str(os.getpid()))
+        return path
+    sys.exit(f"error: cannot take the lock {path}.")
+
+
+def pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def run_safely(run: Run, args: Args) -> tuple[Run, int | str, Path]:
+    """execute, with an exception in the runner itself reported as this run's failure, not a silent drain."""
+    try:
+        return execute(run, args)
+    except Exception as e:
+        return run, f"runner error: {type(e).__name__}: {e}", args.run_dir / f"{run.name}.log"
 
 
 def main(args: Args) -> None:
     if args.workers < 1:
         sys.exit(f"error: --workers must be at least 1 (got {args.workers}).")
+    args = dataclasses.replace(args, algos=tuple(dict.fromkeys(args.algos)), envs=tuple(dict.fromkeys(args.envs)),
+                               seeds=tuple(dict.fromkeys(args.seeds)))  # a repeated seed would be one run twice
+    if args.results_dir is None:
+        trial = args.total_timesteps is not None
+        args = dataclasses.replace(args, results_dir=ROOT / "runs" / "trial-results" if trial else ROOT / "benchmark" / "results")
+        if trial:
+            print(f"note: --total-timesteps overrides the presets' budgets, so results go to {args.results_dir}, "
+                  "not the committed store (give --results-dir to choose).")
     grid = build_grid(args)
     if args.slurm is not None:
         return write_slurm(args.slurm, grid, args)
@@ -209,35 +397,56 @@ def main(args: Args) -> None:
         if not 0 <= args.only_index < len(grid):
             sys.exit(f"error: --only-index {args.only_index} is outside the grid of {len(grid)} runs.")
         grid = grid[args.only_index : args.only_index + 1]
-    todo = [run for run in grid if not result_path(run, args.results_dir).exists()]
-    print(f"{len(grid)} runs, {len(grid) - len(todo)} already finished, {len(todo)} to do")
+    existing = [run for run in grid if result_path(run, args.results_dir).exists()]
+    stale = {run: why for run in existing if (why := staleness(run, result_path(run, args.results_dir)))}
+    if stale and not args.rerun_stale:
+        print(f"{len(stale)} finished run(s) in {args.results_dir} do not match what would run now:", file=sys.stderr)
+        for run, why in list(stale.items())[:20]:
+            print(f"  {run.name}: {why}", file=sys.stderr)
+        if len(stale) > 20:
+            print(f"  ... and {len(stale) - 20} more", file=sys.stderr)
+        sys.exit(f"error: {len(stale)} stale run(s) in {args.results_dir}; rerun them with --rerun-stale, or use another --results-dir.")
+    todo = [run for run in grid if run not in existing or run in stale]
+    todo.sort(key=lambda run: args.seeds.index(run.seed))  # seed by seed: a partial sweep has every arm at the same n
+    print(f"{len(grid)} runs, {len(existing) - len(stale)} already finished, {len(stale)} stale, {len(todo)} to do")
     if args.dry_run:
         for run in todo:
             print(shlex.join(command(run, args)))
         return
 
+    locks = [] if args.only_index is not None else [lock(args.results_dir), lock(args.run_dir)]  # array tasks run one run each
     signal.signal(signal.SIGTERM, signal.default_int_handler)  # a kill stops like Ctrl-C: nothing half-written
     failures, start = [], time.time()
     pool = ThreadPoolExecutor(args.workers)
     try:
-        futures = [pool.submit(execute, run, args) for run in todo]
+        futures = [pool.submit(run_safely, run, args) for run in todo]
         for done, future in enumerate(as_completed(futures), 1):
             run, code, log_path = future.result()
-            status = "ok" if code == 0 else f"FAILED (exit {code})"
+            status = "ok" if code == 0 else f"FAILED ({code if isinstance(code, str) else f'exit {code}'})"
             print(f"[{done}/{len(todo)}] {run.name}: {status}  log {log_path}", flush=True)
             if code != 0:
                 failures.append((run, code, log_path))
     except KeyboardInterrupt:
+        with START_LOCK:  # no worker is between "may I start?" and Popen now, and none will start after this
+            STOPPING.set()
+            running = list(RUNNING)
         pool.shutdown(wait=False, cancel_futures=True)
-        for proc in list(RUNNING):
+        for proc in running:
             proc.terminate()
+        for proc in running:
+            proc.wait()
+        pool.shutdown(wait=True)
+        for path in locks:
+            path.unlink(missing_ok=True)
         sys.exit("interrupted: finished runs are recorded; run the same command again to do the rest.")
     pool.shutdown()
+    for path in locks:
+        path.unlink(missing_ok=True)
     print(f"sweep wall time {time.time() - start:.0f} s")
     if failures:
         print(f"{len(failures)} run(s) failed:")
         for run, code, log_path in failures:
-            print(f"  {run.name} (exit {code}): {log_path}")
+            print(f"  {run.name} ({code if isinstance(code, str) else f'exit {code}'}): {log_path}")
         sys.exit(1)
 
 

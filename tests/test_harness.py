@@ -1,5 +1,6 @@
 """The sweep runner and the report: statistics by hand, a tiny real sweep, kill-and-resume, failures, SLURM."""
 import json
+import os
 import signal
 import subprocess
 import sys
@@ -7,6 +8,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "scripts"))
@@ -101,7 +103,7 @@ def test_tiny_sweep_end_to_end_then_resume_skips(tmp_path):
     assert data["meta"]["args"]["lambda_s"] == 0.85 and data["meta"]["args"]["total_timesteps"] == 1024
     assert [row[0] for row in data["mechanism"]["rows"]] == [512, 1024] and data["returns"][0][0] > 0
     again = sweep(tmp_path, *TINY, "--algos", "capo", "ppo", "--seeds", "1", "2")
-    assert "4 runs, 4 already finished, 0 to do" in again.stdout
+    assert "4 runs, 4 already finished, 0 stale, 0 to do" in again.stdout
     out = tmp_path / "R.md"
     report.main(report.Args(results_dir=tmp_path / "results", out=out, figures_dir=tmp_path / "fig", envs=("CartPole-v1",),
                             algos=("capo", "ppo"), seeds=(1, 2), bootstrap=100))
@@ -121,7 +123,7 @@ def test_kill_and_resume_loses_nothing(tmp_path):
     assert results(tmp_path) == ["CartPole-v1/capo/seed1.json"]  # nothing half-written (no .tmp, no partial seed 2)
     mtime = first.stat().st_mtime_ns
     r = sweep(tmp_path, *flags)
-    assert r.returncode == 0 and "3 runs, 1 already finished, 2 to do" in r.stdout
+    assert r.returncode == 0 and "3 runs, 1 already finished, 0 stale, 2 to do" in r.stdout
     assert first.stat().st_mtime_ns == mtime  # the finished run was not redone
     assert results(tmp_path) == [f"CartPole-v1/capo/seed{s}.json" for s in (1, 2, 3)]
 
@@ -162,3 +164,106 @@ def test_bad_sweep_input(tmp_path):
     assert r.returncode == 1 and "--envs Pong-v5 has no entry in" in r.stderr
     r = sweep(tmp_path, "--algos", "sac", "--dry-run")
     assert r.returncode == 1 and "--algos sac is not one of capo, ppo, a2c, capo-adv-only," in r.stderr
+
+
+# --- the settings-checked store -----------------------------------------------------------------------
+def presets_copy(tmp_path, old="", new=""):
+    text = (ROOT / "scripts/presets.toml").read_text()
+    assert old in text
+    path = tmp_path / "presets.toml"
+    path.write_text(text.replace(old, new, 1))
+    return path
+
+
+def test_record_carries_what_made_it_and_a_changed_setting_is_stale(tmp_path):
+    import hashlib
+
+    presets = presets_copy(tmp_path)
+    flags = [*TINY, "--algos", "ppo", "--seeds", "1", "--presets", str(presets)]
+    assert sweep(tmp_path, *flags).returncode == 0
+    path = tmp_path / "results/CartPole-v1/ppo/seed1.json"
+    meta = json.loads(path.read_text())["meta"]
+    assert meta["script_sha256"] == hashlib.sha256((ROOT / "ppo_discrete.py").read_bytes()).hexdigest()
+    assert meta["preset"]["ppo_capo"] == {"num_envs": 4, "num_steps": 128} and meta["args"]["total_timesteps"] == 1024
+    assert meta["args"]["truncation"] == "bootstrap" and meta["arm_settings"] == {}
+    presets_copy(tmp_path, "[CartPole-v1.ppo_capo]\nnum_envs = 4\nnum_steps = 128", "[CartPole-v1.ppo_capo]\nnum_envs = 4\nnum_steps = 256")
+    r = sweep(tmp_path, *flags)
+    assert r.returncode == 1 and "CartPole-v1__ppo__seed1: settings differ: num_steps 128 -> 256" in r.stderr
+    assert r.stderr.splitlines()[-1] == f"error: 1 stale run(s) in {tmp_path / 'results'}; rerun them with --rerun-stale, or use another --results-dir."
+    assert json.loads(path.read_text())["meta"] == meta  # refused: nothing touched
+    r = sweep(tmp_path, *flags, "--rerun-stale")
+    assert r.returncode == 0 and "1 runs, 0 already finished, 1 stale, 1 to do" in r.stdout
+    assert json.loads(path.read_text())["meta"]["args"]["num_steps"] == 256
+    data = json.loads(path.read_text())
+    data["meta"]["script_sha256"] = "0" * 64  # as if made by another version of the script
+    path.write_text(json.dumps(data))
+    r = sweep(tmp_path, *flags, "--dry-run")
+    assert r.returncode == 1 and "CartPole-v1__ppo__seed1: made by another version of ppo_discrete.py" in r.stderr
+
+
+def test_budget_override_stays_out_of_the_committed_store_and_seeds_collapse(tmp_path):
+    cmd = [sys.executable, str(ROOT / "scripts/benchmark.py"), "--envs", "CartPole-v1", "--algos", "ppo", "--seeds", "1", "1", "2",
+           "--total-timesteps", "1024", "--run-dir", str(tmp_path / "runs"), "--dry-run"]
+    r = subprocess.run(cmd, capture_output=True, text=True)
+    assert r.returncode == 0 and f"results go to {ROOT / 'runs' / 'trial-results'}, not the committed store" in r.stdout
+    assert "2 runs, 0 already finished, 0 stale, 2 to do" in r.stdout  # seed 1 once
+
+
+def test_second_sweep_on_a_store_is_refused_and_a_stale_lock_is_replaced(tmp_path):
+    (tmp_path / "results").mkdir()
+    (tmp_path / "results/.sweep.lock").write_text(str(os.getpid()))  # a live process holds it
+    r = sweep(tmp_path, *TINY, "--algos", "ppo", "--seeds", "1")
+    assert r.returncode == 1 and f"error: another sweep (pid {os.getpid()}) is using {tmp_path / 'results'}; wait" in r.stderr
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead.wait()
+    (tmp_path / "results/.sweep.lock").write_text(str(dead.pid))
+    r = sweep(tmp_path, *TINY, "--algos", "ppo", "--seeds", "1")
+    assert r.returncode == 0 and f"removing the stale lock of a sweep that is no longer running (pid {dead.pid})" in r.stdout
+    assert not (tmp_path / "results/.sweep.lock").exists() and results(tmp_path) == ["CartPole-v1/ppo/seed1.json"]
+
+
+def test_exception_in_the_runner_is_a_failed_run(tmp_path):
+    (tmp_path / "results").mkdir()
+    (tmp_path / "results/CartPole-v1").write_text("a file where the env's folder should be")
+    r = sweep(tmp_path, *TINY, "--algos", "ppo", "--seeds", "1", "2", "--workers", "1")
+    assert r.returncode == 1 and "2 run(s) failed:" in r.stdout
+    assert "  CartPole-v1__ppo__seed1 (runner error: " in r.stdout and "  CartPole-v1__ppo__seed2 (runner error: " in r.stdout
+
+
+@pytest.mark.parametrize("old,new,words", [
+    ("[CartPole-v1.ppo_capo]\nnum_envs = 4\nnum_steps = 128", "[CartPole-v1.ppo_capo]\nnum_envs = 4\nnum_step = 128",
+     "[CartPole-v1.ppo_capo] num_step is not a setting of capo_discrete.py"),
+    ("total_timesteps = 500_000\nbudget = \"CleanRL's ppo.py", "budget = \"CleanRL's ppo.py",
+     "[CartPole-v1] needs total_timesteps, a positive integer (got None)."),
+    ("[CartPole-v1.a2c]\nnum_envs = 8", "[CartPole-v1.a2c]\nnum_envs = \"8\"",
+     "[CartPole-v1.a2c] num_envs = '8' does not fit a2c.py's --num-envs (int)."),
+    ("[CartPole-v1.capo]   # empty: the script defaults (Table 1)", "[CartPole-v1.capo]\nomega_source = \"mean\"",
+     "[CartPole-v1.capo] omega_source = 'mean' does not fit capo_discrete.py's --omega-source"),
+    ("[CartPole-v1.ppo]    # empty: the script defaults (lambda 0.95, clip 0.2)", "[CartPole-v1.ppo]\nseed = 3",
+     "[CartPole-v1.ppo] seed is set by the runner, not by a presets table."),
+    ("[CartPole-v1.all]\ngamma = 0.99", "[CartPole-v1.al]\ngamma = 0.99", "[CartPole-v1] has an unknown key al;"),
+    ("[CartPole-v1.all]\ngamma = 0.99", "all = 3", "[CartPole-v1] all must be a table ([CartPole-v1.all]), not int."),
+])
+def test_presets_are_validated_before_anything_runs(tmp_path, old, new, words):
+    r = sweep(tmp_path, *TINY, "--algos", "capo", "ppo", "a2c", "--seeds", "1", "--presets", str(presets_copy(tmp_path, old, new)), "--dry-run")
+    assert r.returncode == 1 and words in r.stderr and r.stderr.startswith("error: ") and "Traceback" not in r.stderr
+    assert not (tmp_path / "results").exists()
+
+
+def test_non_table_entry_is_one_sentence(tmp_path):
+    path = tmp_path / "presets.toml"
+    path.write_text("CartPole-v1 = 3\n")
+    r = sweep(tmp_path, *TINY, "--presets", str(path), "--dry-run")
+    assert r.returncode == 1 and r.stderr == f"error: {path} [CartPole-v1] must be a table, not int.\n"
+
+
+def test_arms_compose_switches_and_refuse_unknown_ones(tmp_path):
+    r = sweep(tmp_path, "--envs", "CartPole-v1", "--seeds", "1", "--algos", "ppo+ref", "capo-batch-mean+term", "--dry-run")
+    lines = r.stdout.splitlines()[1:]
+    assert "--truncation terminal --clip-vloss --vf-coef 0.25 --norm-adv-scope minibatch --num-threads" in lines[0]
+    assert "ppo_discrete.py" in lines[0] and "--run-name CartPole-v1__ppo+ref__seed1" in lines[0]
+    assert "capo_discrete.py" in lines[1] and "--omega-source batch-mean --truncation terminal --num-threads" in lines[1]
+    for arm, words in [("ppo+vcilp", "--algos ppo+vcilp: +vcilp is not one of +term, +vclip, +mbnorm, +ref."),
+                       ("a2c+term", "--algos a2c+term: the +switches change PPO and CAPO only.")]:
+        r = sweep(tmp_path, "--envs", "CartPole-v1", "--algos", arm, "--dry-run")
+        assert r.returncode == 1 and r.stderr == f"error: {words}\n"
