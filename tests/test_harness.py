@@ -49,11 +49,37 @@ def test_curve_and_steps_to_threshold_by_hand():
 def test_iqm_and_bootstrap_by_hand():
     assert report.iqm(np.array([1, 2, 3, 4, 5, 6, 7, 100])) == 4.5
     rng = np.random.default_rng(0)
-    assert report.bootstrap_diff_ci(np.array([1.0, 1, 1]), np.array([0.0, 0, 0]), 100, rng) == (1.0, 1.0)
-    lo, hi = report.bootstrap_diff_ci(np.array([1.0, 2, 3]), np.array([0.0, 0, 0]), 2000, rng)
-    assert 1.0 <= lo < 2.0 < hi <= 3.0
     point, lo, hi = report.stratified_bootstrap_iqm([np.array([0.0, 1, 1, 1]), np.array([1.0, 1, 1, 0])], 200, rng)
     assert point == 1.0 and lo <= point <= hi
+
+
+def test_welch_interval_by_hand_and_against_scipy():
+    # a = [1, 2, 3], b = [0, 0, 0]: se^2 = 1/3, df = 2, t(0.975, 2) = 4.302653 (the textbook table value)
+    lo, hi = report.welch_ci(np.array([1.0, 2, 3]), np.array([0.0, 0, 0]))
+    half = 4.302653 * (1 / 3) ** 0.5
+    assert (lo, hi) == pytest.approx((2 - half, 2 + half), abs=1e-5)
+    assert report.welch_ci(np.array([1.0, 1, 1]), np.array([0.0, 0, 0])) == (1.0, 1.0)  # no spread: the difference itself
+    from scipy import stats
+
+    a, b = np.array([1.0, 2, 3, 4]), np.array([2.0, 4, 6])
+    ci = stats.ttest_ind(a, b, equal_var=False).confidence_interval(0.95)
+    assert report.welch_ci(a, b) == pytest.approx((ci.low, ci.high), rel=1e-9)
+    # a percentile bootstrap at n = 3 would have given about [1, 3] for the first case: too narrow to be honest
+    assert hi - lo > 4.9
+
+
+def test_probability_of_improvement_by_hand():
+    # pairs (1,2)x2 -> 0, (2,2)x2 -> 1/2 each, (3,2)x2 -> 1: 3 of 6
+    assert report.probability_of_improvement(np.array([1.0, 2, 3]), np.array([2.0, 2])) == 0.5
+    assert report.probability_of_improvement(np.array([3.0, 4]), np.array([1.0, 2])) == 1.0
+    rng = np.random.default_rng(0)
+    point, lo, hi = report.aggregate_poi([(np.array([1.0, 2, 3]), np.array([2.0, 2])), (np.array([3.0, 4]), np.array([1.0, 2]))], 500, rng)
+    assert point == 0.75 and lo <= 0.75 <= hi and hi <= 1.0
+    assert report.aggregate_poi([(np.array([3.0, 4]), np.array([1.0, 2]))], 100, rng) == (1.0, 1.0, 1.0)  # no overlap: no spread
+
+
+def test_seed_list():
+    assert report.seed_list([5, 1, 2, 3, 7, 8]) == "1-3, 5, 7-8"
 
 
 def write_fixture(results_dir, env_id, algo, seed, returns, total=1000):
@@ -73,9 +99,9 @@ def test_report_tables_on_fixture_results(tmp_path):
                             algos=("capo", "ppo"), seeds=(1, 2), grid_points=10, window_fraction=0.1, bootstrap=200))
     text = out.read_text()
     assert "| CartPole-v1 | capo | 395.00, 380.00 | 387.50 ± 10.61 (n=2) | 394.58 ± 4.90 |" in text
-    assert "| CartPole-v1 | ppo | 20.00 | 20.00 | 371.73 ± 13.79 |" in text
+    assert "| CartPole-v1 | ppo | 20.00 | 20.00 (n=1) | 371.73 ± 13.79 |" in text
     assert "| CartPole-v1 | 380 | 1k | – | 63k | 72k |" in text  # seed-mean (390+380)/2 = 385 >= 380 first at step 800 -> 1k
-    assert "- CartPole-v1 / ppo / seed 2" in text  # missing, listed
+    assert "| environment | arm | missing seeds |\n|---|---|---|\n| CartPole-v1 | ppo | 2 |" in text  # missing, tabled
     assert (tmp_path / "fig" / "figure4_returns.png").stat().st_size > 1000
 
 
@@ -88,10 +114,85 @@ def test_report_ablation_section(tmp_path):
     args = dict(results_dir=res, out=out, figures_dir=tmp_path / "fig", envs=("CartPole-v1",), seeds=(1, 2), bootstrap=500)
     report.main(report.Args(algos=("capo",), **args))
     text = out.read_text()
-    assert "| CartPole-v1 | capo-shuffled | 300.00, 310.00 | 305.00 ± 7.07 | -85.00 | [" in text
-    assert "- CartPole-v1 / capo-batch-mean" not in text  # an arm never run is not a missing run of this report
+    assert "| CartPole-v1 | capo-shuffled | 300.00, 310.00 | 305.00 ± 7.07 (n=2) | -85.00 | [" in text
+    assert "| CartPole-v1 | capo-batch-mean | 1-2 |" not in text  # an arm never run is not a missing run of this report
     report.main(report.Args(algos=("capo",), ablations=(), **args))
     assert "## Ablations" not in out.read_text()
+
+
+def report_args(tmp_path, **kw):
+    base = dict(results_dir=tmp_path / "results", out=tmp_path / "R.md", figures_dir=tmp_path / "fig", envs=("CartPole-v1",),
+                algos=("capo", "ppo"), seeds=(1, 2, 3), bootstrap=200)
+    return report.Args(**{**base, **kw})
+
+
+def test_report_refuses_bad_files_with_one_sentence(tmp_path):
+    write_fixture(tmp_path / "results", "CartPole-v1", "capo", 1, [[900, 1.0]])
+    path = tmp_path / "results/CartPole-v1/capo/seed1.json"
+    data = json.loads(path.read_text())
+    del data["meta"]["sps"]
+    path.write_text(json.dumps(data))
+    with pytest.raises(SystemExit) as err:
+        report.main(report_args(tmp_path))
+    assert str(err.value.code) == f"error: {path} has no valid meta.sps; it was not written by scripts/benchmark.py or scripts/import_runs.py; delete it and rerun that run."
+    path.write_text(json.dumps({"meta": data["meta"]}))
+    with pytest.raises(SystemExit, match="has no valid returns;"):
+        report.main(report_args(tmp_path))
+
+
+def test_report_shows_a_missing_score_as_a_dash_not_nan(tmp_path):
+    res = tmp_path / "results"
+    write_fixture(res, "CartPole-v1", "capo", 1, [[100, 5.0]])  # no episode in the final stage: no score
+    write_fixture(res, "CartPole-v1", "capo", 2, [[900, 10.0]])
+    write_fixture(res, "CartPole-v1", "capo", 3, [[900, 20.0]])
+    report.main(report_args(tmp_path, algos=("capo",)))
+    text = (tmp_path / "R.md").read_text()
+    assert "| CartPole-v1 | capo | –, 10.00, 20.00 | 15.00 ± 7.07 (n=2) |" in text and "nan" not in text
+
+
+def test_report_refuses_to_average_runs_made_with_different_settings(tmp_path):
+    res = tmp_path / "results"
+    for seed, budget in ((1, 1000), (2, 1000), (3, 2000)):
+        write_fixture(res, "CartPole-v1", "ppo", seed, [[900, 10.0]], total=budget)
+    with pytest.raises(SystemExit) as err:
+        report.main(report_args(tmp_path, algos=("ppo",)))
+    assert str(err.value.code).startswith("error: CartPole-v1 / ppo mixes runs made with different settings or script versions (seeds 1, 2; 3)")
+
+
+def test_report_lists_stale_runs_and_keeps_the_iqm_when_arms_are_added(tmp_path):
+    r = sweep(tmp_path, *TINY, "--algos", "ppo", "--seeds", "1", "--results-dir", str(tmp_path / "results"))
+    assert r.returncode == 0, r.stderr
+    for algo, seed, value in [("capo", 1, 50.0), ("capo", 2, 60.0)]:
+        write_fixture(tmp_path / "results", "CartPole-v1", algo, seed, [[1000, value]], total=1024)
+    report.main(report_args(tmp_path, seeds=(1, 2)))
+    text = (tmp_path / "R.md").read_text()
+    stale = text[text.index("## Stale runs"):text.index("## Runs")]
+    assert "| CartPole-v1 | capo | 1-2 |" in stale and "| CartPole-v1 | ppo |" not in stale  # the sweep's own run is current
+    iqm = text[text.index("| algorithm | IQM |"):].split("\n\n")[0]
+    write_fixture(tmp_path / "results", "CartPole-v1", "capo-batch-mean", 1, [[1000, 1000.0]], total=1024)  # far outside
+    write_fixture(tmp_path / "results", "CartPole-v1", "capo-batch-mean", 2, [[1000, -1000.0]], total=1024)
+    report.main(report_args(tmp_path, seeds=(1, 2)))
+    text = (tmp_path / "R.md").read_text()
+    assert text[text.index("| algorithm | IQM |"):].split("\n\n")[0] == iqm and "| CartPole-v1 | capo-batch-mean |" in text
+
+
+def test_report_sensitivity_and_reference_sections(tmp_path):
+    res = tmp_path / "results"
+    cells = {"ppo": [10, 12, 14], "capo": [20, 22, 24], "ppo+ref": [30, 31, 32], "capo+ref": [29, 31, 33],
+             "capo-batch-mean+ref": [30, 30, 33], "cleanrl-ppo": [30, 32, 31]}
+    for arm, values in cells.items():
+        for seed, v in enumerate(values, 1):
+            write_fixture(res, "CartPole-v1", arm, seed, [[1000, float(v)]])
+    report.main(report_args(tmp_path))
+    text = (tmp_path / "R.md").read_text()
+    # defaults: CAPO - PPO = 10, se^2 = 4/3 + 4/3, df = 4, t = 2.776445: [5.466, 14.534]
+    assert "| CartPole-v1 | defaults | 12.00 ± 2.00 (n=3) | 22.00 ± 2.00 (n=3) | 10.00 | [5.47, 14.53] (n=3, 3) | yes, higher | 1.00 [1.00, 1.00] |" in text
+    assert "| CartPole-v1 | ref | 31.00 ± 1.00 (n=3) | 31.00 ± 2.00 (n=3) | 0.00 | [" in text and "| no | 0.50 [" in text
+    assert "| CartPole-v1 | ref: capo-batch-mean | | 31.00 ± 1.73 (n=3) | CAPO − batch-mean 0.00 | [" in text
+    assert "## Reference PPO: ours beside CleanRL's own ppo.py" in text
+    assert "| CartPole-v1 | ppo+ref | 30.00, 31.00, 32.00 | 31.00 ± 1.00 (n=3) | 0.00 | [" in text
+    assert "| CartPole-v1 | ppo | 10.00, 12.00, 14.00 | 12.00 ± 2.00 (n=3) | -19.00 | [" in text and "| yes, lower |" in text
+    assert (tmp_path / "fig" / "sensitivity.png").stat().st_size > 1000
 
 
 # --- the runner ---------------------------------------------------------------------------------------
