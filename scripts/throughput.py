@@ -60,12 +60,12 @@ class Timer:
 
     def __init__(self):
         self.seconds = dict.fromkeys(PHASES, 0.0)
-        self.active = set()  # phases being timed now: a nested call (act calling get_value) counts once
+        self.active = set()  # phases being timed now
 
     def wrap(self, phase, fn):
         @functools.wraps(fn)
         def timed(*a, **k):
-            if phase in self.active:
+            if self.active - {"rollout_other"}:  # nested in a timed call (act or evaluate calling get_value): counted there
                 return fn(*a, **k)
             self.active.add(phase)
             start = time.perf_counter()
@@ -100,6 +100,7 @@ def instrumented(module, timer: Timer):
     for cls in (getattr(module, n) for n in ("Agent", "DiscreteAgent", "ContinuousAgent") if hasattr(module, n)):
         patch(cls, "act", "inference")
         patch(cls, "get_value", "inference")
+        patch(cls, "evaluate", "update")  # the update's forward passes, critic included, are the update's
     patch(module.Rollout, "collect", "rollout_other")
     for fn in ("td_residuals", "gae", "dual_gae", "temporal_coherence", "ablate_omega", "fuse_advantages"):
         patch(module, fn, "advantages")
@@ -121,7 +122,7 @@ def train_once(module, flags: list[str], env_id: str, iterations: int, min_steps
         module.main(args)
         wall = time.perf_counter() - start
     s = timer.seconds
-    # collect's own time includes env and inference (nested); get_value at bootstrap also counts as inference
+    # collect's own time includes env and inference (timed inside it); get_value at bootstrap counts as inference
     s["rollout_other"] -= s["env"] + s["inference"]
     s["update"] = wall - s["rollout_other"] - s["env"] - s["inference"] - s["advantages"]
     return n * batch / wall, {p: s[p] / wall for p in PHASES}

@@ -368,3 +368,20 @@ def test_arms_compose_switches_and_refuse_unknown_ones(tmp_path):
                        ("a2c+term", "--algos a2c+term: the +switches change PPO and CAPO only.")]:
         r = sweep(tmp_path, "--envs", "CartPole-v1", "--algos", arm, "--dry-run")
         assert r.returncode == 1 and r.stderr == f"error: {words}\n"
+
+
+def test_import_runs_stores_a_tensorboard_run_under_an_arm(tmp_path):
+    m = __import__("ppo_discrete")
+    m.main(m.Args(total_timesteps=1024, seed=4, run_dir=str(tmp_path / "tb"), run_name="ext"))
+    r = subprocess.run([sys.executable, str(ROOT / "scripts/import_runs.py"), str(tmp_path / "tb/ext"), "--arm", "cleanrl-ppo",
+                        "--source", "a test", "--commit", "abc", "--results-dir", str(tmp_path / "results")], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    data = json.loads((tmp_path / "results/CartPole-v1/cleanrl-ppo/seed4.json").read_text())
+    events = [(s, v) for s, v in __import__("conftest").read_scalars(tmp_path / "tb/ext")["charts/episodic_return"]]
+    assert [tuple(x) for x in data["returns"]] == [(s, round(v, 3)) for s, v in events]
+    assert data["meta"]["args"]["num_steps"] == 128 and data["meta"]["args"]["norm_adv_scope"] == "batch"
+    assert data["meta"]["external"] == {"source": "a test", "run": "ext"} and data["meta"]["git_commit"] == "abc"
+    report.read_result(tmp_path / "results/CartPole-v1/cleanrl-ppo/seed4.json")  # a valid record for the report
+    r = subprocess.run([sys.executable, str(ROOT / "scripts/import_runs.py"), str(tmp_path), "--arm", "x", "--source", "y"],
+                       capture_output=True, text=True)
+    assert r.returncode == 1 and r.stderr == f"error: {tmp_path} has no hyperparameters text; it was not written by CleanRL or these scripts.\n"

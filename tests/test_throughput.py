@@ -17,5 +17,6 @@ def test_smoke_throughput_table(tmp_path):
     assert [r["script"] for r in rows] == ["capo_discrete.py", "ppo_discrete.py"]
     for row in rows:
         assert row["train_sps"] > 0 and row["raw_env_sps"] > 0
-        assert abs(sum(row["shares"].values()) - 1) < 0.003  # five shares rounded to 0.001 and all(v >= 0 for v in row["shares"].values())
+        assert abs(sum(row["shares"].values()) - 1) < 0.003  # five shares rounded to 0.001
+        assert all(v >= 0 for v in row["shares"].values()), row["shares"]
     assert rows[0]["capo_over_ppo"] == round(rows[0]["train_sps"] / rows[1]["train_sps"], 3)
