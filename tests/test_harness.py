@@ -385,3 +385,18 @@ def test_import_runs_stores_a_tensorboard_run_under_an_arm(tmp_path):
     r = subprocess.run([sys.executable, str(ROOT / "scripts/import_runs.py"), str(tmp_path), "--arm", "x", "--source", "y"],
                        capture_output=True, text=True)
     assert r.returncode == 1 and r.stderr == f"error: {tmp_path} has no hyperparameters text; it was not written by CleanRL or these scripts.\n"
+
+
+def test_no_run_starts_once_the_sweep_is_stopping(tmp_path, monkeypatch):
+    """The SIGTERM race: a worker that reaches the start of its next run after the stop must not start it."""
+    import benchmark
+
+    args = benchmark.Args(envs=("CartPole-v1",), algos=("ppo",), seeds=(1,), total_timesteps=1024,
+                          results_dir=tmp_path / "results", run_dir=tmp_path / "runs")
+    run = benchmark.build_grid(args)[0]
+    started = []
+    monkeypatch.setattr(benchmark.subprocess, "Popen", lambda *a, **k: started.append(a))
+    monkeypatch.setattr(benchmark, "STOPPING", benchmark.threading.Event())
+    benchmark.STOPPING.set()
+    assert benchmark.execute(run, args) == (run, "not started", tmp_path / "runs" / f"{run.name}.log")
+    assert started == [] and not (tmp_path / "results").exists()
