@@ -400,3 +400,20 @@ def test_no_run_starts_once_the_sweep_is_stopping(tmp_path, monkeypatch):
     benchmark.STOPPING.set()
     assert benchmark.execute(run, args) == (run, "not started", tmp_path / "runs" / f"{run.name}.log")
     assert started == [] and not (tmp_path / "results").exists()
+
+
+def test_summarize_runs_averages_other_scalars_over_the_final_stage(tmp_path):
+    from conftest import read_scalars
+
+    m = __import__("ppo_discrete")
+    m.main(m.Args(total_timesteps=2048, num_envs=2, num_steps=128, run_dir=str(tmp_path), run_name="s"))
+    r = subprocess.run([sys.executable, str(ROOT / "scripts/summarize_runs.py"), str(tmp_path / "s"), "--scalars", "losses/grad_norm"],
+                       capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    norms = read_scalars(tmp_path / "s")["losses/grad_norm"]  # steps 256, 512, ..., 2048: the last 30% is after 1433.6
+    expected = np.mean([v for step, v in norms if step > 0.7 * 2048])
+    assert len([s for s, _ in norms if s > 0.7 * 2048]) == 3
+    assert float(r.stdout.splitlines()[1].split()[-1]) == pytest.approx(expected, rel=1e-3)
+    r = subprocess.run([sys.executable, str(ROOT / "scripts/summarize_runs.py"), str(tmp_path / "s"), "--scalars", "losses/nope"],
+                       capture_output=True, text=True)
+    assert r.returncode == 1 and r.stderr == f"error: {tmp_path / 's'} has no scalar losses/nope (--scalars).\n"
