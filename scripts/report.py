@@ -186,7 +186,8 @@ def load(args: Args, envs: list[str], algos: list[str]) -> tuple[dict, dict]:
 def settings_key(r: dict) -> str:
     """What must be equal across the seeds of one cell: the script and its content hash, every argument but the seed."""
     m = r["meta"]
-    return json.dumps([m.get("script"), m.get("script_sha256"), m.get("external"), {k: v for k, v in m["args"].items() if k != "seed"}],
+    return json.dumps([m.get("script"), m.get("script_sha256"), (m.get("external") or {}).get("source"),
+                       {k: v for k, v in m["args"].items() if k != "seed"}],
                       sort_keys=True)
 
 
@@ -289,10 +290,11 @@ def main(args: Args) -> None:
         steps_returns = np.array(r["returns"], dtype=float).reshape(-1, 2)
         total = trained_steps(r["meta"]["args"])
         finals[env_id, algo, seed] = final_stage_return(steps_returns[:, 0], steps_returns[:, 1], total, args.final_fraction)
-        grid = grids.setdefault(env_id, np.linspace(0, total, args.grid_points + 1)[1:])
-        if grid[-1] != total:
-            sys.exit(f"error: {env_id} has runs with different budgets ({int(grid[-1])} and {total} steps); report them separately.")
-        curves[env_id, algo, seed] = curve(steps_returns[:, 0], steps_returns[:, 1], grid, args.window_fraction * total)
+        budget = r["meta"]["args"]["total_timesteps"]
+        grid = grids.setdefault(env_id, np.linspace(0, budget, args.grid_points + 1)[1:])
+        if grid[-1] != budget:
+            sys.exit(f"error: {env_id} has runs with different budgets ({int(grid[-1])} and {budget} steps); report them separately.")
+        curves[env_id, algo, seed] = curve(steps_returns[:, 0], steps_returns[:, 1], grid, args.window_fraction * budget)
 
     def seeds_of(env_id, algo):
         return [s for s in args.seeds if (env_id, algo, s) in runs]
