@@ -116,7 +116,8 @@ def base_algo(algo: str) -> str:
 
 
 def script_for(algo: str, env_id: str) -> str:
-    return "a2c.py" if base_algo(algo) == "a2c" else f"{base_algo(algo)}_{'continuous' if env_id in CONTINUOUS else 'discrete'}.py"
+    base = base_algo(algo)
+    return "a2c.py" if base == "a2c" else f"{base}_{'continuous' if env_id in CONTINUOUS else 'discrete'}.py"
 
 
 def preset_values(preset: dict, algo: str, total_timesteps: int | None) -> dict:
@@ -178,11 +179,10 @@ def validate_presets(presets: dict, envs: tuple[str, ...], path: Path) -> None:
             if not isinstance(value, dict):
                 sys.exit(f"error: {where} {key} must be a table ([{env_id}.{key}]), not {type(value).__name__}.")
             for field, v in value.items():
-                for algo in PRESET_TABLES[key]:
-                    script = script_for(algo, env_id)
+                if field in SET_BY_RUNNER:
+                    sys.exit(f"error: {path} [{env_id}.{key}] {field} is set by the runner, not by a presets table.")
+                for script in {script_for(algo, env_id) for algo in PRESET_TABLES[key]}:
                     hints = typing.get_type_hints(load_args_class(script))
-                    if field in SET_BY_RUNNER:
-                        sys.exit(f"error: {path} [{env_id}.{key}] {field} is set by the runner, not by a presets table.")
                     if field not in hints:
                         sys.exit(f"error: {path} [{env_id}.{key}] {field} is not a setting of {script} (see python {script} --help).")
                     if not accepts(hints[field], v):
@@ -292,7 +292,8 @@ def execute(run: Run, args: Args) -> tuple[Run, int, Path]:
         old.unlink()
     start = time.time()
     env = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
-    made = fingerprint(run)  # before the run: the script that is started is the one recorded
+    made = fingerprint(run)  # before the run: the script and presets that are started are the ones recorded
+    preset = read_presets(args.presets).get(run.env_id)
     with open(log_path, "w") as log:
         with START_LOCK:
             if STOPPING.is_set():
@@ -305,8 +306,7 @@ def execute(run: Run, args: Args) -> tuple[Run, int, Path]:
         return run, code, log_path
     wall = time.time() - start
     result = read_events(event_dir)
-    presets = read_presets(args.presets)
-    result["meta"] = {"env_id": run.env_id, "algo": run.algo, "seed": run.seed, **made, "preset": presets.get(run.env_id),
+    result["meta"] = {"env_id": run.env_id, "algo": run.algo, "seed": run.seed, **made, "preset": preset,
                       "arm_settings": parse_arm(run.algo)[1], "command": shlex.join(["python", run.script, *command(run, args)[2:]]),
                       "wall_time_s": round(wall, 1), "sps": result.pop("sps"), "git_commit": git_commit(),
                       "versions": {p: metadata.version(p) for p in ("torch", "gymnasium", "numpy")},
@@ -366,8 +366,8 @@ def pid_alive(pid: int) -> bool:
         os.kill(pid, 0)
     except ProcessLookupError:
         return False
-    except PermissionError:
-        return True
+    except PermissionError:  # alive, owned by someone else
+        pass
     return True
 
 

@@ -111,7 +111,7 @@ def reference_update(rec, capo=False, a2c=False):
     grads, norms = [], []
     state = [dict(m=torch.zeros_like(p), v=torch.zeros_like(p)) for p in params]
     for k, mb in enumerate(minibatches, 1):
-        logp, entropy, value = agent.evaluate(obs[mb], actions[mb] if not a2c or actions.dim() > 1 else actions[mb])
+        logp, entropy, value = agent.evaluate(obs[mb], actions[mb])
         a = adv[mb]
         if args.norm_adv and scope == "minibatch":
             a = normalise(a, args.adv_clip)
@@ -168,7 +168,8 @@ def test_one_update_equals_the_float64_reference(name, overrides, tmp_path, monk
         torch.testing.assert_close(p.detach().double(), w.detach(), rtol=0, atol=0.01 * rec["args"].learning_rate)
     logged = read_scalars(tmp_path / "run")["losses/grad_norm"]
     assert logged[0][1] == pytest.approx(sum(norms) / len(norms), rel=1e-4)  # the mean pre-clip norm of the iteration
-    assert rec.get("clipped_value_terms", 0) > 0 if rec["args"].__dict__.get("clip_vloss") else True
+    if getattr(rec["args"], "clip_vloss", False):
+        assert rec.get("clipped_value_terms", 0) > 0  # the clipped branch was taken somewhere
     clipped = [n > rec["args"].max_grad_norm for n in norms]
     assert all(clipped) if rec["args"].max_grad_norm < 1 else not any(clipped)  # each case exercises what it claims
 
