@@ -181,7 +181,7 @@ def validate_presets(presets: dict, envs: tuple[str, ...], path: Path) -> None:
             for field, v in value.items():
                 if field in SET_BY_RUNNER:
                     sys.exit(f"error: {path} [{env_id}.{key}] {field} is set by the runner, not by a presets table.")
-                for script in {script_for(algo, env_id) for algo in PRESET_TABLES[key]}:
+                for script in dict.fromkeys(script_for(algo, env_id) for algo in PRESET_TABLES[key]):  # ordered: the same message every run
                     hints = typing.get_type_hints(load_args_class(script))
                     if field not in hints:
                         sys.exit(f"error: {path} [{env_id}.{key}] {field} is not a setting of {script} (see python {script} --help).")
