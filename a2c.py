@@ -5,12 +5,15 @@ Defaults are Stable-Baselines3's A2C (n_steps 5, RMSprop, lr 7e-4, no advantage 
 RL Zoo's 8 environments for CartPole-v1; the networks, rollout and logging are those of the PPO and CAPO scripts.
     python a2c.py --env-id CartPole-v1
 """
+import copy
+import functools
 import importlib
 import math
 import os
 import random
 import sys
 import time
+import warnings
 from dataclasses import dataclass
 from typing import Literal
 
@@ -19,6 +22,7 @@ import numpy as np
 import torch
 import torch.nn as nn
 import tyro
+from torch.fx.experimental.proxy_tensor import make_fx
 from torch.utils.tensorboard import SummaryWriter
 
 PAPER_IDS = {"LunarLander-v2": "LunarLander-v3", "LunarLanderContinuous-v2": "LunarLanderContinuous-v3"}
@@ -36,12 +40,14 @@ class Args:
     """the name of this experiment, part of the run name"""
     seed: int = 1
     """seed of python, numpy, torch and the environments"""
+    num_seeds: int = 1
+    """train seeds seed, seed+1, ..., seed+num_seeds-1 side by side in this process (torch.func), each a full run"""
     num_threads: int = 1
     """torch CPU threads (one is fastest for networks this small)"""
     run_dir: str = "runs"
     """TensorBoard logs go to {run_dir}/{run_name}/"""
     run_name: str | None = None
-    """the run's name; default {env_id}__{exp_name}__{seed}__{unix time}"""
+    """the run's name; default {env_id}__{exp_name}__{seed}__{unix time}; a {seed} in it becomes each run's seed"""
     save_model: bool = False
     """save the agent (and normalisation statistics) to {run_dir}/{run_name}/{exp_name}.pt"""
     capture_video: bool = False
@@ -91,6 +97,10 @@ def check_args(args: Args) -> None:
         (args.num_envs >= 1, f"--num-envs must be at least 1 (got {args.num_envs})."),
         (args.num_steps >= 1, f"--num-steps must be at least 1 (got {args.num_steps})."),
         (args.num_threads >= 1, f"--num-threads must be at least 1 (got {args.num_threads})."),
+        (args.num_seeds >= 1, f"--num-seeds must be at least 1 (got {args.num_seeds})."),
+        (args.num_seeds == 1 or not args.capture_video, "--capture-video films a single run; it needs --num-seeds 1."),
+        (args.num_seeds == 1 or args.run_name is None or "{seed}" in args.run_name,
+         "--run-name names one run; with --num-seeds it needs a {seed} placeholder, e.g. --run-name 'CartPole__ppo__{seed}'."),
         (args.total_timesteps >= batch_size,
          f"--total-timesteps {args.total_timesteps} is smaller than one batch of {batch_size} steps."),
         (args.learning_rate > 0 and math.isfinite(args.learning_rate),
@@ -136,50 +146,56 @@ def make_env(env_id: str, video_dir: str | None = None):
 
 class EnvpoolVecEnv:
     """envpool's vector env with gymnasium's SAME_STEP autoreset semantics: a finished env is reset within the
-    step that ended it and its final observation is in infos["final_obs"], so the rollout treats both alike."""
+    step that ended it and its final observation is in infos["final_obs"], so the rollout treats both alike.
+    One envpool per seed (envpool seeds env i with seed + i), side by side as one vector env."""
 
-    def __init__(self, env_id: str, num_envs: int, seed: int):
+    def __init__(self, env_id: str, num_envs: int, seeds: list[int]):
         try:
             import envpool
         except ImportError:
             sys.exit('error: --env-backend envpool needs the envpool package: pip install -e ".[envpool]".')
         if env_id not in envpool.list_all_envs():
             sys.exit(f"error: --env-id {env_id} is not provided by envpool; use --env-backend gymnasium.")
-        self.env = envpool.make(env_id, env_type="gymnasium", num_envs=num_envs, seed=seed)
-        self.num_envs, self.single_observation_space, self.single_action_space = num_envs, self.env.observation_space, self.env.action_space
+        self.pools = [envpool.make(env_id, env_type="gymnasium", num_envs=num_envs, seed=seed) for seed in seeds]
+        self.num_envs, self.single_observation_space, self.single_action_space = num_envs * len(seeds), self.pools[0].observation_space, self.pools[0].action_space
         box = isinstance(self.single_action_space, gym.spaces.Box)
         self.bounds = (self.single_action_space.low, self.single_action_space.high) if box else None
 
-    def reset(self, seed: int | None = None):
-        return self.env.reset()  # seeded when made, env i with seed + i
+    def reset(self, seed: list[int] | None = None):
+        return np.concatenate([pool.reset()[0] for pool in self.pools]), {}  # seeded when made
 
     def step(self, actions: np.ndarray):
         if self.bounds is not None:
             actions = np.clip(actions, *self.bounds)  # as gymnasium's ClipAction
-        obs, reward, terminated, truncated, _ = self.env.step(actions)
+        steps = [pool.step(a) for pool, a in zip(self.pools, np.split(actions, len(self.pools)))]
+        obs, reward, terminated, truncated = (np.concatenate(x) for x in zip(*(s[:4] for s in steps)))
         infos, done = {}, terminated | truncated
         if done.any():  # reset now; without it envpool would ignore the next action of these envs
             ids = np.flatnonzero(done)
             infos["final_obs"], infos["_final_obs"] = np.empty(self.num_envs, dtype=object), done
             infos["final_obs"][ids] = list(obs[ids])
-            obs = obs.copy()
-            obs[ids] = self.env.reset(ids)[0]
+            n = self.num_envs // len(self.pools)
+            for k in np.unique(ids // n):
+                own = ids[ids // n == k]
+                obs[own] = self.pools[k].reset(own - k * n)[0]
         return obs, reward, terminated, truncated, infos
 
     def close(self) -> None:
-        self.env.close()
+        for pool in self.pools:
+            pool.close()
 
 
-def make_envs(env_id: str, num_envs: int, video_dir: str | None = None, backend: str = "gymnasium", seed: int = 0):
-    # SAME_STEP autoreset: a finished env resets inside the step that ended it, so every step's action counts
+def make_envs(env_id: str, num_envs: int, video_dir: str | None = None, backend: str = "gymnasium", seeds: list[int] = (0,)):
+    # SAME_STEP autoreset: a finished env resets inside the step that ended it, so every step's action counts;
+    # num_envs envs for each seed, side by side (reset seeds them: see Rollout)
     try:
         if backend == "envpool":
             if video_dir is not None:
                 sys.exit("error: --capture-video needs --env-backend gymnasium.")
-            envs = EnvpoolVecEnv(env_id, num_envs, seed)
+            envs = EnvpoolVecEnv(env_id, num_envs, list(seeds))
         else:
             envs = gym.vector.SyncVectorEnv(
-                [make_env(env_id, video_dir if i == 0 else None) for i in range(num_envs)],
+                [make_env(env_id, video_dir if i == 0 else None) for i in range(num_envs * len(seeds))],
                 autoreset_mode=gym.vector.AutoresetMode.SAME_STEP,
             )
     except gym.error.Error as e:
@@ -212,6 +228,10 @@ class DiscreteAgent(nn.Module):
             layer_init(nn.Linear(64, 64)), nn.Tanh(),
             layer_init(nn.Linear(64, n_actions), std=0.01),
         )
+
+    def forward(self, method: str, *xs: torch.Tensor):
+        """agent(method, ...) calls that method: the one entry torch.func.functional_call has (see Seeds)."""
+        return getattr(self, method)(*xs)
 
     def get_value(self, x: torch.Tensor) -> torch.Tensor:
         return self.critic(x).squeeze(-1)
@@ -246,6 +266,10 @@ class ContinuousAgent(nn.Module):
         )
         self.actor_logstd = nn.Parameter(torch.zeros(1, action_dim))
 
+    def forward(self, method: str, *xs: torch.Tensor):
+        """agent(method, ...) calls that method: the one entry torch.func.functional_call has (see Seeds)."""
+        return getattr(self, method)(*xs)
+
     def get_value(self, x: torch.Tensor) -> torch.Tensor:
         return self.critic(x).squeeze(-1)
 
@@ -270,58 +294,67 @@ def clip10(x: np.ndarray) -> np.ndarray:
 
 
 class RunningMeanStd:
-    """Running mean and variance over batches (parallel algorithm), as gymnasium's normalisation wrappers keep them."""
+    """Running mean and variance over batches (parallel algorithm), as gymnasium's normalisation wrappers keep them.
+    With `groups` > 1, one set of statistics per group of equal consecutive rows (per seed with --num-seeds)."""
 
-    def __init__(self, shape: tuple = ()):
-        self.mean, self.var, self.count = np.zeros(shape), np.ones(shape), 1e-4
+    def __init__(self, shape: tuple = (), groups: int = 1):
+        self.mean, self.var, self.count = np.zeros((groups,) + shape), np.ones((groups,) + shape), 1e-4
 
     def update(self, x: np.ndarray) -> None:
-        n = x.shape[0]
-        batch_mean, batch_var = x.mean(0), x.var(0) if n > 1 else 0.0  # numpy's var costs more than the env step
+        x = x.reshape((len(self.mean), -1) + x.shape[1:])  # (groups, rows of each, ...)
+        n = x.shape[1]
+        batch_mean, batch_var = x.mean(1), x.var(1) if n > 1 else 0.0  # numpy's var costs more than the env step
         delta, total = batch_mean - self.mean, self.count + n
         self.mean = self.mean + delta * n / total
         self.var = (self.var * self.count + batch_var * n + delta**2 * self.count * n / total) / total
         self.count = total
 
-    def normalize(self, x: np.ndarray) -> np.ndarray:
-        """(x - mean) / sqrt(var + 1e-8), clipped to [-10, 10], as float32."""
-        return clip10((x - self.mean) / np.sqrt(self.var + ETA)).astype(np.float32)
+    def normalize(self, x: np.ndarray, group: np.ndarray | None = None) -> np.ndarray:
+        """(x - mean) / sqrt(var + 1e-8), clipped to [-10, 10], as float32; row i with the statistics of group[i]."""
+        mean, var = (self.mean, self.var) if group is None else (self.mean[group], self.var[group])
+        return clip10((x - mean) / np.sqrt(var + ETA)).astype(np.float32)
 
 
 class Rollout:
     """Steps the vector env and fills the (num_steps, num_envs) batch.
 
     Normalisation follows CleanRL's wrappers (NormalizeObservation, NormalizeReward, both clipped to 10),
-    with one set of statistics shared by all envs so it can be saved with the model. Returns are logged raw.
+    with one set of statistics shared by all envs of a run so it can be saved with the model. Returns are logged raw.
+    With a list of seeds (--num-seeds), the envs are those of each seed's run side by side, seed-major, and each
+    seed keeps its own statistics.
     """
 
-    def __init__(self, envs: gym.vector.VectorEnv, num_steps: int, gamma: float, norm_obs: bool, norm_reward: bool, seed: int,
-                 bootstrap_truncation: bool = True):
+    def __init__(self, envs: gym.vector.VectorEnv, num_steps: int, gamma: float, norm_obs: bool, norm_reward: bool,
+                 seed: int | list[int], bootstrap_truncation: bool = True):
         self.envs, self.num_steps, self.gamma, self.bootstrap_truncation = envs, num_steps, gamma, bootstrap_truncation
         space = envs.single_action_space  # Discrete(n, start=s) takes actions s..s+n-1; the policy indexes 0..n-1
         self.action_start = int(space.start) if isinstance(space, gym.spaces.Discrete) else 0
-        self.obs_rms = RunningMeanStd(envs.single_observation_space.shape) if norm_obs else None
-        self.return_rms = RunningMeanStd() if norm_reward else None
+        seeds = [seed] if isinstance(seed, int) else seed
         n = envs.num_envs
+        self.seed_of = np.repeat(np.arange(len(seeds)), n // len(seeds))  # env column -> index of its seed
+        self.obs_rms = RunningMeanStd(envs.single_observation_space.shape, len(seeds)) if norm_obs else None
+        self.return_rms = RunningMeanStd((), len(seeds)) if norm_reward else None
         self.discounted_return, self.episode_return, self.episode_length = np.zeros(n), np.zeros(n), np.zeros(n, dtype=np.int64)
-        self.next_obs = self.normalize_obs(envs.reset(seed=seed)[0], update=True)
+        reset_seeds = [s + i for s in seeds for i in range(n // len(seeds))]  # a seed's env i gets seed + i, as in its single run
+        self.next_obs = self.normalize_obs(envs.reset(seed=reset_seeds)[0], update=True)
 
-    def normalize_obs(self, obs: np.ndarray, update: bool) -> np.ndarray:
+    def normalize_obs(self, obs: np.ndarray, update: bool, columns: np.ndarray | None = None) -> np.ndarray:
+        """The observations of all envs, or of the env `columns` given."""
         if self.obs_rms is None:
             return obs.astype(np.float32)
         if update:
             self.obs_rms.update(obs)
-        return self.obs_rms.normalize(obs)
+        return self.obs_rms.normalize(obs, self.seed_of if columns is None else self.seed_of[columns])
 
     def scale_reward(self, reward: np.ndarray, terminated: np.ndarray) -> np.ndarray:
         if self.return_rms is None:
             return reward
         self.discounted_return = self.discounted_return * self.gamma * (1 - terminated) + reward
         self.return_rms.update(self.discounted_return)
-        return clip10(reward / np.sqrt(self.return_rms.var + ETA))
+        return clip10(reward / np.sqrt(self.return_rms.var[self.seed_of] + ETA))
 
-    def collect(self, agent: nn.Module):
-        """Returns the batch as a dict of tensors and the finished episodes as (step index, return, length)."""
+    def collect(self, agent):
+        """Returns the batch as a dict of tensors and the finished episodes as (seed index, step index, return, length)."""
         T, n = self.num_steps, self.envs.num_envs
         # numpy buffers and lists of tensors: indexing torch tensors per step costs more than the math
         obs = np.zeros((T, n) + self.envs.single_observation_space.shape, dtype=np.float32)
@@ -343,12 +376,12 @@ class Rollout:
                 done = term | trunc
                 if done.any():
                     for i in np.flatnonzero(done):
-                        episodes.append((t, self.episode_return[i], self.episode_length[i]))
+                        episodes.append((self.seed_of[i], t, self.episode_return[i], self.episode_length[i]))
                     self.episode_return[done], self.episode_length[done] = 0, 0
                     cut = np.flatnonzero(trunc & ~term)
                     if len(cut):  # time limit: bootstrap from the true final observation, not the reset one
-                        final_obs = self.normalize_obs(np.stack(infos["final_obs"][cut]), update=False)
-                        final_values[t, cut] = agent.get_value(torch.from_numpy(final_obs)).numpy()
+                        final_obs = self.normalize_obs(np.stack(infos["final_obs"][cut]), update=False, columns=cut)
+                        final_values[t, cut] = agent.get_value(torch.from_numpy(final_obs), self.seed_of[cut]).numpy()
                 self.next_obs = self.normalize_obs(next_obs, update=True)
             values.append(agent.get_value(torch.from_numpy(self.next_obs)))
         values = torch.stack(values)
@@ -358,6 +391,94 @@ class Rollout:
                      rewards=torch.from_numpy(rewards), values=values[:-1], next_values=next_values,
                      terminated=terminated.float(), episode_ends=(terminated | truncated).float())
         return batch, episodes
+
+
+def traced(fn):
+    """fn, a function of tensors, run as the graph of the operations it makes: recorded once per input shapes
+    (torch.fx make_fx, through vmap and functional_call), then replayed by torch.jit. The same arithmetic, without the
+    Python overhead that vmap and functional_call add to every call, which is most of the cost for networks this small."""
+    graphs = {}
+
+    def call(*xs: torch.Tensor):
+        key = tuple((x.shape, x.dtype) for x in xs)
+        if key not in graphs:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")  # torch.jit.trace is deprecated for torch.compile, which needs a C++ compiler here
+                graphs[key] = torch.jit.trace(make_fx(fn)(*xs), xs, check_trace=False)
+        return graphs[key](*xs)
+
+    return call
+
+
+class Seeds:
+    """The agents of --num-seeds runs trained side by side in one process, as PureJaxRL vmaps training over seeds.
+
+    With one seed this is the Agent itself. With K, the K agents' parameters are stacked along a leading seed
+    dimension (torch.func.stack_module_state) and each Agent method runs for all seeds at once (torch.func.vmap over
+    functional_call), the per-seed code unchanged. Rows of every input are seed-major: with m rows per seed, seed k
+    owns rows k m .. (k + 1) m - 1, and each row meets only its seed's parameters. Seeds share no parameter, so the
+    gradient of the sum of their losses is each seed's own gradient, and an element-wise optimizer over the stacked
+    parameters (Adam, RMSprop) is K independent optimizers."""
+
+    def __init__(self, agents: list[nn.Module]):
+        self.agent, self.num_seeds = agents[0], len(agents)
+        if self.num_seeds == 1:
+            self.params = dict(self.agent.named_parameters())
+            return
+        self.params = torch.func.stack_module_state(agents)[0]
+        base, names = copy.deepcopy(self.agent).to("meta"), list(self.params)  # the computation only; the parameters are self.params
+
+        def call(method, *tensors):  # the parameters, then the method's inputs
+            return torch.func.functional_call(base, dict(zip(names, tensors)), (method,) + tensors[len(names):])
+
+        self.vmapped = {m: torch.func.vmap(functools.partial(call, m), randomness="different") for m in ("act", "evaluate", "get_value")}
+        self.batched = {m: traced(f) for m, f in self.vmapped.items()}
+
+    def run(self, method: str, *xs: torch.Tensor):
+        if self.num_seeds == 1:
+            return getattr(self.agent, method)(*xs)
+        out = self.batched[method](*self.params.values(), *(x.unflatten(0, (self.num_seeds, -1)) for x in xs))
+        return tuple(y.flatten(0, 1) for y in out) if isinstance(out, tuple) else out.flatten(0, 1)
+
+    def act(self, x: torch.Tensor):
+        return self.run("act", x)
+
+    def evaluate(self, x: torch.Tensor, action: torch.Tensor):
+        return self.run("evaluate", x, action)
+
+    def get_value(self, x: torch.Tensor, seed: np.ndarray | None = None) -> torch.Tensor:
+        """Values of seed-major rows, or of rows from a few envs whose seed indices are `seed`."""
+        if seed is None or self.num_seeds == 1:
+            return self.run("get_value", x)
+        own = [p[torch.from_numpy(seed)] for p in self.params.values()]  # each row with its seed's parameters
+        return self.vmapped["get_value"](*own, x.unsqueeze(1)).flatten()  # not traced: the number of rows varies
+
+    def per_seed(self, fn):
+        """fn of one seed's tensors, applied to each seed's slice of (K, ...) tensors. With one seed, fn itself: a
+        function of all the elements is then a function of that seed's elements."""
+        return fn if self.num_seeds == 1 else traced(torch.func.vmap(fn))
+
+    def parameters(self) -> list[torch.Tensor]:
+        return list(self.params.values())
+
+    def clip_grad_norm_(self, max_norm: float) -> torch.Tensor:
+        """nn.utils.clip_grad_norm_ for each seed's own gradient; returns the K norms before clipping."""
+        grads = [p.grad for p in self.params.values()]
+        if self.num_seeds == 1:
+            return nn.utils.clip_grad_norm_(self.parameters(), max_norm, foreach=True).view(1)
+        norms = torch.linalg.vector_norm(torch.stack([torch.linalg.vector_norm(g.flatten(1), dim=1) for g in grads]), dim=0)
+        scale = torch.clamp(max_norm / (norms + 1e-6), max=1.0)
+        torch._foreach_mul_(grads, [scale.view((-1,) + (1,) * (g.dim() - 1)) for g in grads])
+        return norms
+
+    def unstack(self) -> list[nn.Module]:
+        """One Agent per seed holding that seed's parameters (with one seed, the Agent trained)."""
+        if self.num_seeds == 1:
+            return [self.agent]
+        agents = [copy.deepcopy(self.agent) for _ in range(self.num_seeds)]
+        for k, agent in enumerate(agents):
+            agent.load_state_dict({name: p[k].detach().clone() for name, p in self.params.items()})
+        return agents
 
 
 # ALGO LOGIC: advantages and loss, pure functions over (num_steps, num_envs) tensors
@@ -376,88 +497,108 @@ def gae(deltas, episode_ends, gamma, lam):
     return torch.from_numpy(advantages)
 
 
-def main(args: Args) -> nn.Module:
+def main(args: Args) -> list[nn.Module]:
+    """Trains --num-seeds runs; returns their agents, one per seed."""
     check_args(args)
     env_id = resolve_env_id(args.env_id)
     batch_size = args.num_envs * args.num_steps
     num_iterations = args.total_timesteps // batch_size
-    run_name = args.run_name or f"{env_id}__{args.exp_name}__{args.seed}__{int(time.time())}"
+    seeds = [args.seed + k for k in range(args.num_seeds)]
+    K = len(seeds)
+    run_names = [(args.run_name or f"{env_id}__{args.exp_name}__{{seed}}__{int(time.time())}").replace("{seed}", str(s)) for s in seeds]
 
     random.seed(args.seed)
     np.random.seed(args.seed)
     torch.manual_seed(args.seed)
     torch.set_num_threads(args.num_threads)
 
-    envs = make_envs(env_id, args.num_envs, f"videos/{run_name}" if args.capture_video else None, args.env_backend, args.seed)
-    rollout = Rollout(envs, args.num_steps, args.gamma, args.norm_obs, args.norm_reward, args.seed)
+    envs = make_envs(env_id, args.num_envs, f"videos/{run_names[0]}" if args.capture_video else None, args.env_backend, seeds)
+    rollout = Rollout(envs, args.num_steps, args.gamma, args.norm_obs, args.norm_reward, seeds)
     obs_dim = int(np.prod(envs.single_observation_space.shape))
-    if isinstance(envs.single_action_space, gym.spaces.Discrete):
-        agent = DiscreteAgent(obs_dim, int(envs.single_action_space.n))
-    else:
-        agent = ContinuousAgent(obs_dim, int(np.prod(envs.single_action_space.shape)))
-    optimizer = torch.optim.RMSprop(agent.parameters(), lr=args.learning_rate, alpha=args.rms_prop_alpha, eps=args.rms_prop_eps, foreach=True)
-    writer = SummaryWriter(os.path.join(args.run_dir, run_name))
-    writer.add_text("hyperparameters", "|param|value|\n|-|-|\n" + "\n".join(f"|{k}|{v}|" for k, v in vars(args).items()))
+    initial = []
+    for s in seeds:  # each seed starts from the parameters of its single run
+        torch.manual_seed(s)
+        if isinstance(envs.single_action_space, gym.spaces.Discrete):
+            initial.append(DiscreteAgent(obs_dim, int(envs.single_action_space.n)))
+        else:
+            initial.append(ContinuousAgent(obs_dim, int(np.prod(envs.single_action_space.shape))))
+    agents = Seeds(initial)
+    optimizer = torch.optim.RMSprop(agents.parameters(), lr=args.learning_rate, alpha=args.rms_prop_alpha, eps=args.rms_prop_eps, foreach=True)
+    writers = [SummaryWriter(os.path.join(args.run_dir, name)) for name in run_names]
+    for s, writer in zip(seeds, writers):
+        writer.add_text("hyperparameters", "|param|value|\n|-|-|\n" + "\n".join(f"|{k}|{v}|" for k, v in {**vars(args), "seed": s}.items()))
 
-    global_step, start_time, recent_returns, shown = 0, time.time(), [], 0
+    def per_seed_batch(x: torch.Tensor) -> torch.Tensor:  # (T, K num_envs, ...) -> (K, T num_envs, ...), each in its single run's order
+        return x.unflatten(1, (K, args.num_envs)).transpose(0, 1).flatten(1, 2)
+
+    def rollout_loss(logprob, entropy, newvalue, advantages, returns):
+        """One seed's loss on its n-step batch and what is logged of it."""
+        if args.norm_adv:
+            advantages = (advantages - advantages.mean()) / (advantages.std() + ETA)
+        pg_loss = -(advantages * logprob).mean()
+        v_loss = ((newvalue - returns) ** 2).mean()
+        entropy_loss = entropy.mean()
+        logged = torch.stack([pg_loss, v_loss, entropy_loss]).detach()
+        return pg_loss + args.vf_coef * v_loss - args.ent_coef * entropy_loss, logged
+
+    loss_per_seed = agents.per_seed(rollout_loss)
+    global_step, start_time, recent_returns, shown = 0, time.time(), [[] for _ in seeds], 0
     for iteration in range(1, num_iterations + 1):
         lr = (1.0 - (iteration - 1.0) / num_iterations) * args.learning_rate if args.anneal_lr else args.learning_rate
         optimizer.param_groups[0]["lr"] = lr
 
-        batch, episodes = rollout.collect(agent)
-        for t, episode_return, episode_length in episodes:
-            writer.add_scalar("charts/episodic_return", episode_return, global_step + (t + 1) * args.num_envs)
-            writer.add_scalar("charts/episodic_length", episode_length, global_step + (t + 1) * args.num_envs)
-            recent_returns = (recent_returns + [episode_return])[-20:]
-        global_step += batch_size
+        batch, episodes = rollout.collect(agents)
+        for k, t, episode_return, episode_length in episodes:
+            writers[k].add_scalar("charts/episodic_return", episode_return, global_step + (t + 1) * args.num_envs)
+            writers[k].add_scalar("charts/episodic_length", episode_length, global_step + (t + 1) * args.num_envs)
+            recent_returns[k] = (recent_returns[k] + [episode_return])[-20:]
+        global_step += batch_size  # steps of each seed
 
+        # the seeds' envs are extra columns here: the advantage math never mixes columns
         deltas = td_residuals(batch["rewards"], batch["values"], batch["next_values"], batch["terminated"], args.gamma)
         advantages = gae(deltas, batch["episode_ends"], args.gamma, args.gae_lambda)
         returns = advantages + batch["values"]
-
-        b_obs = batch["obs"].reshape((batch_size,) + envs.single_observation_space.shape)
-        b_actions = batch["actions"].reshape((batch_size,) + envs.single_action_space.shape)
-        b_advantages, b_returns, b_values = (x.reshape(-1) for x in (advantages, returns, batch["values"]))
-        if args.norm_adv:
-            b_advantages = (b_advantages - b_advantages.mean()) / (b_advantages.std() + ETA)
+        b_obs, b_actions, b_advantages, b_returns, b_values = map(per_seed_batch, (batch["obs"], batch["actions"], advantages, returns, batch["values"]))
 
         # ALGO LOGIC: one gradient step on the whole n-step batch
-        logprob, entropy, newvalue = agent.evaluate(b_obs, b_actions)
-        pg_loss = -(b_advantages * logprob).mean()
-        v_loss = ((newvalue - b_returns) ** 2).mean()
-        entropy_loss = entropy.mean()
-        loss = pg_loss + args.vf_coef * v_loss - args.ent_coef * entropy_loss
-        if not torch.isfinite(loss):
+        logprob, entropy, newvalue = (x.unflatten(0, (K, -1)) for x in agents.evaluate(b_obs.flatten(0, 1), b_actions.flatten(0, 1)))
+        loss, logged = loss_per_seed(logprob, entropy, newvalue, b_advantages, b_returns)
+        if not torch.isfinite(loss).all():
             sys.exit(f"error: the loss became non-finite at iteration {iteration}; stopping rather than training on NaN.")
         optimizer.zero_grad()
-        loss.backward()
-        grad_norm = nn.utils.clip_grad_norm_(agent.parameters(), args.max_grad_norm, foreach=True)  # before clipping
+        loss.sum().backward()  # each seed's parameters get its own loss's gradient
+        grad_norm = agents.clip_grad_norm_(args.max_grad_norm)  # per seed, before clipping
         optimizer.step()
-        if not all(torch.isfinite(p).all() for p in agent.parameters()):
+        if not all(torch.isfinite(p).all() for p in agents.parameters()):
             sys.exit(f"error: a parameter became non-finite at iteration {iteration}; stopping.")
 
-        var_y = b_returns.var().item() if batch_size > 1 else 0.0
-        explained_var = np.nan if var_y == 0 else 1 - (b_returns - b_values).var().item() / var_y
-        sps = int(global_step / (time.time() - start_time))
-        for name, value in [("charts/learning_rate", lr), ("losses/value_loss", v_loss.item()), ("losses/policy_loss", pg_loss.item()),
-                            ("losses/entropy", entropy_loss.item()), ("losses/explained_variance", explained_var), ("losses/grad_norm", grad_norm.item()), ("charts/SPS", sps)]:
-            writer.add_scalar(name, value, global_step)
+        sps = int(global_step / (time.time() - start_time))  # each seed's steps per second
+        for k, writer in enumerate(writers):
+            pg_loss, v_loss, entropy_loss = logged.view(K, 3)[k].tolist()
+            var_y = b_returns[k].var().item() if batch_size > 1 else 0.0
+            explained_var = np.nan if var_y == 0 else 1 - (b_returns[k] - b_values[k]).var().item() / var_y
+            for name, value in [("charts/learning_rate", lr), ("losses/value_loss", v_loss), ("losses/policy_loss", pg_loss),
+                                ("losses/entropy", entropy_loss), ("losses/explained_variance", explained_var), ("losses/grad_norm", grad_norm[k].item()), ("charts/SPS", sps)]:
+                writer.add_scalar(name, value, global_step)
         if iteration * 20 // num_iterations > shown or iteration == num_iterations:
             shown = iteration * 20 // num_iterations
-            mean_return = f"{np.mean(recent_returns):.1f}" if recent_returns else "n/a"
-            print(f"{global_step}/{num_iterations * batch_size} steps | SPS {sps} | mean return (last 20 episodes) {mean_return}")
+            mean_return = " ".join(f"{np.mean(r):.1f}" if r else "n/a" for r in recent_returns)
+            print(f"{global_step}/{num_iterations * batch_size} steps | SPS {sps}{f' per seed x {K} seeds' if K > 1 else ''} | mean return (last 20 episodes) {mean_return}")
 
+    trained = agents.unstack()
     if args.save_model:
-        path = os.path.join(args.run_dir, run_name, f"{args.exp_name}.pt")
-        obs_rms = rollout.obs_rms and {"mean": torch.tensor(rollout.obs_rms.mean), "var": torch.tensor(rollout.obs_rms.var),
-                                       "count": float(rollout.obs_rms.count)}
-        torch.save({"model": agent.state_dict(), "args": vars(args), "env_id": env_id, "obs_rms": obs_rms,
-                    "script": os.path.basename(__file__)}, path + ".tmp")
-        os.replace(path + ".tmp", path)  # a killed save leaves no half-written model
-        print(f"model saved to {path}")
+        for k, (s, name, agent) in enumerate(zip(seeds, run_names, trained)):
+            path = os.path.join(args.run_dir, name, f"{args.exp_name}.pt")
+            obs_rms = rollout.obs_rms and {"mean": torch.tensor(rollout.obs_rms.mean[k]), "var": torch.tensor(rollout.obs_rms.var[k]),
+                                           "count": float(rollout.obs_rms.count)}
+            torch.save({"model": agent.state_dict(), "args": {**vars(args), "seed": s}, "env_id": env_id, "obs_rms": obs_rms,
+                        "script": os.path.basename(__file__)}, path + ".tmp")
+            os.replace(path + ".tmp", path)  # a killed save leaves no half-written model
+            print(f"model saved to {path}")
     envs.close()
-    writer.close()
-    return agent
+    for writer in writers:
+        writer.close()
+    return trained
 
 
 if __name__ == "__main__":

@@ -54,7 +54,7 @@ class StubAgent:
     def __init__(self, continuous):
         self.continuous = continuous
 
-    def get_value(self, x):
+    def get_value(self, x, seed=None):
         return 10 * x[:, 0] + 1
 
     def act(self, x):

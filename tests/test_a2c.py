@@ -13,7 +13,7 @@ a2c = script("a2c")
 
 def run(tmp_path, env_id, run_name="run", **overrides):
     args = a2c.Args(env_id=env_id, run_dir=str(tmp_path), run_name=run_name, total_timesteps=400, **overrides)
-    return a2c.main(args)
+    return a2c.main(args)[0]
 
 
 def test_defaults_are_sb3_a2c_with_rl_zoo_envs():

@@ -14,7 +14,7 @@ ENV = {"discrete": "CartPole-v1", "continuous": "Pendulum-v1"}
 def run(name, tmp_path, **overrides):
     m = script(name)
     args = m.Args(env_id=ENV[name.split("_")[1]], run_dir=str(tmp_path), run_name="run", **SHORT)
-    return m.main(dataclasses.replace(args, **overrides))
+    return m.main(dataclasses.replace(args, **overrides))[0]
 
 
 @pytest.mark.parametrize("kind", ["discrete", "continuous"])

@@ -24,7 +24,7 @@ def short_envpool(monkeypatch):
 @pytest.mark.parametrize("backend", ["gymnasium", "envpool"])
 def test_same_rollout_checks_on_both_backends(name, backend, short_envpool):
     m = script(name)
-    envs = m.make_envs("CartPole3-v1" if backend == "gymnasium" else "CartPole-v1", 2, backend=backend, seed=0)
+    envs = m.make_envs("CartPole3-v1" if backend == "gymnasium" else "CartPole-v1", 2, backend=backend, seeds=[0])
     finals, step = [], envs.step
 
     def recording_step(actions):  # keep each step's final observations, to check the bootstrap value against
@@ -45,7 +45,7 @@ def test_same_rollout_checks_on_both_backends(name, backend, short_envpool):
         assert batch["next_values"][t].tolist() == pytest.approx((10 * final[:, 0] + 1).tolist())
         assert not torch.allclose(batch["next_values"][t], batch["values"][t + 1])
     assert batch["obs"][3].abs().max() <= 0.05  # CartPole's reset state
-    assert [(t, r, n) for t, r, n in episodes] == [(2, 3.0, 3)] * 2 + [(5, 3.0, 3)] * 2
+    assert [(t, r, n) for _, t, r, n in episodes] == [(2, 3.0, 3)] * 2 + [(5, 3.0, 3)] * 2
 
 
 def test_envpool_training_run_and_errors(tmp_path):

@@ -24,7 +24,7 @@ def train_and_save(name, env_id, tmp_path):
                                total_timesteps=512, num_envs=2, num_steps=128, norm_obs=True)
     if hasattr(args, "num_minibatches"):
         args = dataclasses.replace(args, num_minibatches=4, update_epochs=1)
-    return m.main(args), tmp_path / "run" / f"{name}.pt"
+    return m.main(args)[0], tmp_path / "run" / f"{name}.pt"
 
 
 @pytest.mark.parametrize("name,env_id", CASES)

@@ -28,7 +28,7 @@ def test_truncation_bootstraps_from_final_observation(name, kind):
     assert batch["next_values"][:, 0].tolist() == [11, 21, 31, 11, 21, 31, 11, 21]
     deltas = m.td_residuals(batch["rewards"], batch["values"], batch["next_values"], batch["terminated"], 0.9)
     assert deltas[2, 0].item() == pytest.approx(1 + 0.9 * 31 - 21)
-    assert [(t, r, n) for t, r, n in episodes if t < 3] == [(2, 3.0, 3), (2, 3.0, 3)]  # both envs, raw return 3
+    assert [(t, r, n) for _, t, r, n in episodes if t < 3] == [(2, 3.0, 3), (2, 3.0, 3)]  # both envs, raw return 3
 
 
 @pytest.mark.parametrize("name,kind", KINDS)
@@ -43,7 +43,7 @@ def test_termination_does_not_bootstrap(name, kind):
     assert deltas[7, 1].item() == pytest.approx(1 + 0.9 * 21 - 11)  # rollout end: bootstrap from next_obs
     adv = m.gae(deltas, batch["episode_ends"], 0.9, 1.0)
     assert adv[2, 1].item() == pytest.approx(deltas[2, 1].item())  # the end cuts GAE
-    assert len(episodes) == 4 and all(r == 3.0 and n == 3 for _, r, n in episodes)
+    assert len(episodes) == 4 and all(r == 3.0 and n == 3 for _, _, r, n in episodes)
 
 
 @pytest.mark.parametrize("name,kind", KINDS[:2])
@@ -67,7 +67,7 @@ def test_truncation_as_terminal_does_not_bootstrap(name, kind):
     deltas = m.td_residuals(batch["rewards"], batch["values"], batch["next_values"], batch["terminated"], 0.9)
     assert deltas[2, 0].item() == pytest.approx(1 - 21)  # r - V(s): the final observation's value 31 is not used
     assert deltas[1, 0].item() == pytest.approx(1 + 0.9 * 21 - 11)
-    assert len(episodes) == 4 and all(r == 3.0 for _, r, _ in episodes)
+    assert len(episodes) == 4 and all(r == 3.0 for _, _, r, _ in episodes)
 
 
 def gymnasium_normalized_stream(env_id, num_envs, steps, gamma, continuous):
@@ -115,7 +115,7 @@ def test_reward_scaling_across_terminations_equals_gymnasiums_wrapper(name, kind
         if term or trunc:
             env.reset()
     np.testing.assert_allclose(batch["rewards"][:, 0].numpy(), expected, rtol=1e-6)
-    assert [r for _, r, _ in episodes] == [3.0, 3.0]  # raw
+    assert [r for _, _, r, _ in episodes] == [3.0, 3.0]  # raw
 
 
 @pytest.mark.parametrize("name,kind", KINDS)
@@ -128,6 +128,6 @@ def test_truncation_bootstraps_from_the_normalised_final_observation(name, kind)
     rms = RunningMeanStd(shape=(1,))
     for x in ([0.0, 0.0], [1.0, 1.0], [2.0, 2.0]):
         rms.update(np.array(x)[:, None])
-    final = (3.0 - rms.mean[0]) / np.sqrt(rms.var[0] + 1e-8)
+    final = (3.0 - rms.mean.item()) / np.sqrt(rms.var.item() + 1e-8)
     assert batch["next_values"][2].tolist() == pytest.approx([10 * final + 1] * 2, rel=1e-5)
     assert batch["next_values"][2, 0].item() != pytest.approx(batch["values"][3, 0].item())  # not the reset obs's value

@@ -13,7 +13,7 @@ def run(name, tmp_path, **overrides):
     m = script(name)
     kind = name.split("_")[1]
     args = m.Args(env_id=ENV[kind], run_dir=str(tmp_path), run_name=overrides.pop("run_name", "run"), **SHORT)
-    return m.main(dataclasses.replace(args, **overrides))
+    return m.main(dataclasses.replace(args, **overrides))[0]
 
 
 @pytest.mark.parametrize("kind", ["discrete", "continuous"])

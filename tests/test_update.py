@@ -55,7 +55,7 @@ def capture(name, tmp_path, monkeypatch, **overrides):
         monkeypatch.setattr(torch.optim, opt_name, type(opt_name, (base,), {"step": step}))
     kind = "continuous" if name.endswith("continuous") or overrides.pop("continuous", False) else "discrete"
     args = dataclasses.replace(m.Args(env_id=ENV[kind], run_dir=str(tmp_path), run_name="run"), **{**SMALL, **overrides})
-    rec["final"], rec["args"] = m.main(args), args
+    [rec["final"]], rec["args"] = m.main(args), args
     return rec
 
 
