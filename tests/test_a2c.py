@@ -49,7 +49,10 @@ def test_bad_input(tmp_path):
     for flags, words in [(dict(learning_rate=0.0), "--learning-rate must be positive"),
                          (dict(total_timesteps=10), "--total-timesteps 10 is smaller than one batch of 40 steps"),
                          (dict(gae_lambda=1.5), "--gae-lambda must lie in [0, 1]"),
-                         (dict(env_id="NoSuchEnv-v9"), "--env-id NoSuchEnv-v9 is not a registered")]:
+                         (dict(env_id="NoSuchEnv-v9"), "--env-id NoSuchEnv-v9 is not a registered"),
+                         (dict(num_seeds=0), "--num-seeds must be at least 1 (got 0)."),
+                         (dict(num_seeds=3, capture_video=True), "--capture-video films a single run; it needs --num-seeds 1."),
+                         (dict(num_seeds=3, run_name="x"), "--run-name names one run; with --num-seeds it needs a {seed} placeholder")]:
         with pytest.raises(SystemExit) as err:
             a2c.main(a2c.Args(run_dir=str(tmp_path), **flags))
         assert words in str(err.value.code), flags

@@ -23,6 +23,10 @@ BAD = [  # (flags, words the message must contain)
     (["--adv-clip", "2", "--no-norm-adv"], "--adv-clip clips normalised advantages; it needs --norm-adv."),  # was ignored
     (["--norm-adv-scope", "minibatch", "--num-envs", "1", "--num-steps", "4", "--num-minibatches", "4", "--total-timesteps", "4"],
      "--norm-adv-scope minibatch needs minibatches of at least 2 samples."),
+    (["--num-seeds", "0"], "--num-seeds must be at least 1 (got 0)."),
+    (["--num-seeds", "2", "--capture-video"], "--capture-video films a single run; it needs --num-seeds 1."),
+    (["--num-seeds", "2", "--run-name", "mine"], "--run-name names one run; with --num-seeds it needs a {seed} placeholder"),
+    (["--num-seeds", "2", "--target-kl", "0.02"], "--target-kl ends each run's epochs at its own point; it needs --num-seeds 1."),
 ]
 CAPO_BAD = [
     (["--lambda-s", "0.99"], "--lambda-s 0.99 must not exceed --lambda-l 0.97"),

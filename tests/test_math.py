@@ -187,7 +187,7 @@ def test_shared_code_is_the_same_source_in_every_copy():
     import inspect
 
     shared = ["td_residuals", "gae", "clipped_surrogate_loss", "normalize_advantages", "value_loss", "layer_init", "clip10",
-              "RunningMeanStd", "Rollout", "EnvpoolVecEnv", "make_env", "resolve_env_id"]
+              "RunningMeanStd", "Rollout", "EnvpoolVecEnv", "make_env", "resolve_env_id", "Seeds", "traced"]
     capo_only = ["temporal_coherence", "dual_gae", "fuse_advantages", "capo_advantages", "ablate_omega", "clip_range"]
     modules = {name: script(name) for name in SCRIPTS}
     checked = 0

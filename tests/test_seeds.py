@@ -1,0 +1,199 @@
+"""--num-seeds K: K full, independent runs in one process. Each seed starts as its single run would, keeps its own
+statistics, normalisation, clipping and optimizer, and gets its own folder and model; a K-seed update on fixed data
+equals K single-seed updates."""
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+from conftest import read_scalars, script
+
+ENV = {"discrete": "CartPole-v1", "continuous": "Pendulum-v1"}
+SMALL = dict(num_envs=2, num_steps=32, total_timesteps=64, num_minibatches=2, update_epochs=2)
+
+
+def make_args(name, tmp_path, **overrides):
+    m = script(name)
+    continuous = name.endswith("continuous") or overrides.pop("continuous", False)
+    small = dict(SMALL) if name != "a2c" else dict(num_envs=2, num_steps=5, total_timesteps=10)
+    args = m.Args(env_id=ENV["continuous" if continuous else "discrete"], run_dir=str(tmp_path), run_name="run{seed}")
+    return m, dataclasses.replace(args, **{**small, **overrides})
+
+
+def recording(m, monkeypatch):
+    """Records each agent at creation, each batch collected and each permutation drawn."""
+    rec = dict(initial=[], batches=[], perms=[])
+    for cls_name in [n for n in ("Agent", "DiscreteAgent", "ContinuousAgent") if hasattr(m, n)]:
+        base = getattr(m, cls_name)
+
+        def init(self, *a, _base=base):
+            _base.__init__(self, *a)
+            rec["initial"].append({k: v.clone() for k, v in self.state_dict().items()})
+
+        monkeypatch.setattr(m, cls_name, type(cls_name, (base,), {"__init__": init}))
+    collect, randperm = m.Rollout.collect, torch.randperm
+
+    def recording_collect(self, agent):
+        batch, episodes = collect(self, agent)
+        rec["batches"].append({k: v.clone() for k, v in batch.items()})
+        return batch, episodes
+
+    def recording_randperm(*a, **k):  # the minibatch permutations (CAPO's shuffled omega has its own generator)
+        perm = randperm(*a, **k)
+        if "generator" not in k:
+            rec["perms"].append(perm)
+        return perm
+
+    monkeypatch.setattr(m.Rollout, "collect", recording_collect)
+    monkeypatch.setattr(torch, "randperm", recording_randperm)
+    return rec
+
+
+def replaying(m, monkeypatch, batches, perms):
+    """Every collect returns the next given batch (the envs still step, but their data is not used) and every
+    permutation is the next given one."""
+    batches, perms, collect, randperm = iter(batches), iter(perms), m.Rollout.collect, torch.randperm
+    monkeypatch.setattr(m.Rollout, "collect", lambda self, agent: (next(batches), collect(self, agent)[1][:0]))
+    monkeypatch.setattr(torch, "randperm", lambda *a, **k: randperm(*a, **k) if "generator" in k else next(perms))
+
+
+CASES = [  # chosen so that gradient clipping, advantage normalisation and CAPO's eps_t all act
+    ("ppo_discrete", dict(max_grad_norm=0.05)),
+    ("capo_discrete", dict(norm_adv_scope="minibatch", clip_vloss=True, omega_source="shuffled")),
+    ("ppo_continuous", dict(adv_clip=1.0)),
+    ("capo_continuous", dict(max_grad_norm=0.05)),
+    ("a2c", dict(max_grad_norm=0.05)),
+    ("a2c", dict(continuous=True, norm_adv=True)),
+]
+
+
+@pytest.mark.parametrize("name,overrides", CASES)
+def test_k_seed_training_equals_k_single_seed_runs_on_the_same_data(name, overrides, tmp_path, monkeypatch):
+    """Train 3 seeds together, then each seed alone on exactly the batches and permutations its slice saw: the final
+    parameters agree to float tolerance (the batched arithmetic may round differently, nothing else may differ)."""
+    K, n = 3, 2
+    m, args = make_args(name, tmp_path / "together", num_seeds=K, seed=4, **overrides)
+    with monkeypatch.context() as mp:
+        rec = recording(m, mp)
+        together = m.main(args)
+    assert len(together) == K and len(rec["initial"]) == K
+    assert len(rec["perms"]) == (0 if name == "a2c" else K * args.update_epochs * len(rec["batches"]))
+    for k in range(K):
+        columns = slice(k * n, (k + 1) * n)
+        batches = [{key: v[:, columns] for key, v in b.items()} for b in rec["batches"]]
+        perms = rec["perms"][k::K]  # seed k's permutation of each epoch
+        with monkeypatch.context() as mp:
+            replaying(m, mp, batches, perms)
+            [alone] = m.main(dataclasses.replace(args, num_seeds=1, seed=4 + k, run_dir=str(tmp_path / f"alone{k}")))
+        moved = False
+        for (key, a), b, first in zip(alone.state_dict().items(), together[k].state_dict().values(), rec["initial"][k].values()):
+            torch.testing.assert_close(b, a, rtol=1e-4, atol=1e-6, msg=f"seed {k}: {key}")
+            moved |= not torch.equal(a, first)
+        assert moved  # the comparison is of trained parameters
+
+
+@pytest.mark.parametrize("backend", ["gymnasium", "envpool"])
+@pytest.mark.parametrize("name", ["capo_discrete", "ppo_continuous", "a2c"])
+def test_seed_s_starts_as_its_single_run(name, backend, tmp_path, monkeypatch):
+    """Initial parameters and first observations of seed 5 + k in a 3-seed run are those of the single run with seed 5 + k."""
+    if backend == "envpool":
+        pytest.importorskip("envpool")
+    m, args = make_args(name, tmp_path, seed=5, env_backend=backend, **({"env_id": "Pendulum-v1"} if backend == "envpool" else {}))
+    if backend == "envpool" and name != "ppo_continuous":
+        args = dataclasses.replace(args, env_id="CartPole-v1")
+    with monkeypatch.context() as mp:
+        rec = recording(m, mp)
+        m.main(dataclasses.replace(args, num_seeds=3, total_timesteps=args.num_envs * args.num_steps))
+    together = rec
+    for k in range(3):
+        with monkeypatch.context() as mp:
+            rec = recording(m, mp)
+            m.main(dataclasses.replace(args, seed=5 + k, total_timesteps=args.num_envs * args.num_steps, run_dir=str(tmp_path / str(k))))
+        for key, v in rec["initial"][0].items():
+            assert torch.equal(together["initial"][k][key], v), (k, key)
+        first, alone = together["batches"][0]["obs"][0], rec["batches"][0]["obs"][0]
+        assert torch.equal(first[k * args.num_envs : (k + 1) * args.num_envs], alone), k
+    assert not torch.equal(together["initial"][0]["critic.0.weight"], together["initial"][1]["critic.0.weight"])
+
+
+@pytest.mark.parametrize("name,norm", [("ppo_discrete", False), ("capo_continuous", True), ("a2c", False)])
+def test_one_seeds_huge_rewards_leave_the_others_untouched(name, norm, tmp_path, monkeypatch):
+    """Seed 0's env columns get rewards x 1e4 (and, with normalisation on, observations x 100): seed 1's logged
+    scalars and parameters are those of the run without it, so no statistic, normalisation or clip is shared."""
+    m, args = make_args(name, tmp_path, num_seeds=2, total_timesteps=(128 if name != "a2c" else 40), norm_obs=norm, norm_reward=norm)
+    make_envs = m.make_envs
+
+    def scaled_make_envs(*a, **k):
+        envs = make_envs(*a, **k)
+        step, reset, n = envs.step, envs.reset, envs.num_envs // 2
+
+        def scaled_step(actions):
+            obs, reward, term, trunc, infos = step(actions)
+            reward, obs = reward.copy(), obs.copy()
+            reward[:n] *= 1e4
+            if norm:
+                obs[:n] *= 100
+            return obs, reward, term, trunc, infos
+
+        envs.step = scaled_step
+        return envs
+
+    runs = {}
+    for label in ("plain", "scaled"):
+        with monkeypatch.context() as mp:
+            if label == "scaled":
+                mp.setattr(m, "make_envs", scaled_make_envs)
+            runs[label] = m.main(dataclasses.replace(args, run_dir=str(tmp_path / label)))
+    for a, b in zip(runs["plain"][1].parameters(), runs["scaled"][1].parameters()):
+        torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-7)
+    assert any(not torch.allclose(a, b) for a, b in zip(runs["plain"][0].parameters(), runs["scaled"][0].parameters()))
+    plain, scaled = (read_scalars(tmp_path / label / "run2") for label in ("plain", "scaled"))
+    for tag in ("losses/value_loss", "losses/grad_norm", "losses/policy_loss"):
+        assert [v for _, v in plain[tag]] == pytest.approx([v for _, v in scaled[tag]], rel=1e-4), tag
+    if norm:  # seed 0's own statistics absorb the scale; its parameters moved differently (checked above)
+        return
+    hit = read_scalars(tmp_path / "scaled" / "run1")["losses/grad_norm"]
+    assert max(v for _, v in hit) > 10 * max(v for _, v in scaled["losses/grad_norm"])  # seed 0 was clipped hard, alone
+
+
+@pytest.mark.parametrize("name", ["capo_discrete", "ppo_continuous", "a2c"])
+def test_one_folder_and_one_model_per_seed(name, tmp_path):
+    m, args = make_args(name, tmp_path, num_seeds=3, seed=7, save_model=True)
+    agents = m.main(args)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["run7", "run8", "run9"]
+    for k, seed in enumerate((7, 8, 9)):
+        saved = torch.load(tmp_path / f"run{seed}" / f"{name}.pt", weights_only=True)
+        assert saved["args"]["seed"] == seed and saved["script"] == f"{name}.py"
+        for key, v in agents[k].state_dict().items():
+            assert torch.equal(saved["model"][key], v), (seed, key)
+        steps = [s for s, _ in read_scalars(tmp_path / f"run{seed}")["charts/learning_rate"]]
+        assert steps == [args.num_envs * args.num_steps * (i + 1) for i in range(len(steps))] and steps[-1] == args.total_timesteps
+    if name.endswith("continuous"):  # each seed's own observation statistics
+        means = [torch.load(tmp_path / f"run{s}" / f"{name}.pt", weights_only=True)["obs_rms"]["mean"] for s in (7, 8, 9)]
+        assert means[0].shape == (3,) and not torch.equal(means[0], means[1])
+
+
+def test_default_run_names_carry_each_seed(tmp_path):
+    m, args = make_args("ppo_discrete", tmp_path, num_seeds=2, seed=3, run_name=None)
+    m.main(args)
+    assert sorted(p.name.split("__")[2] for p in tmp_path.iterdir()) == ["3", "4"]
+
+
+def test_clip_grad_norm_is_torchs_for_each_seed():
+    m = script("ppo_discrete")
+    torch.manual_seed(0)
+    agents = [m.Agent(4, 2) for _ in range(3)]
+    seeds = m.Seeds(agents)
+    for i, p in enumerate(seeds.parameters()):
+        p.grad = torch.randn_like(p) * torch.tensor([0.001, 1.0, 100.0]).view((3,) + (1,) * (p.dim() - 1))
+    expected = []
+    for k, agent in enumerate(agents):
+        for p, stacked in zip(agent.parameters(), seeds.parameters()):
+            p.grad = stacked.grad[k].clone()
+        expected.append(torch.nn.utils.clip_grad_norm_(agent.parameters(), 0.5))
+    norms = seeds.clip_grad_norm_(0.5)
+    torch.testing.assert_close(norms, torch.stack(expected))
+    assert norms[0] < 0.5 < norms[1]  # one seed unclipped, two clipped
+    for k, agent in enumerate(agents):
+        for p, stacked in zip(agent.parameters(), seeds.parameters()):
+            torch.testing.assert_close(stacked.grad[k], p.grad)
