@@ -10,7 +10,12 @@ rename, so a killed run leaves nothing and is redone on restart. A run is skippe
 what would run now; a file made with other settings or another version of the script is stale, and the sweep
 refuses to start until it is told to rerun it (--rerun-stale) or pointed at another store. A budget override
 (--total-timesteps) writes to runs/trial-results unless --results-dir is given. One sweep at a time per store.
-TensorBoard events and a log per run go under {run_dir} (not committed).
+TensorBoard events and a log per process go under {run_dir} (not committed).
+
+Seeds of one (environment, arm) train together, up to --seeds-per-process consecutive seeds in one process
+(the scripts' --num-seeds); each seed is still its own run with its own result file, and a restart packs only the
+seeds still to do. How a run was packed is recorded (meta.process) but is not a setting: a seed trained beside
+others is the same algorithm with the same settings, drawing from a random stream shared with its process.
 
 Arms: an algorithm (capo, ppo, a2c), a CAPO ablation (capo-adv-only, ...), either followed by "+switch" parts that
 change what PPO and CAPO share (the sensitivity study): +term (time limits as terminations), +vclip (CleanRL's
@@ -63,7 +68,9 @@ class Args:
     seeds: tuple[int, ...] = (1, 2, 3, 4, 5, 6)
     """seeds of each (algorithm, environment)"""
     workers: int = os.cpu_count() or 1
-    """runs at once, each with one torch thread"""
+    """processes at once, each with one torch thread"""
+    seeds_per_process: int = 6
+    """seeds of one (environment, arm) trained together in one process (--num-seeds); 1: a process per run"""
     presets: Path = ROOT / "scripts" / "presets.toml"
     """the per-environment settings"""
     results_dir: Path | None = None
@@ -77,9 +84,9 @@ class Args:
     dry_run: bool = False
     """print the commands of the runs still to do, run nothing"""
     slurm: Path | None = None
-    """write a SLURM array-job script (one task per run) to this path instead of running"""
+    """write a SLURM array-job script (one task per process: a group of seeds) to this path instead of running"""
     only_index: int | None = None
-    """run only the run with this index in the grid (what a SLURM array task does)"""
+    """run only the group of seeds with this index (what a SLURM array task does)"""
 
 
 @dataclass(frozen=True)
@@ -209,9 +216,33 @@ def build_grid(args: Args) -> list[Run]:
             for env_id in args.envs for algo in args.algos for seed in args.seeds]
 
 
-def command(run: Run, args: Args) -> list[str]:
-    return [sys.executable, str(ROOT / run.script), "--env-id", run.env_id, "--seed", str(run.seed), *run.flags,
-            "--num-threads", "1", "--run-dir", str(args.run_dir), "--run-name", run.name]
+def pack(runs: list[Run], size: int) -> list[tuple[Run, ...]]:
+    """Runs of one (environment, arm) with consecutive seeds, up to `size` together: what one process trains."""
+    arms: dict[tuple[str, str], list[Run]] = {}
+    for run in runs:  # in the grid's order of environments and arms
+        arms.setdefault((run.env_id, run.algo), []).append(run)
+    groups: list[list[Run]] = []
+    for arm in arms.values():
+        for i, run in enumerate(sorted(arm, key=lambda r: r.seed)):
+            if i and len(groups[-1]) < size and groups[-1][-1].seed + 1 == run.seed:
+                groups[-1].append(run)
+            else:
+                groups.append([run])
+    return [tuple(g) for g in groups]
+
+
+def group_name(group: tuple[Run, ...]) -> str:
+    first = group[0]
+    return first.name if len(group) == 1 else f"{first.name}-{group[-1].seed}"
+
+
+def command(group: tuple[Run, ...], args: Args) -> list[str]:
+    """One process for the group's seeds; each seed's events go to {run_dir}/{its run name}."""
+    run = group[0]
+    several = [] if len(group) == 1 else ["--num-seeds", str(len(group))]
+    name = run.name if len(group) == 1 else f"{run.env_id}__{run.algo}__seed{{seed}}"
+    return [sys.executable, str(ROOT / run.script), "--env-id", run.env_id, "--seed", str(run.seed), *run.flags, *several,
+            "--num-threads", "1", "--run-dir", str(args.run_dir), "--run-name", name]
 
 
 def result_path(run: Run, results_dir: Path) -> Path:
@@ -284,43 +315,48 @@ def git_commit() -> str:
         return "unknown"
 
 
-def execute(run: Run, args: Args) -> tuple[Run, int, Path]:
-    """Run one training job; on success write its result file atomically. Returns (run, exit code, log path)."""
-    event_dir, log_path = args.run_dir / run.name, args.run_dir / f"{run.name}.log"
+def execute(group: tuple[Run, ...], args: Args) -> tuple[tuple[Run, ...], int | str, Path]:
+    """Train the group's seeds in one process; on success write each seed's result file atomically.
+    Returns (group, exit code, log path)."""
+    log_path = args.run_dir / f"{group_name(group)}.log"
     args.run_dir.mkdir(parents=True, exist_ok=True)
-    for old in event_dir.glob("events.*"):  # a killed attempt's events would mix with this one's
-        old.unlink()
+    for run in group:
+        for old in (args.run_dir / run.name).glob("events.*"):  # a killed attempt's events would mix with this one's
+            old.unlink()
     start = time.time()
     env = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
-    made = fingerprint(run)  # before the run: the script and presets that are started are the ones recorded
-    preset = read_presets(args.presets).get(run.env_id)
+    made = [fingerprint(run) for run in group]  # before the run: the script and presets that are started are the ones recorded
+    preset = read_presets(args.presets).get(group[0].env_id)
+    cmd = command(group, args)
     with open(log_path, "w") as log:
         with START_LOCK:
             if STOPPING.is_set():
-                return run, "not started", log_path
-            proc = subprocess.Popen(command(run, args), stdout=log, stderr=subprocess.STDOUT, env=env)
+                return group, "not started", log_path
+            proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=env)
             RUNNING.add(proc)
         code = proc.wait()
         RUNNING.discard(proc)
     if code != 0:
-        return run, code, log_path
+        return group, code, log_path
     wall = time.time() - start
-    result = read_events(event_dir)
-    result["meta"] = {"env_id": run.env_id, "algo": run.algo, "seed": run.seed, **made, "preset": preset,
-                      "arm_settings": parse_arm(run.algo)[1], "command": shlex.join(["python", run.script, *command(run, args)[2:]]),
-                      "wall_time_s": round(wall, 1), "sps": result.pop("sps"), "git_commit": git_commit(),
-                      "versions": {p: metadata.version(p) for p in ("torch", "gymnasium", "numpy")},
-                      "python": sys.version.split()[0]}
-    path = result_path(run, args.results_dir)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(result, separators=(",", ":")))
-    os.replace(tmp, path)
-    return run, 0, log_path
+    for run, fp in zip(group, made):
+        result = read_events(args.run_dir / run.name)
+        result["meta"] = {"env_id": run.env_id, "algo": run.algo, "seed": run.seed, **fp, "preset": preset,
+                          "arm_settings": parse_arm(run.algo)[1], "command": shlex.join(["python", run.script, *cmd[2:]]),
+                          "process": {"seeds": [r.seed for r in group], "wall_time_s": round(wall, 1)},
+                          "wall_time_s": round(wall, 1), "sps": result.pop("sps"), "git_commit": git_commit(),
+                          "versions": {p: metadata.version(p) for p in ("torch", "gymnasium", "numpy")},
+                          "python": sys.version.split()[0]}
+        path = result_path(run, args.results_dir)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_suffix(".json.tmp")
+        tmp.write_text(json.dumps(result, separators=(",", ":")))
+        os.replace(tmp, path)
+    return group, 0, log_path
 
 
-def write_slurm(path: Path, grid: list[Run], args: Args) -> None:
-    passthrough = ["--algos", *args.algos, "--envs", *args.envs, "--seeds", *map(str, args.seeds),
+def write_slurm(path: Path, groups: list[tuple[Run, ...]], args: Args) -> None:
+    passthrough = ["--algos", *args.algos, "--envs", *args.envs, "--seeds", *map(str, args.seeds), "--seeds-per-process", str(args.seeds_per_process),
                    "--presets", str(args.presets), "--results-dir", str(args.results_dir), "--run-dir", str(args.run_dir)]
     if args.total_timesteps is not None:
         passthrough += ["--total-timesteps", str(args.total_timesteps)]
@@ -328,14 +364,15 @@ def write_slurm(path: Path, grid: list[Run], args: Args) -> None:
         passthrough.append("--rerun-stale")
     out_dir = args.run_dir.resolve()
     out_dir.mkdir(parents=True, exist_ok=True)  # sbatch opens --output before the script runs and creates no folder
-    lines = ["#!/bin/bash", "#SBATCH --job-name=capo-sweep", f"#SBATCH --array=0-{len(grid) - 1}", "#SBATCH --cpus-per-task=1",
-             f'#SBATCH --output="{out_dir}/slurm-%A_%a.out"', "# one array task per run; a task whose result is current exits at once",
-             "# runs by index:"]
-    lines += [f"#   {i}: {run.name}" for i, run in enumerate(grid)]
+    lines = ["#!/bin/bash", "#SBATCH --job-name=capo-sweep", f"#SBATCH --array=0-{len(groups) - 1}", "#SBATCH --cpus-per-task=1",
+             f'#SBATCH --output="{out_dir}/slurm-%A_%a.out"',
+             "# one array task per group of seeds (one process); a task trains only its seeds whose results are not current",
+             "# groups by index:"]
+    lines += [f"#   {i}: {group_name(group)}" for i, group in enumerate(groups)]
     lines += ["set -euo pipefail", f"mkdir -p {shlex.quote(str(out_dir))}", f"cd {shlex.quote(str(ROOT))}",
               shlex.join([sys.executable, str(Path(__file__).resolve()), *passthrough, "--workers", "1"]) + ' --only-index "$SLURM_ARRAY_TASK_ID"']
     path.write_text("\n".join(lines) + "\n")
-    print(f"wrote {path}: {len(grid)} array tasks; submit with: sbatch {shlex.quote(str(path))}")
+    print(f"wrote {path}: {len(groups)} array tasks; submit with: sbatch {shlex.quote(str(path))}")
 
 
 def lock(directory: Path) -> Path:
@@ -371,17 +408,19 @@ def pid_alive(pid: int) -> bool:
     return True
 
 
-def run_safely(run: Run, args: Args) -> tuple[Run, int | str, Path]:
-    """execute, with an exception in the runner itself reported as this run's failure, not a silent drain."""
+def run_safely(group: tuple[Run, ...], args: Args) -> tuple[tuple[Run, ...], int | str, Path]:
+    """execute, with an exception in the runner itself reported as the group's failure, not a silent drain."""
     try:
-        return execute(run, args)
+        return execute(group, args)
     except Exception as e:
-        return run, f"runner error: {type(e).__name__}: {e}", args.run_dir / f"{run.name}.log"
+        return group, f"runner error: {type(e).__name__}: {e}", args.run_dir / f"{group_name(group)}.log"
 
 
 def main(args: Args) -> None:
     if args.workers < 1:
         sys.exit(f"error: --workers must be at least 1 (got {args.workers}).")
+    if args.seeds_per_process < 1:
+        sys.exit(f"error: --seeds-per-process must be at least 1 (got {args.seeds_per_process}).")
     args = dataclasses.replace(args, algos=tuple(dict.fromkeys(args.algos)), envs=tuple(dict.fromkeys(args.envs)),
                                seeds=tuple(dict.fromkeys(args.seeds)))  # a repeated seed would be one run twice
     if args.results_dir is None:
@@ -392,11 +431,12 @@ def main(args: Args) -> None:
                   "not the committed store (give --results-dir to choose).")
     grid = build_grid(args)
     if args.slurm is not None:
-        return write_slurm(args.slurm, grid, args)
+        return write_slurm(args.slurm, pack(grid, args.seeds_per_process), args)
     if args.only_index is not None:
-        if not 0 <= args.only_index < len(grid):
-            sys.exit(f"error: --only-index {args.only_index} is outside the grid of {len(grid)} runs.")
-        grid = grid[args.only_index : args.only_index + 1]
+        groups = pack(grid, args.seeds_per_process)
+        if not 0 <= args.only_index < len(groups):
+            sys.exit(f"error: --only-index {args.only_index} is outside the {len(groups)} groups of seeds of this grid.")
+        grid = list(groups[args.only_index])
     existing = [run for run in grid if result_path(run, args.results_dir).exists()]
     stale = {run: why for run in existing if (why := staleness(run, result_path(run, args.results_dir)))}
     if stale and not args.rerun_stale:
@@ -407,11 +447,12 @@ def main(args: Args) -> None:
             print(f"  ... and {len(stale) - 20} more", file=sys.stderr)
         sys.exit(f"error: {len(stale)} stale run(s) in {args.results_dir}; rerun them with --rerun-stale, or use another --results-dir.")
     todo = [run for run in grid if run not in existing or run in stale]
-    todo.sort(key=lambda run: args.seeds.index(run.seed))  # seed by seed: a partial sweep has every arm at the same n
-    print(f"{len(grid)} runs, {len(existing) - len(stale)} already finished, {len(stale)} stale, {len(todo)} to do")
+    groups = pack(todo, args.seeds_per_process)
+    groups.sort(key=lambda g: args.seeds.index(g[0].seed))  # seeds in order: a partial sweep has every arm at the same n
+    print(f"{len(grid)} runs, {len(existing) - len(stale)} already finished, {len(stale)} stale, {len(todo)} to do in {len(groups)} process(es)")
     if args.dry_run:
-        for run in todo:
-            print(shlex.join(command(run, args)))
+        for group in groups:
+            print(shlex.join(command(group, args)))
         return
 
     locks = [] if args.only_index is not None else [lock(args.results_dir), lock(args.run_dir)]  # array tasks run one run each
@@ -419,13 +460,16 @@ def main(args: Args) -> None:
     failures, start = [], time.time()
     pool = ThreadPoolExecutor(args.workers)
     try:
-        futures = [pool.submit(run_safely, run, args) for run in todo]
-        for done, future in enumerate(as_completed(futures), 1):
-            run, code, log_path = future.result()
+        futures = [pool.submit(run_safely, group, args) for group in groups]
+        done = 0
+        for future in as_completed(futures):
+            group, code, log_path = future.result()
             status = "ok" if code == 0 else f"FAILED ({code if isinstance(code, str) else f'exit {code}'})"
-            print(f"[{done}/{len(todo)}] {run.name}: {status}  log {log_path}", flush=True)
-            if code != 0:
-                failures.append((run, code, log_path))
+            for run in group:
+                done += 1
+                print(f"[{done}/{len(todo)}] {run.name}: {status}  log {log_path}", flush=True)
+                if code != 0:
+                    failures.append((run, code, log_path))
     except KeyboardInterrupt:
         with START_LOCK:  # no worker is between "may I start?" and Popen now, and none will start after this
             STOPPING.set()

@@ -212,7 +212,7 @@ def test_tiny_sweep_end_to_end_then_resume_skips(tmp_path):
 
 
 def test_kill_and_resume_loses_nothing(tmp_path):
-    flags = [*TINY, "--algos", "capo", "--seeds", "1", "2", "3", "--workers", "1"]
+    flags = [*TINY, "--algos", "capo", "--seeds", "1", "2", "3", "--workers", "1", "--seeds-per-process", "1"]
     proc = sweep(tmp_path, *flags, wait=False)
     first = tmp_path / "results/CartPole-v1/capo/seed1.json"
     deadline = time.time() + 120
@@ -229,6 +229,28 @@ def test_kill_and_resume_loses_nothing(tmp_path):
     assert results(tmp_path) == [f"CartPole-v1/capo/seed{s}.json" for s in (1, 2, 3)]
 
 
+def test_seeds_pack_into_processes_and_a_restart_packs_what_is_left(tmp_path):
+    r = sweep(tmp_path, *TINY, "--algos", "ppo", "--seeds", "1", "2", "3", "5", "--seeds-per-process", "2", "--dry-run")
+    commands = r.stdout.splitlines()[1:]
+    assert "4 runs, 0 already finished, 0 stale, 4 to do in 3 process(es)" in r.stdout and len(commands) == 3
+    assert "--seed 1 " in commands[0] and "--num-seeds 2 " in commands[0] and commands[0].endswith("--run-name 'CartPole-v1__ppo__seed{seed}'")
+    assert "--seed 3 " in commands[1] and "--num-seeds" not in commands[1] and commands[1].endswith("--run-name CartPole-v1__ppo__seed3")
+    assert "--seed 5 " in commands[2] and "--num-seeds" not in commands[2]  # 5 does not follow 3: its own process
+    flags = [*TINY, "--algos", "ppo", "--seeds", "1", "2", "3"]
+    r = sweep(tmp_path, *flags)
+    assert r.returncode == 0 and "3 to do in 1 process(es)" in r.stdout, r.stdout + r.stderr
+    assert results(tmp_path) == [f"CartPole-v1/ppo/seed{s}.json" for s in (1, 2, 3)]
+    metas = [json.loads((tmp_path / f"results/CartPole-v1/ppo/seed{s}.json").read_text())["meta"] for s in (1, 2, 3)]
+    assert [m["args"]["seed"] for m in metas] == [1, 2, 3] and all(m["process"]["seeds"] == [1, 2, 3] for m in metas)
+    assert "--num-seeds 3" in metas[0]["command"] and (tmp_path / "runs" / "CartPole-v1__ppo__seed1-3.log").exists()
+    kept = tmp_path / "results/CartPole-v1/ppo/seed1.json"
+    mtime = kept.stat().st_mtime_ns
+    (tmp_path / "results/CartPole-v1/ppo/seed2.json").unlink()
+    r = sweep(tmp_path, *flags)
+    assert r.returncode == 0 and "3 runs, 2 already finished, 0 stale, 1 to do in 1 process(es)" in r.stdout
+    assert kept.stat().st_mtime_ns == mtime and json.loads((tmp_path / "results/CartPole-v1/ppo/seed2.json").read_text())["meta"]["process"]["seeds"] == [2]
+
+
 def test_failed_run_is_reported_and_exit_is_nonzero(tmp_path):
     presets = (ROOT / "scripts/presets.toml").read_text().replace("[CartPole-v1.a2c]\n", "[CartPole-v1.a2c]\nlearning_rate = -1.0\n")
     (tmp_path / "presets.toml").write_text(presets)
@@ -242,13 +264,17 @@ def test_failed_run_is_reported_and_exit_is_nonzero(tmp_path):
 
 def test_slurm_script_is_bash_and_names_every_run_once(tmp_path):
     path = tmp_path / "sweep.sbatch"
-    r = sweep(tmp_path, "--envs", "CartPole-v1", "BipedalWalker-v3", "--seeds", "1", "2", "--slurm", str(path))
-    assert r.returncode == 0, r.stderr
-    text = path.read_text()
-    assert subprocess.run(["bash", "-n", str(path)]).returncode == 0
-    assert "#SBATCH --array=0-11" in text and '--only-index "$SLURM_ARRAY_TASK_ID"' in text
-    names = [f"{e}__{a}__seed{s}" for e in ("CartPole-v1", "BipedalWalker-v3") for a in ("capo", "ppo", "a2c") for s in (1, 2)]
-    assert all(text.count(f": {n}\n") == 1 for n in names)
+    for per_process, array, names in [
+            (1, "0-11", [f"{e}__{a}__seed{s}" for e in ("CartPole-v1", "BipedalWalker-v3") for a in ("capo", "ppo", "a2c") for s in (1, 2)]),
+            (6, "0-5", [f"{e}__{a}__seed1-2" for e in ("CartPole-v1", "BipedalWalker-v3") for a in ("capo", "ppo", "a2c")])]:
+        r = sweep(tmp_path, "--envs", "CartPole-v1", "BipedalWalker-v3", "--seeds", "1", "2", "--slurm", str(path),
+                  "--seeds-per-process", str(per_process))
+        assert r.returncode == 0, r.stderr
+        text = path.read_text()
+        assert subprocess.run(["bash", "-n", str(path)]).returncode == 0
+        assert f"#SBATCH --array={array}\n" in text and '--only-index "$SLURM_ARRAY_TASK_ID"' in text
+        assert f"--seeds-per-process {per_process}" in text
+        assert all(text.count(f": {n}\n") == 1 for n in names)
     assert not (tmp_path / "results").exists()  # nothing ran
 
 
@@ -398,7 +424,7 @@ def test_no_run_starts_once_the_sweep_is_stopping(tmp_path, monkeypatch):
     monkeypatch.setattr(benchmark.subprocess, "Popen", lambda *a, **k: started.append(a))
     monkeypatch.setattr(benchmark, "STOPPING", benchmark.threading.Event())
     benchmark.STOPPING.set()
-    assert benchmark.execute(run, args) == (run, "not started", tmp_path / "runs" / f"{run.name}.log")
+    assert benchmark.execute((run,), args) == ((run,), "not started", tmp_path / "runs" / f"{run.name}.log")
     assert started == [] and not (tmp_path / "results").exists()
 
 

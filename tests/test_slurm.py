@@ -91,10 +91,11 @@ def test_generated_array_job_runs_on_slurm(slurm, tmp_path):
     assert r.returncode == 0, r.stderr
     submit = subprocess.run(["sbatch", "--wait", str(script)], capture_output=True, text=True, env=slurm, timeout=600)
     assert submit.returncode == 0, submit.stdout + submit.stderr + "".join(p.read_text() for p in runs.glob("slurm-*.out"))
-    assert sorted(p.name for p in runs.glob("slurm-*.out")) and len(list(runs.glob("slurm-*.out"))) == 2
+    assert len(list(runs.glob("slurm-*.out"))) == 1  # one array task: both seeds in one process
     assert sorted(p.relative_to(results).as_posix() for p in results.rglob("*.json")) == ["CartPole-v1/ppo/seed1.json", "CartPole-v1/ppo/seed2.json"]
     out = tmp_path / "R.md"
     report.main(report.Args(results_dir=results, out=out, figures_dir=tmp_path / "fig", envs=("CartPole-v1",), algos=("ppo",), seeds=(1, 2)))
     text = out.read_text()
     assert "## Missing runs\n\nnone" in text and "| CartPole-v1 | ppo | 1 | 1024 |" in text and "| CartPole-v1 | ppo | 2 | 1024 |" in text
-    assert json.loads((results / "CartPole-v1/ppo/seed2.json").read_text())["meta"]["args"]["seed"] == 2
+    meta = json.loads((results / "CartPole-v1/ppo/seed2.json").read_text())["meta"]
+    assert meta["args"]["seed"] == 2 and meta["process"]["seeds"] == [1, 2]
