@@ -309,9 +309,13 @@ class RunningMeanStd:
         self.var = (self.var * self.count + batch_var * n + delta**2 * self.count * n / total) / total
         self.count = total
 
+    def rows(self, stat: np.ndarray, n: int) -> np.ndarray:
+        """A statistic for n rows in equal consecutive blocks of the groups (one group: as it is, it broadcasts)."""
+        return stat if len(stat) == 1 else np.repeat(stat, n // len(stat), axis=0)
+
     def normalize(self, x: np.ndarray, group: np.ndarray | None = None) -> np.ndarray:
-        """(x - mean) / sqrt(var + 1e-8), clipped to [-10, 10], as float32; row i with the statistics of group[i]."""
-        mean, var = (self.mean, self.var) if group is None else (self.mean[group], self.var[group])
+        """(x - mean) / sqrt(var + 1e-8), clipped to [-10, 10], as float32; row i with the statistics of group[i] if given."""
+        mean, var = (self.rows(self.mean, len(x)), self.rows(self.var, len(x))) if group is None else (self.mean[group], self.var[group])
         return clip10((x - mean) / np.sqrt(var + ETA)).astype(np.float32)
 
 
@@ -344,14 +348,14 @@ class Rollout:
             return obs.astype(np.float32)
         if update:
             self.obs_rms.update(obs)
-        return self.obs_rms.normalize(obs, self.seed_of if columns is None else self.seed_of[columns])
+        return self.obs_rms.normalize(obs, None if columns is None else self.seed_of[columns])
 
     def scale_reward(self, reward: np.ndarray, terminated: np.ndarray) -> np.ndarray:
         if self.return_rms is None:
             return reward
         self.discounted_return = self.discounted_return * self.gamma * (1 - terminated) + reward
         self.return_rms.update(self.discounted_return)
-        return clip10(reward / np.sqrt(self.return_rms.var[self.seed_of] + ETA))
+        return clip10(reward / np.sqrt(self.return_rms.rows(self.return_rms.var, len(reward)) + ETA))
 
     def collect(self, agent):
         """Returns the batch as a dict of tensors and the finished episodes as (seed index, step index, return, length)."""
@@ -422,8 +426,8 @@ class Seeds:
 
     def __init__(self, agents: list[nn.Module]):
         self.agent, self.num_seeds = agents[0], len(agents)
-        if self.num_seeds == 1:
-            self.params = dict(self.agent.named_parameters())
+        if self.num_seeds == 1:  # the Agent's own parameters and methods
+            self.params, self.act, self.evaluate = dict(self.agent.named_parameters()), self.agent.act, self.agent.evaluate
             return
         self.params = torch.func.stack_module_state(agents)[0]
         base, names = copy.deepcopy(self.agent).to("meta"), list(self.params)  # the computation only; the parameters are self.params
@@ -454,9 +458,12 @@ class Seeds:
         return self.vmapped["get_value"](*own, x.unsqueeze(1)).flatten()  # not traced: the number of rows varies
 
     def per_seed(self, fn):
-        """fn of one seed's tensors, applied to each seed's slice of (K, ...) tensors. With one seed, fn itself: a
-        function of all the elements is then a function of that seed's elements."""
-        return fn if self.num_seeds == 1 else traced(torch.func.vmap(fn))
+        """fn of one seed's tensors, applied to each seed's block of seed-major tensors; returns (K, ...) results.
+        With one seed, fn itself."""
+        if self.num_seeds == 1:
+            return fn
+        batched = traced(torch.func.vmap(fn))
+        return lambda *xs: batched(*(x.unflatten(0, (self.num_seeds, -1)) for x in xs))
 
     def parameters(self) -> list[torch.Tensor]:
         return list(self.params.values())
@@ -528,8 +535,8 @@ def main(args: Args) -> list[nn.Module]:
     for s, writer in zip(seeds, writers):
         writer.add_text("hyperparameters", "|param|value|\n|-|-|\n" + "\n".join(f"|{k}|{v}|" for k, v in {**vars(args), "seed": s}.items()))
 
-    def per_seed_batch(x: torch.Tensor) -> torch.Tensor:  # (T, K num_envs, ...) -> (K, T num_envs, ...), each in its single run's order
-        return x.unflatten(1, (K, args.num_envs)).transpose(0, 1).flatten(1, 2)
+    def per_seed_batch(x: torch.Tensor) -> torch.Tensor:  # (T, K num_envs, ...) -> (K T num_envs, ...): seed by seed, each in its single run's order
+        return x.unflatten(1, (K, args.num_envs)).transpose(0, 1).flatten(0, 2)
 
     def rollout_loss(logprob, entropy, newvalue, advantages, returns):
         """One seed's loss on its n-step batch and what is logged of it."""
@@ -561,7 +568,7 @@ def main(args: Args) -> list[nn.Module]:
         b_obs, b_actions, b_advantages, b_returns, b_values = map(per_seed_batch, (batch["obs"], batch["actions"], advantages, returns, batch["values"]))
 
         # ALGO LOGIC: one gradient step on the whole n-step batch
-        logprob, entropy, newvalue = (x.unflatten(0, (K, -1)) for x in agents.evaluate(b_obs.flatten(0, 1), b_actions.flatten(0, 1)))
+        logprob, entropy, newvalue = agents.evaluate(b_obs, b_actions)
         loss, logged = loss_per_seed(logprob, entropy, newvalue, b_advantages, b_returns)
         if not torch.isfinite(loss).all():
             sys.exit(f"error: the loss became non-finite at iteration {iteration}; stopping rather than training on NaN.")
@@ -575,8 +582,9 @@ def main(args: Args) -> list[nn.Module]:
         sps = int(global_step / (time.time() - start_time))  # each seed's steps per second
         for k, writer in enumerate(writers):
             pg_loss, v_loss, entropy_loss = logged.view(K, 3)[k].tolist()
-            var_y = b_returns[k].var().item() if batch_size > 1 else 0.0
-            explained_var = np.nan if var_y == 0 else 1 - (b_returns[k] - b_values[k]).var().item() / var_y
+            returns_k, values_k = b_returns.view(K, -1)[k], b_values.view(K, -1)[k]
+            var_y = returns_k.var().item() if batch_size > 1 else 0.0
+            explained_var = np.nan if var_y == 0 else 1 - (returns_k - values_k).var().item() / var_y
             for name, value in [("charts/learning_rate", lr), ("losses/value_loss", v_loss), ("losses/policy_loss", pg_loss),
                                 ("losses/entropy", entropy_loss), ("losses/explained_variance", explained_var), ("losses/grad_norm", grad_norm[k].item()), ("charts/SPS", sps)]:
                 writer.add_scalar(name, value, global_step)

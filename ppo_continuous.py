@@ -288,9 +288,13 @@ class RunningMeanStd:
         self.var = (self.var * self.count + batch_var * n + delta**2 * self.count * n / total) / total
         self.count = total
 
+    def rows(self, stat: np.ndarray, n: int) -> np.ndarray:
+        """A statistic for n rows in equal consecutive blocks of the groups (one group: as it is, it broadcasts)."""
+        return stat if len(stat) == 1 else np.repeat(stat, n // len(stat), axis=0)
+
     def normalize(self, x: np.ndarray, group: np.ndarray | None = None) -> np.ndarray:
-        """(x - mean) / sqrt(var + 1e-8), clipped to [-10, 10], as float32; row i with the statistics of group[i]."""
-        mean, var = (self.mean, self.var) if group is None else (self.mean[group], self.var[group])
+        """(x - mean) / sqrt(var + 1e-8), clipped to [-10, 10], as float32; row i with the statistics of group[i] if given."""
+        mean, var = (self.rows(self.mean, len(x)), self.rows(self.var, len(x))) if group is None else (self.mean[group], self.var[group])
         return clip10((x - mean) / np.sqrt(var + ETA)).astype(np.float32)
 
 
@@ -323,14 +327,14 @@ class Rollout:
             return obs.astype(np.float32)
         if update:
             self.obs_rms.update(obs)
-        return self.obs_rms.normalize(obs, self.seed_of if columns is None else self.seed_of[columns])
+        return self.obs_rms.normalize(obs, None if columns is None else self.seed_of[columns])
 
     def scale_reward(self, reward: np.ndarray, terminated: np.ndarray) -> np.ndarray:
         if self.return_rms is None:
             return reward
         self.discounted_return = self.discounted_return * self.gamma * (1 - terminated) + reward
         self.return_rms.update(self.discounted_return)
-        return clip10(reward / np.sqrt(self.return_rms.var[self.seed_of] + ETA))
+        return clip10(reward / np.sqrt(self.return_rms.rows(self.return_rms.var, len(reward)) + ETA))
 
     def collect(self, agent):
         """Returns the batch as a dict of tensors and the finished episodes as (seed index, step index, return, length)."""
@@ -401,8 +405,8 @@ class Seeds:
 
     def __init__(self, agents: list[nn.Module]):
         self.agent, self.num_seeds = agents[0], len(agents)
-        if self.num_seeds == 1:
-            self.params = dict(self.agent.named_parameters())
+        if self.num_seeds == 1:  # the Agent's own parameters and methods
+            self.params, self.act, self.evaluate = dict(self.agent.named_parameters()), self.agent.act, self.agent.evaluate
             return
         self.params = torch.func.stack_module_state(agents)[0]
         base, names = copy.deepcopy(self.agent).to("meta"), list(self.params)  # the computation only; the parameters are self.params
@@ -433,9 +437,12 @@ class Seeds:
         return self.vmapped["get_value"](*own, x.unsqueeze(1)).flatten()  # not traced: the number of rows varies
 
     def per_seed(self, fn):
-        """fn of one seed's tensors, applied to each seed's slice of (K, ...) tensors. With one seed, fn itself: a
-        function of all the elements is then a function of that seed's elements."""
-        return fn if self.num_seeds == 1 else traced(torch.func.vmap(fn))
+        """fn of one seed's tensors, applied to each seed's block of seed-major tensors; returns (K, ...) results.
+        With one seed, fn itself."""
+        if self.num_seeds == 1:
+            return fn
+        batched = traced(torch.func.vmap(fn))
+        return lambda *xs: batched(*(x.unflatten(0, (self.num_seeds, -1)) for x in xs))
 
     def parameters(self) -> list[torch.Tensor]:
         return list(self.params.values())
@@ -525,8 +532,8 @@ def main(args: Args) -> list[Agent]:
     for s, writer in zip(seeds, writers):
         writer.add_text("hyperparameters", "|param|value|\n|-|-|\n" + "\n".join(f"|{k}|{v}|" for k, v in {**vars(args), "seed": s}.items()))
 
-    def per_seed_batch(x: torch.Tensor) -> torch.Tensor:  # (T, K num_envs, ...) -> (K, T num_envs, ...), each in its single run's order
-        return x.unflatten(1, (K, args.num_envs)).transpose(0, 1).flatten(1, 2)
+    def per_seed_batch(x: torch.Tensor) -> torch.Tensor:  # (T, K num_envs, ...) -> (K T num_envs, ...): seed by seed, each in its single run's order
+        return x.unflatten(1, (K, args.num_envs)).transpose(0, 1).flatten(0, 2)
 
     def minibatch_loss(newlogprob, entropy, newvalue, logprobs, advantages, returns, values):
         """One seed's loss on one minibatch and what is logged of it."""
@@ -567,12 +574,12 @@ def main(args: Args) -> list[Agent]:
             b_advantages = normalize_batch(b_advantages)
 
         # ALGO LOGIC: optimise the policy and value network
-        sums, num_updates, rows = torch.zeros(K, 6), 0, torch.arange(K)[:, None]
+        sums, grad_norms, num_updates, offsets = torch.zeros(K, 5), torch.zeros(K), 0, torch.arange(K)[:, None] * batch_size
         for _ in range(args.update_epochs):
-            perm = torch.stack([torch.randperm(batch_size) for _ in seeds])  # each seed its own minibatches
+            perm = torch.stack([torch.randperm(batch_size) for _ in seeds]) + offsets  # each seed its own minibatches
             for start in range(0, batch_size, minibatch_size):
-                mb = rows, perm[:, start : start + minibatch_size]
-                newlogprob, entropy, newvalue = (x.unflatten(0, (K, -1)) for x in agents.evaluate(b_obs[mb].flatten(0, 1), b_actions[mb].flatten(0, 1)))
+                mb = perm[:, start : start + minibatch_size].flatten()
+                newlogprob, entropy, newvalue = agents.evaluate(b_obs[mb], b_actions[mb])
                 loss, logged = loss_per_seed(newlogprob, entropy, newvalue, b_logprobs[mb], b_advantages[mb], b_returns[mb], b_values[mb])
                 if not torch.isfinite(loss).all():
                     sys.exit(f"error: the loss became non-finite at iteration {iteration}; stopping rather than training on NaN.")
@@ -580,7 +587,8 @@ def main(args: Args) -> list[Agent]:
                 loss.sum().backward()  # each seed's parameters get its own loss's gradient
                 grad_norm = agents.clip_grad_norm_(args.max_grad_norm)  # per seed, before clipping
                 optimizer.step()
-                sums += torch.cat([logged.view(K, 5), grad_norm.view(K, 1)], 1)
+                sums += logged.view(K, 5)
+                grad_norms += grad_norm
                 num_updates += 1
             if args.target_kl is not None and logged.view(K, 5)[0, 3] > args.target_kl:  # approx_kl (one seed: see check_args)
                 break
@@ -589,9 +597,11 @@ def main(args: Args) -> list[Agent]:
 
         sps = int(global_step / (time.time() - start_time))  # each seed's steps per second
         for k, writer in enumerate(writers):
-            pg_loss, v_loss, entropy_loss, approx_kl, clipfrac, grad_norm = (sums[k] / num_updates).tolist()
-            var_y = b_returns[k].var().item()
-            explained_var = np.nan if var_y == 0 else 1 - (b_returns[k] - b_values[k]).var().item() / var_y
+            pg_loss, v_loss, entropy_loss, approx_kl, clipfrac = (sums[k] / num_updates).tolist()
+            grad_norm = (grad_norms[k] / num_updates).item()
+            returns_k, values_k = b_returns.view(K, -1)[k], b_values.view(K, -1)[k]
+            var_y = returns_k.var().item()
+            explained_var = np.nan if var_y == 0 else 1 - (returns_k - values_k).var().item() / var_y
             for name, value in [("charts/learning_rate", lr), ("losses/value_loss", v_loss), ("losses/policy_loss", pg_loss),
                                 ("losses/entropy", entropy_loss), ("losses/approx_kl", approx_kl), ("losses/clipfrac", clipfrac),
                                 ("losses/explained_variance", explained_var), ("losses/grad_norm", grad_norm), ("charts/SPS", sps)]:
