@@ -655,7 +655,7 @@ def main(args: Args) -> list[Agent]:
         b_obs, b_actions, b_logprobs, b_advantages, b_returns, b_values, b_eps = map(
             per_seed_batch, (batch["obs"], batch["actions"], batch["logprobs"], advantages, returns, batch["values"], eps))
         if args.norm_adv and args.norm_adv_scope == "batch":  # Eq. 15, over the whole batch
-            b_advantages = normalize_batch(b_advantages)
+            b_advantages = normalize_batch(b_advantages).flatten()  # back to seed-major
 
         # ALGO LOGIC: optimise the policy and value network
         sums, grad_norms, num_updates, offsets = torch.zeros(K, 5), torch.zeros(K), 0, torch.arange(K)[:, None] * batch_size
