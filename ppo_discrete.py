@@ -41,6 +41,10 @@ class Args:
     """TensorBoard logs go to {run_dir}/{run_name}/"""
     run_name: str | None = None
     """the run's name; default {env_id}__{exp_name}__{seed}__{unix time}; a {seed} in it becomes each run's seed"""
+    checkpoint_every: int = 0
+    """write a checkpoint to {run_dir}/{run_name}/checkpoint.pt every this many steps (of each seed); 0: never"""
+    resume: bool = False
+    """continue the run named by --run-dir and --run-name from its checkpoint (only --total-timesteps may change)"""
     save_model: bool = False
     """save the agent (and normalisation statistics) to {run_dir}/{run_name}/{exp_name}.pt"""
     capture_video: bool = False
@@ -105,6 +109,8 @@ def check_args(args: Args) -> None:
         (args.update_epochs >= 1, f"--update-epochs must be at least 1 (got {args.update_epochs})."),
         (args.num_threads >= 1, f"--num-threads must be at least 1 (got {args.num_threads})."),
         (args.num_seeds >= 1, f"--num-seeds must be at least 1 (got {args.num_seeds})."),
+        (args.checkpoint_every >= 0, f"--checkpoint-every must be 0 (off) or a number of steps (got {args.checkpoint_every})."),
+        (not args.resume or args.run_name is not None, "--resume needs the --run-name of the run to continue (the default name has a time stamp)."),
         (args.num_seeds == 1 or not args.capture_video, "--capture-video films a single run; it needs --num-seeds 1."),
         (args.num_seeds == 1 or args.run_name is None or "{seed}" in args.run_name,
          "--run-name names one run; with --num-seeds it needs a {seed} placeholder, e.g. --run-name 'CartPole__ppo__{seed}'."),
@@ -270,10 +276,10 @@ class RunningMeanStd:
     With `groups` > 1, one set of statistics per group of equal consecutive rows (per seed with --num-seeds)."""
 
     def __init__(self, shape: tuple = (), groups: int = 1):
-        self.mean, self.var, self.count = np.zeros((groups,) + shape), np.ones((groups,) + shape), 1e-4
+        self.mean, self.var, self.count, self.groups = np.zeros((groups,) + shape), np.ones((groups,) + shape), 1e-4, groups
 
     def update(self, x: np.ndarray) -> None:
-        x = x.reshape((len(self.mean), -1) + x.shape[1:])  # (groups, rows of each, ...)
+        x = x.reshape((self.groups, -1) + x.shape[1:])  # (groups, rows of each, ...)
         n = x.shape[1]
         batch_mean, batch_var = x.mean(1), x.var(1) if n > 1 else 0.0  # numpy's var costs more than the env step
         delta, total = batch_mean - self.mean, self.count + n
@@ -283,7 +289,7 @@ class RunningMeanStd:
 
     def rows(self, stat: np.ndarray, n: int) -> np.ndarray:
         """A statistic for n rows in equal consecutive blocks of the groups (one group: as it is, it broadcasts)."""
-        return stat if len(stat) == 1 else np.repeat(stat, n // len(stat), axis=0)
+        return stat if self.groups == 1 else np.repeat(stat, n // self.groups, axis=0)
 
     def normalize(self, x: np.ndarray, group: np.ndarray | None = None) -> np.ndarray:
         """(x - mean) / sqrt(var + 1e-8), clipped to [-10, 10], as float32; row i with the statistics of group[i] if given."""
@@ -311,8 +317,8 @@ class Rollout:
         self.obs_rms = RunningMeanStd(envs.single_observation_space.shape, len(seeds)) if norm_obs else None
         self.return_rms = RunningMeanStd((), len(seeds)) if norm_reward else None
         self.discounted_return, self.episode_return, self.episode_length = np.zeros(n), np.zeros(n), np.zeros(n, dtype=np.int64)
-        reset_seeds = [s + i for s in seeds for i in range(n // len(seeds))]  # a seed's env i gets seed + i, as in its single run
-        self.next_obs = self.normalize_obs(envs.reset(seed=reset_seeds)[0], update=True)
+        self.reset_seeds = [s + i for s in seeds for i in range(n // len(seeds))]  # a seed's env i gets seed + i, as in its single run
+        self.next_obs = self.normalize_obs(envs.reset(seed=self.reset_seeds)[0], update=True)
 
     def normalize_obs(self, obs: np.ndarray, update: bool, columns: np.ndarray | None = None) -> np.ndarray:
         """The observations of all envs, or of the env `columns` given."""
@@ -328,6 +334,24 @@ class Rollout:
         self.discounted_return = self.discounted_return * self.gamma * (1 - terminated) + reward
         self.return_rms.update(self.discounted_return)
         return clip10(reward / np.sqrt(self.return_rms.rows(self.return_rms.var, len(reward)) + ETA))
+
+    def state_dict(self) -> dict:
+        """What a checkpoint keeps of the rollout: normalisation statistics and the discounted-return state."""
+        stats = {name: rms and {"mean": torch.from_numpy(rms.mean), "var": torch.from_numpy(rms.var), "count": rms.count}
+                 for name, rms in (("obs_rms", self.obs_rms), ("return_rms", self.return_rms))}
+        return {**stats, "discounted_return": torch.from_numpy(self.discounted_return)}
+
+    def restore(self, state: dict, step: int) -> None:
+        """Continue from a checkpoint's statistics. The environments' own state is not saved: they restart from a
+        reset (seeded seed + i + step), and the episodes they were in are not counted."""
+        for name in ("obs_rms", "return_rms"):
+            if getattr(self, name) is not None:
+                rms = getattr(self, name)
+                rms.mean, rms.var, rms.count = state[name]["mean"].numpy().copy(), state[name]["var"].numpy().copy(), state[name]["count"]
+        self.discounted_return = state["discounted_return"].numpy().copy()
+        self.episode_return[:], self.episode_length[:] = 0, 0
+        # the statistics already count the observations that followed the checkpointed step: these are not added
+        self.next_obs = self.normalize_obs(self.envs.reset(seed=[s + step for s in self.reset_seeds])[0], update=False)
 
     def collect(self, agent):
         """Returns the batch as a dict of tensors and the finished episodes as (seed index, step index, return, length)."""
@@ -369,6 +393,50 @@ class Rollout:
         return batch, episodes
 
 
+def rng_state() -> dict:
+    """The random states a run draws from (python, numpy, torch), in a form torch.load(weights_only=True) reads back."""
+    version, mt, gauss = random.getstate()
+    name, keys, pos, has_gauss, cached = np.random.get_state()
+    return {"python": [version, list(mt), gauss], "numpy": [name, torch.from_numpy(keys.astype(np.int64)), pos, has_gauss, cached],
+            "torch": torch.get_rng_state()}
+
+
+def set_rng_state(state: dict) -> None:
+    version, mt, gauss = state["python"]
+    random.setstate((version, tuple(mt), gauss))
+    name, keys, pos, has_gauss, cached = state["numpy"]
+    np.random.set_state((name, keys.numpy().astype(np.uint32), pos, has_gauss, cached))
+    torch.set_rng_state(state["torch"])
+
+
+def save_checkpoint(path: str, state: dict) -> None:
+    torch.save(state, path + ".tmp")
+    os.replace(path + ".tmp", path)  # the previous checkpoint is replaced only once this one is complete
+
+
+RESUME_MAY_CHANGE = ("total_timesteps", "resume", "checkpoint_every", "run_dir")
+
+
+def load_checkpoint(path: str, args, script: str) -> dict:
+    """The checkpoint --resume continues from, or one sentence on why it cannot."""
+    if not os.path.exists(path):
+        sys.exit(f"error: --resume: there is no checkpoint {path} (a run writes one with --checkpoint-every).")
+    try:
+        state = torch.load(path, weights_only=True)
+    except Exception as e:
+        sys.exit(f"error: --resume: {path} cannot be read ({type(e).__name__}); it is damaged or not a checkpoint.")
+    if not isinstance(state, dict) or not isinstance(state.get("args"), dict) or state.get("script") != script:
+        made_by = state.get("script") if isinstance(state, dict) else None
+        sys.exit(f"error: --resume: {path} is not a checkpoint of {script}{f' (it is of {made_by})' if made_by else ''}.")
+    for key, value in vars(args).items():
+        if key not in RESUME_MAY_CHANGE and state["args"].get(key) != value:
+            sys.exit(f"error: --resume: the checkpoint was made with --{key.replace('_', '-')} {state['args'].get(key)}, not {value}; "
+                     "only --total-timesteps may change.")
+    if state["global_step"] > args.total_timesteps:
+        sys.exit(f"error: --resume: --total-timesteps {args.total_timesteps} is below the checkpoint's {state['global_step']} steps.")
+    return state
+
+
 def traced(fn):
     """fn, a function of tensors, run as the graph of the operations it makes: recorded once per input shapes
     (torch.fx make_fx, through vmap and functional_call), then replayed by torch.jit. The same arithmetic, without the
@@ -378,10 +446,13 @@ def traced(fn):
     def call(*xs: torch.Tensor):
         key = tuple((x.shape, x.dtype) for x in xs)
         if key not in graphs:
+            rng = torch.get_rng_state()
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")  # torch.jit.trace is deprecated for torch.compile, which needs a C++ compiler here
                 graphs[key] = torch.jit.trace(make_fx(fn)(*xs), xs, check_trace=False)
-        return graphs[key](*xs)
+            torch.set_rng_state(rng)  # recording ran fn: its random draws are not the run's
+        with torch.jit.optimized_execution(False):  # replayed as recorded: the JIT's own rewrites after a few calls would
+            return graphs[key](*xs)  # make a resumed run (which records anew) round differently from one never stopped
 
     return call
 
@@ -521,9 +592,28 @@ def main(args: Args) -> list[Agent]:
         initial.append(Agent(int(np.prod(envs.single_observation_space.shape)), int(envs.single_action_space.n)))
     agents = Seeds(initial)
     optimizer = torch.optim.Adam(agents.parameters(), lr=args.learning_rate, eps=1e-5, foreach=True)
-    writers = [SummaryWriter(os.path.join(args.run_dir, name)) for name in run_names]
+    checkpoint, first_iteration, global_step = os.path.join(args.run_dir, run_names[0], "checkpoint.pt"), 1, 0  # one for all the seeds
+    if args.resume:
+        state = load_checkpoint(checkpoint, args, os.path.basename(__file__))
+        with torch.no_grad():
+            for name, p in agents.params.items():
+                p.copy_(state["params"][name])
+        optimizer.load_state_dict(state["optimizer"])
+        rollout.restore(state["rollout"], state["global_step"])
+        set_rng_state(state["rng"])
+        first_iteration, global_step = state["iteration"] + 1, state["global_step"]
+        if first_iteration > num_iterations:
+            print(f"{', '.join(run_names)}: finished at step {global_step}; nothing to resume.")
+            envs.close()
+            return agents.unstack()
+        print(f"resuming {', '.join(run_names)} at step {global_step} (iteration {first_iteration} of {num_iterations}); environments restart from a reset.")
+        made = [int(f.split(".")[3]) for n in run_names for f in os.listdir(os.path.join(args.run_dir, n)) if f.startswith("events.out.tfevents.")]
+        time.sleep(max(0.0, max(made, default=0) + 1 - time.time()))  # TensorBoard reads event files in the order of their names,
+        # which begin with the second they were made: this run's (with the purge) must come after the killed run's
+    writers = [SummaryWriter(os.path.join(args.run_dir, name), purge_step=global_step + 1 if args.resume else None) for name in run_names]
     for s, writer in zip(seeds, writers):
-        writer.add_text("hyperparameters", "|param|value|\n|-|-|\n" + "\n".join(f"|{k}|{v}|" for k, v in {**vars(args), "seed": s}.items()))
+        if not args.resume:  # events after the checkpoint are purged (purge_step); those before it stay
+            writer.add_text("hyperparameters", "|param|value|\n|-|-|\n" + "\n".join(f"|{k}|{v}|" for k, v in {**vars(args), "seed": s}.items()))
 
     def per_seed_batch(x: torch.Tensor) -> torch.Tensor:  # (T, K num_envs, ...) -> (K T num_envs, ...): seed by seed, each in its single run's order
         return x.unflatten(1, (K, args.num_envs)).transpose(0, 1).flatten(0, 2)
@@ -544,8 +634,8 @@ def main(args: Args) -> list[Agent]:
         return pg_loss + args.vf_coef * v_loss - args.ent_coef * entropy_loss, logged
 
     normalize_batch, loss_per_seed = agents.per_seed(lambda a: normalize_advantages(a, args.adv_clip)), agents.per_seed(minibatch_loss)
-    global_step, start_time, recent_returns, shown = 0, time.time(), [[] for _ in seeds], 0
-    for iteration in range(1, num_iterations + 1):
+    first_step, start_time, recent_returns, shown = global_step, time.time(), [[] for _ in seeds], 0
+    for iteration in range(first_iteration, num_iterations + 1):
         lr = (1.0 - (iteration - 1.0) / num_iterations) * args.learning_rate if args.anneal_lr else args.learning_rate
         optimizer.param_groups[0]["lr"] = lr
 
@@ -588,7 +678,7 @@ def main(args: Args) -> list[Agent]:
         if not all(torch.isfinite(p).all() for p in agents.parameters()):
             sys.exit(f"error: a parameter became non-finite at iteration {iteration}; stopping.")
 
-        sps = int(global_step / (time.time() - start_time))  # each seed's steps per second
+        sps = int((global_step - first_step) / (time.time() - start_time))  # each seed's steps per second, since this process started
         for k, writer in enumerate(writers):
             pg_loss, v_loss, entropy_loss, approx_kl, clipfrac = (sums[k] / num_updates).tolist()
             grad_norm = (grad_norms[k] / num_updates).item()
@@ -603,6 +693,14 @@ def main(args: Args) -> list[Agent]:
             shown = iteration * 20 // num_iterations
             mean_return = " ".join(f"{np.mean(r):.1f}" if r else "n/a" for r in recent_returns)
             print(f"{global_step}/{num_iterations * batch_size} steps | SPS {sps}{f' per seed x {K} seeds' if K > 1 else ''} | mean return (last 20 episodes) {mean_return}")
+
+        if args.checkpoint_every and (global_step // args.checkpoint_every > (global_step - batch_size) // args.checkpoint_every
+                                      or iteration == num_iterations):
+            for writer in writers:
+                writer.flush()  # every event up to this step is on disk before the checkpoint says the run got here
+            save_checkpoint(checkpoint, {"script": os.path.basename(__file__), "args": vars(args), "run_names": run_names,
+                                         "iteration": iteration, "global_step": global_step, "params": {k: p.detach() for k, p in agents.params.items()},
+                                         "optimizer": optimizer.state_dict(), "rollout": rollout.state_dict(), "rng": rng_state()})
 
     trained = agents.unstack()
     if args.save_model:

@@ -10,7 +10,10 @@ rename, so a killed run leaves nothing and is redone on restart. A run is skippe
 what would run now; a file made with other settings or another version of the script is stale, and the sweep
 refuses to start until it is told to rerun it (--rerun-stale) or pointed at another store. A budget override
 (--total-timesteps) writes to runs/trial-results unless --results-dir is given. One sweep at a time per store.
-TensorBoard events and a log per process go under {run_dir} (not committed).
+TensorBoard events, checkpoints and a log per process go under {run_dir} (not committed). Each process writes a
+checkpoint every `checkpoint_every` steps (the presets' value for the environment: about 5 minutes of training here);
+a sweep restarted after a kill, or a requeued SLURM task, resumes an interrupted process from its checkpoint
+(--resume) instead of starting it over, and its log says so.
 
 Seeds of one (environment, arm) train together, up to --seeds-per-process consecutive seeds in one process
 (the scripts' --num-seeds); each seed is still its own run with its own result file, and a restart packs only the
@@ -79,6 +82,8 @@ class Args:
     """TensorBoard events and a log per run (not committed)"""
     total_timesteps: int | None = None
     """override every preset's budget (for quick trials); None keeps the presets'"""
+    checkpoint_every: int | None = None
+    """steps between checkpoints of each process; default: the presets' checkpoint_every of the environment; 0: none"""
     rerun_stale: bool = False
     """rerun finished runs whose record differs from what would run now (other settings or script version)"""
     dry_run: bool = False
@@ -177,12 +182,14 @@ def validate_presets(presets: dict, envs: tuple[str, ...], path: Path) -> None:
         if not (isinstance(budget, int) and not isinstance(budget, bool) and budget > 0):
             sys.exit(f"error: {where} needs total_timesteps, a positive integer (got {budget!r}).")
         for key, value in entry.items():
-            if key in ("total_timesteps", "budget"):
+            if key in ("total_timesteps", "budget", "checkpoint_every"):
                 if key == "budget" and not isinstance(value, str):
                     sys.exit(f"error: {where} budget must be a string (got {value!r}).")
+                if key == "checkpoint_every" and not (isinstance(value, int) and not isinstance(value, bool) and value >= 0):
+                    sys.exit(f"error: {where} checkpoint_every must be a number of steps, 0 or more (got {value!r}).")
                 continue
             if key not in PRESET_TABLES:
-                sys.exit(f"error: {where} has an unknown key {key}; expected total_timesteps, budget or the tables {', '.join(PRESET_TABLES)}.")
+                sys.exit(f"error: {where} has an unknown key {key}; expected total_timesteps, budget, checkpoint_every or the tables {', '.join(PRESET_TABLES)}.")
             if not isinstance(value, dict):
                 sys.exit(f"error: {where} {key} must be a table ([{env_id}.{key}]), not {type(value).__name__}.")
             for field, v in value.items():
@@ -236,13 +243,39 @@ def group_name(group: tuple[Run, ...]) -> str:
     return first.name if len(group) == 1 else f"{first.name}-{group[-1].seed}"
 
 
-def command(group: tuple[Run, ...], args: Args) -> list[str]:
+def checkpoint_every(env_id: str, args: Args) -> int:
+    if args.checkpoint_every is not None:
+        return args.checkpoint_every
+    return read_presets(args.presets)[env_id].get("checkpoint_every", 0)
+
+
+def command(group: tuple[Run, ...], args: Args, resume: bool = False) -> list[str]:
     """One process for the group's seeds; each seed's events go to {run_dir}/{its run name}."""
     run = group[0]
     several = [] if len(group) == 1 else ["--num-seeds", str(len(group))]
     name = run.name if len(group) == 1 else f"{run.env_id}__{run.algo}__seed{{seed}}"
+    every = checkpoint_every(run.env_id, args)
     return [sys.executable, str(ROOT / run.script), "--env-id", run.env_id, "--seed", str(run.seed), *run.flags, *several,
-            "--num-threads", "1", "--run-dir", str(args.run_dir), "--run-name", name]
+            "--num-threads", "1", "--run-dir", str(args.run_dir), "--run-name", name,
+            *(["--checkpoint-every", str(every)] if every else []), *(["--resume"] if resume else [])]
+
+
+def checkpoint_step(group: tuple[Run, ...], made: list[dict], args: Args) -> int | None:
+    """The step of the group's checkpoint if --resume can continue it: the process that wrote it trained the same
+    seeds with the same script and settings (its process.json says so). Any other checkpoint is removed."""
+    path, started = args.run_dir / group[0].name / "checkpoint.pt", args.run_dir / group[0].name / "process.json"
+    if not path.exists():
+        return None
+    try:
+        import torch
+
+        if json.loads(started.read_text()) == {"seeds": [r.seed for r in group], "made": made}:
+            return torch.load(path, weights_only=True)["global_step"]
+    except Exception:
+        pass
+    print(f"note: {path} was not written by this group's process (other seeds, settings or script); it starts over.")
+    path.unlink()
+    return None
 
 
 def result_path(run: Run, results_dir: Path) -> Path:
@@ -320,15 +353,19 @@ def execute(group: tuple[Run, ...], args: Args) -> tuple[tuple[Run, ...], int | 
     Returns (group, exit code, log path)."""
     log_path = args.run_dir / f"{group_name(group)}.log"
     args.run_dir.mkdir(parents=True, exist_ok=True)
-    for run in group:
-        for old in (args.run_dir / run.name).glob("events.*"):  # a killed attempt's events would mix with this one's
-            old.unlink()
+    made = [fingerprint(run) for run in group]  # before the run: the script and presets that are started are the ones recorded
+    resumed_from = checkpoint_step(group, made, args)
+    if resumed_from is None:
+        for run in group:
+            for old in (args.run_dir / run.name).glob("events.*"):  # a killed attempt's events would mix with this one's
+                old.unlink()
+        (args.run_dir / group[0].name).mkdir(exist_ok=True)
+        (args.run_dir / group[0].name / "process.json").write_text(json.dumps({"seeds": [r.seed for r in group], "made": made}))
     start = time.time()
     env = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
-    made = [fingerprint(run) for run in group]  # before the run: the script and presets that are started are the ones recorded
     preset = read_presets(args.presets).get(group[0].env_id)
-    cmd = command(group, args)
-    with open(log_path, "w") as log:
+    cmd = command(group, args, resume=resumed_from is not None)
+    with open(log_path, "w" if resumed_from is None else "a") as log:  # a resumed process's log follows its first attempt's
         with START_LOCK:
             if STOPPING.is_set():
                 return group, "not started", log_path
@@ -343,7 +380,7 @@ def execute(group: tuple[Run, ...], args: Args) -> tuple[tuple[Run, ...], int | 
         result = read_events(args.run_dir / run.name)
         result["meta"] = {"env_id": run.env_id, "algo": run.algo, "seed": run.seed, **fp, "preset": preset,
                           "arm_settings": parse_arm(run.algo)[1], "command": shlex.join(["python", run.script, *cmd[2:]]),
-                          "process": {"seeds": [r.seed for r in group], "wall_time_s": round(wall, 1)},
+                          "process": {"seeds": [r.seed for r in group], "wall_time_s": round(wall, 1), "resumed_from_step": resumed_from},
                           "wall_time_s": round(wall, 1), "sps": result.pop("sps"), "git_commit": git_commit(),
                           "versions": {p: metadata.version(p) for p in ("torch", "gymnasium", "numpy")},
                           "python": sys.version.split()[0]}
@@ -357,6 +394,7 @@ def execute(group: tuple[Run, ...], args: Args) -> tuple[tuple[Run, ...], int | 
 
 def write_slurm(path: Path, groups: list[tuple[Run, ...]], args: Args) -> None:
     passthrough = ["--algos", *args.algos, "--envs", *args.envs, "--seeds", *map(str, args.seeds), "--seeds-per-process", str(args.seeds_per_process),
+                   *(["--checkpoint-every", str(args.checkpoint_every)] if args.checkpoint_every is not None else []),
                    "--presets", str(args.presets), "--results-dir", str(args.results_dir), "--run-dir", str(args.run_dir)]
     if args.total_timesteps is not None:
         passthrough += ["--total-timesteps", str(args.total_timesteps)]
@@ -365,8 +403,9 @@ def write_slurm(path: Path, groups: list[tuple[Run, ...]], args: Args) -> None:
     out_dir = args.run_dir.resolve()
     out_dir.mkdir(parents=True, exist_ok=True)  # sbatch opens --output before the script runs and creates no folder
     lines = ["#!/bin/bash", "#SBATCH --job-name=capo-sweep", f"#SBATCH --array=0-{len(groups) - 1}", "#SBATCH --cpus-per-task=1",
-             f'#SBATCH --output="{out_dir}/slurm-%A_%a.out"',
-             "# one array task per group of seeds (one process); a task trains only its seeds whose results are not current",
+             f'#SBATCH --output="{out_dir}/slurm-%A_%a.out"', "#SBATCH --open-mode=append", "#SBATCH --requeue",
+             "# one array task per group of seeds (one process); a task trains only its seeds whose results are not current,",
+             "# and a requeued (preempted) task resumes its process from the checkpoint it left",
              "# groups by index:"]
     lines += [f"#   {i}: {group_name(group)}" for i, group in enumerate(groups)]
     lines += ["set -euo pipefail", f"mkdir -p {shlex.quote(str(out_dir))}", f"cd {shlex.quote(str(ROOT))}",

@@ -46,6 +46,8 @@ for _kind in ("Discrete", "Continuous"):
     gym.register(f"CountTerm{_kind}-v0", entry_point=CountingEnv, max_episode_steps=100,
                  kwargs=dict(terminate_at=3, continuous=_kind == "Continuous"))
     gym.register(f"CountLong{_kind}-v0", entry_point=CountingEnv, max_episode_steps=100, kwargs=dict(continuous=_kind == "Continuous"))
+    # every episode ends at the boundary of an 8-step rollout: a run resumed there meets environments in the state a reset gives
+    gym.register(f"CountEight{_kind}-v0", entry_point=CountingEnv, max_episode_steps=8, kwargs=dict(continuous=_kind == "Continuous"))
 
 
 class StubAgent:

@@ -13,6 +13,7 @@ import pytest
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "scripts"))
 import report  # noqa: E402
+from conftest import read_scalars  # noqa: E402
 
 TINY = ["--envs", "CartPole-v1", "--total-timesteps", "1024"]
 
@@ -229,12 +230,35 @@ def test_kill_and_resume_loses_nothing(tmp_path):
     assert results(tmp_path) == [f"CartPole-v1/capo/seed{s}.json" for s in (1, 2, 3)]
 
 
+def test_sweep_killed_mid_run_resumes_that_run_from_its_checkpoint(tmp_path):
+    flags = ["--envs", "CartPole-v1", "--total-timesteps", "20480", "--algos", "ppo", "--seeds", "1", "2", "--seeds-per-process", "2",
+             "--checkpoint-every", "1024", "--workers", "1"]
+    proc = sweep(tmp_path, *flags, wait=False)
+    checkpoint = tmp_path / "runs/CartPole-v1__ppo__seed1/checkpoint.pt"
+    deadline = time.time() + 120
+    while not checkpoint.exists() and time.time() < deadline:
+        time.sleep(0.05)
+    time.sleep(0.5)
+    proc.send_signal(signal.SIGTERM)
+    proc.wait(timeout=60)
+    assert proc.returncode != 0 and results(tmp_path) == []
+    r = sweep(tmp_path, *flags)
+    assert r.returncode == 0, r.stdout + r.stderr
+    log = (tmp_path / "runs/CartPole-v1__ppo__seed1-2.log").read_text()
+    assert "resuming CartPole-v1__ppo__seed1, CartPole-v1__ppo__seed2 at step " in log
+    meta = json.loads((tmp_path / "results/CartPole-v1/ppo/seed2.json").read_text())["meta"]
+    assert 0 < meta["process"]["resumed_from_step"] < 20480 and meta["command"].endswith("--checkpoint-every 1024 --resume")
+    for seed in (1, 2):  # the curve continues: every iteration's step once
+        steps = [s for s, _ in read_scalars(tmp_path / f"runs/CartPole-v1__ppo__seed{seed}")["charts/learning_rate"]]
+        assert steps == list(range(512, 20481, 512))
+
+
 def test_seeds_pack_into_processes_and_a_restart_packs_what_is_left(tmp_path):
     r = sweep(tmp_path, *TINY, "--algos", "ppo", "--seeds", "1", "2", "3", "5", "--seeds-per-process", "2", "--dry-run")
     commands = r.stdout.splitlines()[1:]
     assert "4 runs, 0 already finished, 0 stale, 4 to do in 3 process(es)" in r.stdout and len(commands) == 3
-    assert "--seed 1 " in commands[0] and "--num-seeds 2 " in commands[0] and commands[0].endswith("--run-name 'CartPole-v1__ppo__seed{seed}'")
-    assert "--seed 3 " in commands[1] and "--num-seeds" not in commands[1] and commands[1].endswith("--run-name CartPole-v1__ppo__seed3")
+    assert "--seed 1 " in commands[0] and "--num-seeds 2 " in commands[0] and "--run-name 'CartPole-v1__ppo__seed{seed}' " in commands[0]
+    assert "--seed 3 " in commands[1] and "--num-seeds" not in commands[1] and "--run-name CartPole-v1__ppo__seed3 " in commands[1]
     assert "--seed 5 " in commands[2] and "--num-seeds" not in commands[2]  # 5 does not follow 3: its own process
     flags = [*TINY, "--algos", "ppo", "--seeds", "1", "2", "3"]
     r = sweep(tmp_path, *flags)
@@ -282,7 +306,8 @@ def test_ablation_arms_run_capo_with_one_switch(tmp_path):
     r = sweep(tmp_path, "--envs", "Acrobot-v1", "--seeds", "1", "--algos", "capo-clip-only", "capo-shuffled", "--dry-run")
     lines = r.stdout.splitlines()[1:]
     assert all("capo_discrete.py" in line for line in lines)
-    assert lines[0].endswith("--no-adaptive-advantage --num-threads 1 --run-dir " + str(tmp_path / "runs") + " --run-name Acrobot-v1__capo-clip-only__seed1")
+    assert lines[0].endswith("--no-adaptive-advantage --num-threads 1 --run-dir " + str(tmp_path / "runs") + " --run-name Acrobot-v1__capo-clip-only__seed1"
+                             " --checkpoint-every 750000")  # the presets' checkpoint interval for Acrobot-v1
     assert "--omega-source shuffled" in lines[1] and "--num-envs 4 --num-steps 128" in lines[1]
 
 
