@@ -27,6 +27,7 @@ clipped, halved value loss), +mbnorm (advantages normalised per minibatch), +ref
 import dataclasses
 import hashlib
 import json
+import logging
 import os
 import threading
 import types
@@ -285,6 +286,7 @@ def result_path(run: Run, results_dir: Path) -> Path:
 def read_events(event_dir: Path) -> dict:
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
+    logging.getLogger("tensorboard").setLevel(logging.ERROR)  # after a resume it reports the purge_step as a "TensorFlow restart"
     acc = EventAccumulator(str(event_dir), size_guidance={"scalars": 0})
     acc.Reload()
     scalars = {tag: acc.Scalars(tag) for tag in acc.Tags()["scalars"]}
