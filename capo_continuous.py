@@ -376,7 +376,8 @@ class Rollout:
 
     def restore(self, state: dict, step: int) -> None:
         """Continue from a checkpoint's statistics. The environments' own state is not saved: they restart from a
-        reset (seeded seed + i + step), and the episodes they were in are not counted."""
+        reset (gymnasium's seeded seed + i + step; envpool's take no seed at reset and replay their first episodes'),
+        and the episodes they were in are not counted."""
         for name in ("obs_rms", "return_rms"):
             if getattr(self, name) is not None:
                 rms = getattr(self, name)
@@ -447,7 +448,7 @@ def save_checkpoint(path: str, state: dict) -> None:
     os.replace(path + ".tmp", path)  # the previous checkpoint is replaced only once this one is complete
 
 
-RESUME_MAY_CHANGE = ("total_timesteps", "resume", "checkpoint_every", "run_dir")
+RESUME_MAY_CHANGE = ("total_timesteps", "resume", "checkpoint_every", "run_dir", "num_threads")
 
 
 def load_checkpoint(path: str, args, script: str) -> dict:
@@ -693,7 +694,8 @@ def main(args: Args) -> list[Agent]:
             envs.close()
             return agents.unstack()
         print(f"resuming {', '.join(run_names)} at step {global_step} (iteration {first_iteration} of {num_iterations}); environments restart from a reset.")
-        made = [int(f.split(".")[3]) for n in run_names for f in os.listdir(os.path.join(args.run_dir, n)) if f.startswith("events.out.tfevents.")]
+        folders = [os.path.join(args.run_dir, n) for n in run_names if os.path.isdir(os.path.join(args.run_dir, n))]
+        made = [int(f.split(".")[3]) for d in folders for f in os.listdir(d) if f.startswith("events.out.tfevents.")]
         time.sleep(max(0.0, max(made, default=0) + 1 - time.time()))  # TensorBoard reads event files in the order of their names,
         # which begin with the second they were made: this run's (with the purge) must come after the killed run's
     writers = [SummaryWriter(os.path.join(args.run_dir, name), purge_step=global_step + 1 if args.resume else None) for name in run_names]
@@ -720,6 +722,14 @@ def main(args: Args) -> list[Agent]:
         return pg_loss + args.vf_coef * v_loss - args.ent_coef * entropy_loss, logged
 
     normalize_batch, loss_per_seed = agents.per_seed(lambda a: normalize_advantages(a, args.adv_clip)), agents.per_seed(minibatch_loss)
+    def write_checkpoint(iteration: int, global_step: int) -> None:
+        for writer in writers:
+            writer.flush()  # every event up to this step is on disk before the checkpoint says the run got here
+        save_checkpoint(checkpoint, {"script": os.path.basename(__file__), "args": vars(args), "run_names": run_names,
+                                     "iteration": iteration, "global_step": global_step, "params": {k: p.detach() for k, p in agents.params.items()},
+                                     "optimizer": optimizer.state_dict(), "rollout": rollout.state_dict(), "rng": rng_state(),
+                                     "omega_generators": [g.get_state() for g in omega_generators]})  # CAPO
+
     first_step, start_time, recent_returns, shown = global_step, time.time(), [[] for _ in seeds], 0
     for iteration in range(first_iteration, num_iterations + 1):
         lr = (1.0 - (iteration - 1.0) / num_iterations) * args.learning_rate if args.anneal_lr else args.learning_rate
@@ -791,14 +801,8 @@ def main(args: Args) -> list[Agent]:
             mean_return = " ".join(f"{np.mean(r):.1f}" if r else "n/a" for r in recent_returns)
             print(f"{global_step}/{num_iterations * batch_size} steps | SPS {sps}{f' per seed x {K} seeds' if K > 1 else ''} | mean return (last 20 episodes) {mean_return}")
 
-        if args.checkpoint_every and (global_step // args.checkpoint_every > (global_step - batch_size) // args.checkpoint_every
-                                      or iteration == num_iterations):
-            for writer in writers:
-                writer.flush()  # every event up to this step is on disk before the checkpoint says the run got here
-            save_checkpoint(checkpoint, {"script": os.path.basename(__file__), "args": vars(args), "run_names": run_names,
-                                         "iteration": iteration, "global_step": global_step, "params": {k: p.detach() for k, p in agents.params.items()},
-                                         "optimizer": optimizer.state_dict(), "rollout": rollout.state_dict(), "rng": rng_state(),
-                                         "omega_generators": [g.get_state() for g in omega_generators]})  # CAPO
+        if args.checkpoint_every and iteration < num_iterations and global_step // args.checkpoint_every > (global_step - batch_size) // args.checkpoint_every:
+            write_checkpoint(iteration, global_step)
 
     trained = agents.unstack()
     if args.save_model:
@@ -810,6 +814,8 @@ def main(args: Args) -> list[Agent]:
                         "script": os.path.basename(__file__)}, path + ".tmp")
             os.replace(path + ".tmp", path)  # a killed save leaves no half-written model
             print(f"model saved to {path}")
+    if args.checkpoint_every:  # the last one, after the model: a checkpoint of a finished run means all of it is written
+        write_checkpoint(num_iterations, global_step)
     envs.close()
     for writer in writers:
         writer.close()

@@ -58,7 +58,8 @@ SWITCHES = {"term": {"truncation": "terminal"},                   # CleanRL (and
             "mbnorm": {"norm_adv_scope": "minibatch"}}           # CleanRL's advantage normalisation scope
 SWITCHES["ref"] = {**SWITCHES["term"], **SWITCHES["vclip"], **SWITCHES["mbnorm"]}  # CleanRL's ppo.py
 PRESET_TABLES = {"all": ("capo", "ppo", "a2c"), "ppo_capo": ("capo", "ppo"), "ppo": ("ppo",), "capo": ("capo",), "a2c": ("a2c",)}
-SET_BY_RUNNER = {"env_id", "seed", "run_dir", "run_name", "num_threads", "total_timesteps", "exp_name", "save_model", "capture_video"}
+SET_BY_RUNNER = {"env_id", "seed", "run_dir", "run_name", "num_threads", "total_timesteps", "exp_name", "save_model", "capture_video",
+                 "num_seeds", "checkpoint_every", "resume"}
 RUNNING: set[subprocess.Popen] = set()  # training processes in flight, stopped if the sweep is interrupted
 START_LOCK, STOPPING = threading.Lock(), threading.Event()  # after a stop, no worker starts another run
 
@@ -79,8 +80,8 @@ class Args:
     """the per-environment settings"""
     results_dir: Path | None = None
     """where finished runs are recorded; default benchmark/results (committed), or runs/trial-results under --total-timesteps"""
-    run_dir: Path = ROOT / "runs" / "benchmark"
-    """TensorBoard events and a log per run (not committed)"""
+    run_dir: Path | None = None
+    """TensorBoard events, checkpoints and a log per process (not committed); default runs/benchmark, or runs/trial-runs under --total-timesteps"""
     total_timesteps: int | None = None
     """override every preset's budget (for quick trials); None keeps the presets'"""
     checkpoint_every: int | None = None
@@ -358,9 +359,9 @@ def execute(group: tuple[Run, ...], args: Args) -> tuple[tuple[Run, ...], int | 
     made = [fingerprint(run) for run in group]  # before the run: the script and presets that are started are the ones recorded
     resumed_from = checkpoint_step(group, made, args)
     if resumed_from is None:
-        for run in group:
-            for old in (args.run_dir / run.name).glob("events.*"):  # a killed attempt's events would mix with this one's
-                old.unlink()
+        for run in group:  # a killed attempt's events, or a checkpoint left by another packing, would mix with this one's
+            for old in [*(args.run_dir / run.name).glob("events.*"), args.run_dir / run.name / "checkpoint.pt", args.run_dir / run.name / "process.json"]:
+                old.unlink(missing_ok=True)
         (args.run_dir / group[0].name).mkdir(exist_ok=True)
         (args.run_dir / group[0].name / "process.json").write_text(json.dumps({"seeds": [r.seed for r in group], "made": made}))
     start = time.time()
@@ -391,6 +392,8 @@ def execute(group: tuple[Run, ...], args: Args) -> tuple[tuple[Run, ...], int | 
         tmp = path.with_suffix(".json.tmp")
         tmp.write_text(json.dumps(result, separators=(",", ":")))
         os.replace(tmp, path)
+    for name in ("checkpoint.pt", "process.json"):  # recorded: a rerun of these seeds starts afresh
+        (args.run_dir / group[0].name / name).unlink(missing_ok=True)
     return group, 0, log_path
 
 
@@ -464,8 +467,10 @@ def main(args: Args) -> None:
         sys.exit(f"error: --seeds-per-process must be at least 1 (got {args.seeds_per_process}).")
     args = dataclasses.replace(args, algos=tuple(dict.fromkeys(args.algos)), envs=tuple(dict.fromkeys(args.envs)),
                                seeds=tuple(dict.fromkeys(args.seeds)))  # a repeated seed would be one run twice
+    trial = args.total_timesteps is not None  # a trial keeps out of the store and out of the store's runs and checkpoints
+    if args.run_dir is None:
+        args = dataclasses.replace(args, run_dir=ROOT / "runs" / ("trial-runs" if trial else "benchmark"))
     if args.results_dir is None:
-        trial = args.total_timesteps is not None
         args = dataclasses.replace(args, results_dir=ROOT / "runs" / "trial-results" if trial else ROOT / "benchmark" / "results")
         if trial:
             print(f"note: --total-timesteps overrides the presets' budgets, so results go to {args.results_dir}, "

@@ -251,6 +251,7 @@ def test_sweep_killed_mid_run_resumes_that_run_from_its_checkpoint(tmp_path):
     for seed in (1, 2):  # the curve continues: every iteration's step once
         steps = [s for s, _ in read_scalars(tmp_path / f"runs/CartPole-v1__ppo__seed{seed}")["charts/learning_rate"]]
         assert steps == list(range(512, 20481, 512))
+    assert not checkpoint.exists()  # recorded: a later rerun of these seeds starts afresh, not from a finished checkpoint
 
 
 def test_seeds_pack_into_processes_and_a_restart_packs_what_is_left(tmp_path):
@@ -270,9 +271,11 @@ def test_seeds_pack_into_processes_and_a_restart_packs_what_is_left(tmp_path):
     kept = tmp_path / "results/CartPole-v1/ppo/seed1.json"
     mtime = kept.stat().st_mtime_ns
     (tmp_path / "results/CartPole-v1/ppo/seed2.json").unlink()
+    (tmp_path / "runs/CartPole-v1__ppo__seed2/checkpoint.pt").write_bytes(b"left by another packing")  # must not be resumed
     r = sweep(tmp_path, *flags)
     assert r.returncode == 0 and "3 runs, 2 already finished, 0 stale, 1 to do in 1 process(es)" in r.stdout
     assert kept.stat().st_mtime_ns == mtime and json.loads((tmp_path / "results/CartPole-v1/ppo/seed2.json").read_text())["meta"]["process"]["seeds"] == [2]
+    assert "--resume" not in (tmp_path / "runs/CartPole-v1__ppo__seed2.log").read_text() + r.stdout
 
 
 def test_failed_run_is_reported_and_exit_is_nonzero(tmp_path):
@@ -358,6 +361,8 @@ def test_budget_override_stays_out_of_the_committed_store_and_seeds_collapse(tmp
            "--total-timesteps", "1024", "--run-dir", str(tmp_path / "runs"), "--dry-run"]
     r = subprocess.run(cmd, capture_output=True, text=True)
     assert r.returncode == 0 and f"results go to {ROOT / 'runs' / 'trial-results'}, not the committed store" in r.stdout
+    r = subprocess.run(cmd[: cmd.index("--run-dir")] + ["--dry-run"], capture_output=True, text=True)
+    assert f"--run-dir {ROOT / 'runs' / 'trial-runs'} " in r.stdout  # nor into the store's runs and checkpoints
     assert "2 runs, 0 already finished, 0 stale, 2 to do" in r.stdout  # seed 1 once
 
 
