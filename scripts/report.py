@@ -109,6 +109,10 @@ class Args:
     """sensitivity cells (scripts/benchmark.py +switches): PPO and CAPO compared in each, where both have results"""
     reference: str = "cleanrl-ppo"
     """the arm holding CleanRL's own ppo.py runs (scripts/import_runs.py), compared with ppo+ref"""
+    continuous_reference_dir: Path = ROOT / "benchmark" / "cleanrl_continuous"
+    """a store of its own (its budget is not the grid's) with CleanRL's ppo_continuous_action.py beside ppo+ref"""
+    continuous_reference: str = "cleanrl-ppo-continuous"
+    """the arm in that store holding CleanRL's own ppo_continuous_action.py runs"""
     final_fraction: float = 0.3
     """the share of the budget at the end that the final-stage return averages"""
     grid_points: int = 200
@@ -504,6 +508,7 @@ def main(args: Args) -> None:
     lines += tables34_section(args, s)
     lines += iqm_section(args, s)
     lines += reference_section(args, s)
+    lines += continuous_reference_section(args)
     lines += sensitivity_section(args, s)
     lines += ablation_section(args, s)
     lines += completeness_section(args, s, expected, stale, presets)
@@ -675,20 +680,49 @@ def iqm_section(args: Args, s: Scored) -> list[str]:
 
 
 def reference_section(args: Args, s: Scored) -> list[str]:
-    envs = [e for e in args.envs if s.seeds(e, args.reference)]
+    return reference_rows(s, args.envs, (args.reference, "ppo+ref", "ppo"), ["", "## Reference PPO: ours beside CleanRL's own ppo.py", "",
+        f"`{args.reference}` is CleanRL's `ppo.py` run unchanged in its own environment (gymnasium 0.29.1), imported "
+        "from its TensorBoard events by `scripts/import_runs.py`; `ppo+ref` is `ppo_discrete.py` with the flags "
+        "that make it CleanRL's algorithm (`--truncation terminal --clip-vloss --vf-coef 0.25 --norm-adv-scope "
+        "minibatch`); `ppo` is ours at its defaults. Same seeds, same metric."])
+
+
+def continuous_reference_section(args: Args) -> list[str]:
+    """CleanRL's ppo_continuous_action.py beside ppo_continuous.py +ref, from the store of its own."""
+    d = args.continuous_reference_dir
+    store = scan_store(d, args.envs) if d.is_dir() else {}
+    runs = {(e, a, seed): read_result(d / e / a / f"seed{seed}.json") for (e, a), seeds in store.items() for seed in seeds}
+    if not runs:
+        return []
+    stale = stale_runs(runs, args.presets, d)
+    check_cells(runs)
+    s = score(args, runs)
+    budgets = sorted({r["meta"]["args"]["total_timesteps"] for r in runs.values()})
+    old = [f"{e} {a} seeds {seed_list(seeds)}" for (e, a), seeds in stale.items()]
+    return reference_rows(s, args.envs, (args.continuous_reference, "ppo+ref"), ["", "## Reference PPO for continuous actions: ours beside "
+        "CleanRL's own ppo_continuous_action.py", "",
+        f"`{args.continuous_reference}` is CleanRL's `ppo_continuous_action.py` run unchanged in its own environment "
+        "(gymnasium 0.29.1), imported by `scripts/import_runs.py`; `ppo+ref` is `ppo_continuous.py` with the same "
+        "four switches as the discrete reference plus the presets' `[env.ref]` (`--ent-coef 0.0 --norm-stats env`: "
+        "no entropy bonus, normalisation statistics per sub-environment), so that it is CleanRL's algorithm. "
+        f"Both at {', '.join(f'{b:,}' for b in budgets)} steps (below the grid's budget, so in a store of its own: "
+        f"`{os.path.relpath(d, ROOT)}/`), same seeds, same metric (the final stage is the last 30% of that budget)."
+        + (f" Stale: {'; '.join(old)}." if old else "")])
+
+
+def reference_rows(s: Scored, envs: tuple[str, ...], arms: tuple[str, ...], lines: list[str]) -> list[str]:
+    """The reference table under the given heading lines: per environment the reference arm (arms[0]), then the others
+    against it."""
+    reference = arms[0]
+    envs = [e for e in envs if s.seeds(e, reference)]
     if not envs:
         return []
-    lines = ["", "## Reference PPO: ours beside CleanRL's own ppo.py", "",
-             f"`{args.reference}` is CleanRL's `ppo.py` run unchanged in its own environment (gymnasium 0.29.1), imported "
-             "from its TensorBoard events by `scripts/import_runs.py`; `ppo+ref` is `ppo_discrete.py` with the flags "
-             "that make it CleanRL's algorithm (`--truncation terminal --clip-vloss --vf-coef 0.25 --norm-adv-scope "
-             "minibatch`); `ppo` is ours at its defaults. Same seeds, same metric.", "",
-             "| environment | arm | per seed | mean ± std | arm − CleanRL | 95% CI (n) | beyond noise? |", "|---|---|---|---|---|---|---|"]
+    lines += ["", "| environment | arm | per seed | mean ± std | arm − CleanRL | 95% CI (n) | beyond noise? |", "|---|---|---|---|---|---|---|"]
     for env_id in envs:
-        ref = s.scores(env_id, args.reference)
-        for arm in (args.reference, "ppo+ref", "ppo"):
+        ref = s.scores(env_id, reference)
+        for arm in arms:
             vals = s.scores(env_id, arm)
-            diff, ci, verdict = diff_cells(vals, ref) if arm != args.reference else ("", "", "")
+            diff, ci, verdict = diff_cells(vals, ref) if arm != reference else ("", "", "")
             lines.append(f"| {env_id} | {arm} | {', '.join(fmt(v) for v in vals) or 'not run'} | {mean_std(vals)} | {diff} | {ci} | {verdict} |")
     return lines
 

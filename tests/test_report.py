@@ -32,7 +32,7 @@ def write_scores(results_dir, env_id, arm, scores, first_seed=1, **kw):
 
 def run_report(tmp_path, **kw) -> str:
     base = dict(results_dir=tmp_path / "results", out=tmp_path / "out" / "R.md", figures_dir=tmp_path / "out" / "fig",
-                envs=("CartPole-v1",), algos=("capo", "ppo"), bootstrap=200)
+                continuous_reference_dir=tmp_path / "cleanrl_continuous", envs=("CartPole-v1",), algos=("capo", "ppo"), bootstrap=200)
     report.main(report.Args(**{**base, **kw}))
     return (tmp_path / "out" / "R.md").read_text()
 
@@ -199,6 +199,25 @@ def test_a_malformed_evaluation_is_refused_with_one_sentence(tmp_path):
     write_run(tmp_path / "results", "CartPole-v1", "capo", 1, [[900, 100.0]], evaluation=bad)
     with pytest.raises(SystemExit, match=r"seed1.json has an evaluation that is not a deterministic one of"):
         run_report(tmp_path)
+
+
+def test_continuous_reference_check_is_reported_from_its_own_store(tmp_path):
+    # its own store, its own budget (2000 steps; the grid's store has 1000): cut at 0.7 x 2000 = 1400, so the episode
+    # at 1300 (return 0) is out and the one at 1500 counts. CleanRL 10, 12 (mean 11); ours 14, 16 (mean 15): +4,
+    # Welch 95% 4 -+ 4.303 (t at 2 df) x sqrt(2/2 + 2/2) = [-2.08, 10.08].
+    ref = tmp_path / "cleanrl_continuous"
+    for seed, v in ((1, 10.0), (2, 12.0)):
+        write_run(ref, "BipedalWalker-v3", "cleanrl-ppo-continuous", seed, [[1300, 0.0], [1500, v]], total=2000,
+                  external={"source": "CleanRL ppo_continuous_action.py"})
+    for seed, v in ((1, 14.0), (2, 16.0)):
+        write_run(ref, "BipedalWalker-v3", "ppo+ref", seed, [[1300, 0.0], [1500, v]], total=2000)
+    write_scores(tmp_path / "results", "BipedalWalker-v3", "capo", [1, 2])
+    text = run_report(tmp_path, envs=("BipedalWalker-v3",))
+    part = section(text, "## Reference PPO for continuous actions")
+    assert "Both at 2,000 steps" in part
+    assert "| BipedalWalker-v3 | cleanrl-ppo-continuous | 10.00, 12.00 | 11.00 ± 1.41 (n=2) |  |  |  |" in part
+    assert "| BipedalWalker-v3 | ppo+ref | 14.00, 16.00 | 15.00 ± 1.41 (n=2) | 4.00 | [-2.08, 10.08] (n=2, 2) | no |" in part
+    assert "| BipedalWalker-v3 | ppo |" not in part  # the check's store holds the reference and ppo+ref only
 
 
 # --- completeness against the grid ------------------------------------------------------------------------
