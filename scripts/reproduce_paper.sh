@@ -11,4 +11,8 @@ python scripts/benchmark.py --envs CartPole-v1 Acrobot-v1 LunarLander-v3 Mountai
     --algos capo ppo a2c ppo+ref capo+ref --seeds "${seeds10[@]}" "$@"
 python scripts/benchmark.py --envs BipedalWalker-v3 --algos capo ppo --seeds "${seeds10[@]}" "$@"
 python scripts/benchmark.py --envs BipedalWalker-v3 --algos a2c ppo+ref capo+ref --seeds 1 2 3 4 5 6 "$@"
+# CartPole-v1's sensitivity cells and CAPO ablations, and the batch-mean control under the reference PPO
+python scripts/benchmark.py --envs CartPole-v1 --algos capo+vclip ppo+vclip capo+term ppo+term capo+term+vclip ppo+term+vclip \
+    capo-adv-only capo-clip-only capo-batch-mean capo-shuffled capo-batch-mean+ref --seeds "${seeds10[@]}" "$@"
+# wherever else CAPO - PPO excludes 0, RESULTS.md's completeness section lists capo-batch-mean[+ref] as missing there
 python scripts/report.py

@@ -32,7 +32,7 @@ def write_scores(results_dir, env_id, arm, scores, first_seed=1, **kw):
 
 def run_report(tmp_path, **kw) -> str:
     base = dict(results_dir=tmp_path / "results", out=tmp_path / "out" / "R.md", figures_dir=tmp_path / "out" / "fig",
-                continuous_reference_dir=tmp_path / "cleanrl_continuous", envs=("CartPole-v1",), algos=("capo", "ppo"), bootstrap=200)
+                continuous_reference_dir=tmp_path / "cleanrl_continuous", readme=None, envs=("CartPole-v1",), algos=("capo", "ppo"), bootstrap=200)
     report.main(report.Args(**{**base, **kw}))
     return (tmp_path / "out" / "R.md").read_text()
 
@@ -218,6 +218,32 @@ def test_continuous_reference_check_is_reported_from_its_own_store(tmp_path):
     assert "| BipedalWalker-v3 | cleanrl-ppo-continuous | 10.00, 12.00 | 11.00 ± 1.41 (n=2) |  |  |  |" in part
     assert "| BipedalWalker-v3 | ppo+ref | 14.00, 16.00 | 15.00 ± 1.41 (n=2) | 4.00 | [-2.08, 10.08] (n=2, 2) | no |" in part
     assert "| BipedalWalker-v3 | ppo |" not in part  # the check's store holds the reference and ppo+ref only
+
+
+def test_readme_gets_the_short_verdict_between_its_markers(tmp_path, monkeypatch):
+    import benchmark
+
+    # CAPO 20, 22 against PPO 10, 12: +10, Welch [3.92, 16.08] (4.303 x sqrt(2)); its batch-mean control 19, 21 is
+    # +2 [-4.08, 8.08] below CAPO: not told apart. Under the reference PPO only CAPO has runs. The paper's
+    # 394.58 +- 4.90 against 371.73 +- 13.79 at 6 seeds: +22.85, se 5.97 at 6.2 df, [8.37, 37.33].
+    monkeypatch.setattr(benchmark, "staleness", lambda run, path: None)
+    res = tmp_path / "results"
+    write_scores(res, "CartPole-v1", "capo", [20, 22])
+    write_scores(res, "CartPole-v1", "ppo", [10, 12])
+    write_scores(res, "CartPole-v1", "capo-batch-mean", [19, 21])
+    write_scores(res, "CartPole-v1", "capo+ref", [1, 2])
+    readme = tmp_path / "README.md"
+    readme.write_text(f"# title\n{report.README_START}\nold table\n{report.README_END}\nafter\n")
+    run_report(tmp_path, readme=readme)
+    assert readme.read_text() == (
+        f"# title\n{report.README_START}\n"
+        "| environment | paper: CAPO − PPO | ours, paper's settings | ours, reference PPO | in short |\n|---|---|---|---|---|\n"
+        "| CartPole-v1 | +22.85 [8.37, 37.33] | +10.00 [3.92, 16.08] (n = 2, 2) | not run | "
+        "CAPO higher, not told from its batch-mean control at the paper's settings |\n"
+        f"{report.README_END}\nafter\n")
+    readme.write_text("# no markers\n")
+    with pytest.raises(SystemExit, match=r"has no block between"):
+        run_report(tmp_path, readme=readme)
 
 
 # --- completeness against the grid ------------------------------------------------------------------------
