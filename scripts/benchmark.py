@@ -41,6 +41,7 @@ import types
 import typing
 import shlex
 import signal
+import statistics
 import subprocess
 import sys
 import time
@@ -612,28 +613,54 @@ def measured_speeds(env_id: str, algo: str, results_dir: Path, throughput_dir: P
     return sources
 
 
-def seed_speed(sources: list[tuple[str, dict[int, float]]], k: int) -> tuple[float | None, str | None]:
+def packing_gains(throughput_dir: Path) -> dict[int, float]:
+    """k -> a process of k seeds' total speed over one seed's alone (scripts/throughput.py --num-seeds 1 k, which writes
+    `over_one_seed`), the median over every environment and script measured at k; {1: 1.0} at least."""
+    try:
+        rows = json.loads((throughput_dir / "throughput_seeds.json").read_text())
+        ratios = [(int(r["num_seeds"]), float(r["over_one_seed"])) for r in rows if r.get("over_one_seed")]
+    except (OSError, ValueError, AttributeError, TypeError, KeyError):
+        ratios = []
+    gains = {1: 1.0}
+    for k in sorted({k for k, _ in ratios}):
+        gains[k] = statistics.median(g for n, g in ratios if n == k)
+    return gains
+
+
+def per_seed_factor(k: int, gains: dict[int, float]) -> float:
+    """One seed's speed in a process of k seeds over its speed alone: the total gain, interpolated linearly in k
+    between the measured sizes (held beyond the largest), shared by k seeds."""
+    below, above = max(n for n in gains if n <= k), min((n for n in gains if n >= k), default=max(gains))
+    if above <= below:
+        return gains[below] / k
+    return (gains[below] + (gains[above] - gains[below]) * (k - below) / (above - below)) / k
+
+
+def seed_speed(sources: list[tuple[str, dict[int, float]]], k: int, gains: dict[int, float] | None = None) -> tuple[float | None, str | None]:
     """The per-seed speed of a process of k seeds and, unless the store measured it at k, where it comes from: a
-    measurement at k from the first source that has one, else the one at the nearest k measured."""
+    measurement at k from the first source that has one, else the one at the nearest k measured, scaled from its
+    size to k by the measured packing gains (per_seed_factor)."""
     for name, speeds in sources:
         if k in speeds:
             return speeds[k], None if name == "the store" else name
+    gains = gains or {1: 1.0}
     for name, speeds in sources:
         if speeds:
             near = min(speeds, key=lambda n: (abs(n - k), n))
-            return speeds[near], f"{name} at {near} seed(s) per process"
+            scale = per_seed_factor(k, gains) / per_seed_factor(near, gains)
+            return speeds[near] * scale, f"{name} at {near} seed(s) per process, x {scale:.2f} for {k}"
     return None, "unknown"
 
 
 def group_seconds(groups: list[tuple[Run, ...]], results_dir: Path, throughput_dir: Path = ROOT / "benchmark") -> list[tuple[float | None, str | None]]:
     """Each group's estimated training time (its budget at the per-seed speed of a process of its size) and the
     fallback its speed comes from (None: measured in the store at that size; "unknown": no speed, no estimate)."""
-    sources, out = {}, []
+    sources, out, gains = {}, [], packing_gains(throughput_dir)
     for group in groups:
         key = (group[0].env_id, group[0].algo)
         if key not in sources:
             sources[key] = measured_speeds(*key, results_dir, throughput_dir)
-        sps, fallback = seed_speed(sources[key], len(group))
+        sps, fallback = seed_speed(sources[key], len(group), gains)
         out.append((budget(group[0]) / sps if sps else None, fallback))
     return out
 

@@ -213,6 +213,8 @@ def test_wall_time_estimate_by_hand(tmp_path):
     bench.mkdir()
     (bench / "throughput_seeds.json").write_text(json.dumps([
         {"env": "Acrobot-v1", "script": "capo_discrete.py", "backend": "gymnasium", "num_seeds": 2, "train_sps": 800},  # 400 a seed
+        # packing gains (a process's speed over one seed's): at 5 seeds the median of 2.0, 3.0, 4.0 is 3.0
+        *({"env": "CartPole-v1", "script": "x.py", "backend": "gymnasium", "num_seeds": 5, "train_sps": 1, "over_one_seed": g} for g in (2.0, 4.0, 3.0)),
         {"env": "Acrobot-v1", "script": "capo_discrete.py", "backend": "envpool", "num_seeds": 2, "train_sps": 10}]))
     (bench / "throughput.json").write_text(json.dumps([{"env": "LunarLander-v3", "script": "capo_discrete.py", "backend": "gymnasium", "train_sps": 500}]))
 
@@ -222,12 +224,17 @@ def test_wall_time_estimate_by_hand(tmp_path):
     groups = [group("CartPole-v1", "ppo", (1, 2), 60_000),     # 60000 / 1500 = 40 s, measured
               group("CartPole-v1", "ppo", (5,), 60_000),       # 60000 / 3000 = 20 s, measured
               group("Acrobot-v1", "capo", (1, 2), 40_000),     # 40000 / 400 = 100 s, from throughput_seeds.json
-              group("LunarLander-v3", "capo", (1, 2, 3), 30_000),  # 30000 / 500 = 60 s, from throughput.json's single seed
+              # throughput.json's single seed, 500, scaled to 3 seeds: gain 1 + (3 - 1) x 2/4 = 2 shared by 3, so
+              # 500 x 2/3 a seed and 30000 / (1000/3) = 90 s
+              group("LunarLander-v3", "capo", (1, 2, 3), 30_000),
               group("MountainCarContinuous-v0", "ppo", (1,), 10_000)]  # no speed anywhere
     est = benchmark.wall_estimate(groups, res, workers=2, throughput_dir=bench)
-    assert est["total"] == pytest.approx((40 + 20 + 100 + 60) / 2)
-    assert est["envs"] == pytest.approx({"CartPole-v1": 30.0, "Acrobot-v1": 50.0, "LunarLander-v3": 30.0})
-    assert est["fallbacks"] == [(groups[2], "benchmark/throughput_seeds.json"), (groups[3], "benchmark/throughput.json at 1 seed(s) per process")]
+    assert est["total"] == pytest.approx((40 + 20 + 100 + 90) / 2)
+    assert est["envs"] == pytest.approx({"CartPole-v1": 30.0, "Acrobot-v1": 50.0, "LunarLander-v3": 45.0})
+    assert est["fallbacks"] == [(groups[2], "benchmark/throughput_seeds.json"),
+                                (groups[3], "benchmark/throughput.json at 1 seed(s) per process, x 0.67 for 3")]
+    # beyond the largest size measured the gain is held: 7 seeds share 3.0
+    assert benchmark.per_seed_factor(7, benchmark.packing_gains(bench)) == pytest.approx(3 / 7)
     assert est["unknown"] == [groups[4]]
 
 
