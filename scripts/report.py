@@ -516,6 +516,7 @@ def main(args: Args) -> None:
     lines += sensitivity_section(args, s)
     lines += ablation_section(args, s)
     lines += completeness_section(args, s, expected, stale, presets)
+    lines += wall_time_section(args, s)
     lines += ["", "## Runs", "", "| environment | algorithm | seed | steps | wall time (s) | SPS | commit |", "|---|---|---|---|---|---|---|"]
     for (env_id, algo, seed), r in sorted(runs.items()):
         m = r["meta"]
@@ -870,6 +871,27 @@ def completeness_section(args: Args, s: Scored, expected: dict, stale: dict, pre
             lines.append(f"| {env_id} | {arm} | {seed_list(whys)} | {why} |")
     else:
         lines.append("none")
+    return lines
+
+
+def wall_time_section(args: Args, s: Scored) -> list[str]:
+    """Per environment, what its reported runs cost: the processes that made them (seeds packed per process,
+    meta.process) and their summed wall time, each process on one core."""
+    processes = {}
+    for (env_id, arm, seed), r in s.runs.items():
+        m = r["meta"]
+        if "external" in m:
+            continue
+        proc = m.get("process") or {"seeds": [seed], "wall_time_s": m["wall_time_s"]}
+        processes[env_id, arm, tuple(proc["seeds"]), m["git_commit"]] = (proc["wall_time_s"], proc.get("resumed_from_step"))
+    lines = ["", "## Wall time", "", "The reported runs' processes (one torch thread each; a sweep runs `--workers` of them "
+             "at once) and their summed wall time. A process resumed from a checkpoint counts from its resume only.", "",
+             "| environment | processes | runs | summed wall time (core-hours) | of them resumed |", "|---|---|---|---|---|"]
+    for env_id in args.envs:
+        mine = [(k, v) for k, v in processes.items() if k[0] == env_id]
+        if mine:
+            lines.append(f"| {env_id} | {len(mine)} | {sum(len(k[2]) for k, _ in mine)} | "
+                         f"{sum(v[0] for _, v in mine) / 3600:.2f} | {sum(v[1] is not None for _, v in mine)} |")
     return lines
 
 
