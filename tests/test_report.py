@@ -232,14 +232,18 @@ def test_readme_gets_the_short_verdict_between_its_markers(tmp_path, monkeypatch
     write_scores(res, "CartPole-v1", "ppo", [10, 12])
     write_scores(res, "CartPole-v1", "capo-batch-mean", [19, 21])
     write_scores(res, "CartPole-v1", "capo+ref", [1, 2])
+    for arm in ("capo", "ppo", "capo+ref", "ppo+ref"):  # Acrobot: 0 -+ 4.303 x sqrt(2/2 + 2/2) in both settings
+        write_scores(res, "Acrobot-v1", arm, [1, 3])
     readme = tmp_path / "README.md"
     readme.write_text(f"# title\n{report.README_START}\nold table\n{report.README_END}\nafter\n")
-    run_report(tmp_path, readme=readme)
+    run_report(tmp_path, readme=readme, envs=("CartPole-v1", "Acrobot-v1"))
     assert readme.read_text() == (
         f"# title\n{report.README_START}\n"
         "| environment | paper: CAPO − PPO | ours, paper's settings | ours, reference PPO | in short |\n|---|---|---|---|---|\n"
         "| CartPole-v1 | +22.85 [8.37, 37.33] | +10.00 [3.92, 16.08] (n = 2, 2) | not run | "
         "CAPO higher, not told from its batch-mean control at the paper's settings |\n"
+        "| Acrobot-v1 | +13.26 [9.52, 17.00] | +0.00 [-6.08, 6.08] (n = 2, 2) | +0.00 [-6.08, 6.08] (n = 2, 2) | "
+        "no difference in either setting |\n"
         f"{report.README_END}\nafter\n")
     readme.write_text("# no markers\n")
     with pytest.raises(SystemExit, match=r"has no block between"):
