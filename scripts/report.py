@@ -123,8 +123,9 @@ class Args:
     """trailing smoothing window of the curves, as a share of the budget"""
     bootstrap: int = 10000
     """resamples of every bootstrap interval"""
-    readme: Path | None = ROOT / "README.md"
-    """a file whose block between README_START and README_END gets the short verdict table (None: none)"""
+    readme: Path | None = None
+    """a file whose block between README_START and README_END gets the short verdict table; default: the project's
+    README.md when --out is the default report (benchmark/RESULTS.md), else none"""
 
 
 # --- statistics (pure functions, tested by hand) ------------------------------------------------------
@@ -528,8 +529,9 @@ def main(args: Args) -> None:
     tmp = args.out.with_suffix(".md.tmp")
     tmp.write_text("\n".join(lines) + "\n")
     tmp.replace(args.out)
-    if args.readme is not None:
-        write_readme_verdict(args.readme, readme_verdict(args, s, stale))
+    readme = args.readme or (ROOT / "README.md" if args.out.resolve() == Args.out.resolve() else None)
+    if readme is not None:
+        write_readme_verdict(readme, readme_verdict(args, s, stale))
     missing = sum(len(set(seeds) - set(s.seeds(*cell))) for cell, seeds in expected.items())
     print(f"wrote {args.out} ({len(runs)} runs, {missing} missing, {sum(map(len, stale.values()))} stale) and {len(figures)} figures")
 
@@ -605,7 +607,7 @@ def write_readme_verdict(path: Path, table: list[str]) -> None:
     start, end = text.find(README_START), text.find(README_END)
     if start < 0 or end < start:
         sys.exit(f"error: --readme {path} has no block between {README_START!r} and {README_END!r} to write the verdict into; "
-                 "add those two lines or pass --readme None.")
+                 "add those two lines, or name another file with --readme.")
     tmp = path.with_suffix(path.suffix + ".tmp")
     tmp.write_text(text[:start + len(README_START)] + "\n" + "\n".join(table) + "\n" + text[end:])
     tmp.replace(path)

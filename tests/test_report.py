@@ -32,7 +32,7 @@ def write_scores(results_dir, env_id, arm, scores, first_seed=1, **kw):
 
 def run_report(tmp_path, **kw) -> str:
     base = dict(results_dir=tmp_path / "results", out=tmp_path / "out" / "R.md", figures_dir=tmp_path / "out" / "fig",
-                continuous_reference_dir=tmp_path / "cleanrl_continuous", readme=None, envs=("CartPole-v1",), algos=("capo", "ppo"), bootstrap=200)
+                continuous_reference_dir=tmp_path / "cleanrl_continuous", envs=("CartPole-v1",), algos=("capo", "ppo"), bootstrap=200)
     report.main(report.Args(**{**base, **kw}))
     return (tmp_path / "out" / "R.md").read_text()
 
@@ -245,6 +245,9 @@ def test_readme_gets_the_short_verdict_between_its_markers(tmp_path, monkeypatch
         "| Acrobot-v1 | +13.26 [9.52, 17.00] | +0.00 [-6.08, 6.08] (n = 2, 2) | +0.00 [-6.08, 6.08] (n = 2, 2) | "
         "no difference in either setting |\n"
         f"{report.README_END}\nafter\n")
+    project_readme = (ROOT / "README.md").read_bytes()
+    run_report(tmp_path, envs=("CartPole-v1", "Acrobot-v1"))  # a report written elsewhere leaves the project's README alone
+    assert (ROOT / "README.md").read_bytes() == project_readme
     readme.write_text("# no markers\n")
     with pytest.raises(SystemExit, match=r"has no block between"):
         run_report(tmp_path, readme=readme)
