@@ -636,13 +636,14 @@ def per_seed_factor(k: int, gains: dict[int, float]) -> float:
     return (gains[below] + (gains[above] - gains[below]) * (k - below) / (above - below)) / k
 
 
-def seed_speed(sources: list[tuple[str, dict[int, float]]], k: int, gains: dict[int, float]) -> tuple[float | None, str | None]:
+def seed_speed(sources: list[tuple[str, dict[int, float]]], k: int, gains: dict[int, float] | None = None) -> tuple[float | None, str | None]:
     """The per-seed speed of a process of k seeds and, unless the store measured it at k, where it comes from: a
     measurement at k from the first source that has one, else the one at the nearest k measured, scaled from its
     size to k by the measured packing gains (per_seed_factor)."""
     for name, speeds in sources:
         if k in speeds:
             return speeds[k], None if name == "the store" else name
+    gains = gains or {1: 1.0}
     for name, speeds in sources:
         if speeds:
             near = min(speeds, key=lambda n: (abs(n - k), n))

@@ -560,7 +560,7 @@ def verdict_section(args: Args, s: Scored, stale: dict | None = None) -> list[st
             if control_needed(s, env_id, c):
                 pair = (env_id, f"capo{c}", f"capo-batch-mean{c}")
                 control = str(s.difference(*pair) or s.why_not_compared(*pair))
-            old = stale_arms(s, stale or {}, env_id, (f"capo{c}", f"ppo{c}"))
+            old = [a for a in (f"capo{c}", f"ppo{c}") if set(s.seeds(env_id, a)) & set((stale or {}).get((env_id, a), {}))]
             mark = f" (stale: {', '.join(old)})" if old else ""  # made by earlier scripts or settings: see Completeness
             lines.append(f"| {env_id} | {setting} | {paper.diff:.2f} {interval(paper.lo, paper.hi)} | {d.diff:.2f} | {interval(d.lo, d.hi)} | "
                          f"{d.n_a}, {d.n_b}{mark} | {poi_text(s, f'capo{c}', f'ppo{c}', [env_id], args.bootstrap)} | {control} |")
@@ -573,11 +573,6 @@ def verdict_section(args: Args, s: Scored, stale: dict | None = None) -> list[st
     return lines
 
 
-def stale_arms(s: Scored, stale: dict, env_id: str, arms: tuple[str, ...]) -> list[str]:
-    """Those of the arms whose reported seeds are stale (a cell made wholly by earlier scripts or settings)."""
-    return [a for a in arms if set(s.seeds(env_id, a)) & set(stale.get((env_id, a), {}))]
-
-
 def readme_verdict(args: Args, s: Scored, stale: dict) -> list[str]:
     """The verdict in a short table for the README: per environment the paper's CAPO - PPO, ours in both settings, and
     the outcome in a few words."""
@@ -586,7 +581,7 @@ def readme_verdict(args: Args, s: Scored, stale: dict) -> list[str]:
         paper, cells, words = paper_difference(env_id), [], {}
         for c in SETTINGS:
             d = s.difference(env_id, f"capo{c}", f"ppo{c}")
-            old = stale_arms(s, stale, env_id, (f"capo{c}", f"ppo{c}"))
+            old = any(set(s.seeds(env_id, a)) & set(stale.get((env_id, a), {})) for a in (f"capo{c}", f"ppo{c}"))
             if d is None:
                 cells.append(s.why_not_compared(env_id, f"capo{c}", f"ppo{c}"))
                 continue
