@@ -517,7 +517,7 @@ def main(args: Args) -> None:
     lines += sensitivity_section(args, s)
     lines += ablation_section(args, s)
     lines += completeness_section(args, s, expected, stale, presets)
-    lines += wall_time_section(args, s)
+    lines += wall_time_section(args, s, stale)
     lines += ["", "## Runs", "", "| environment | algorithm | seed | steps | wall time (s) | SPS | commit |", "|---|---|---|---|---|---|---|"]
     for (env_id, algo, seed), r in sorted(runs.items()):
         m = r["meta"]
@@ -560,7 +560,7 @@ def verdict_section(args: Args, s: Scored, stale: dict | None = None) -> list[st
             if control_needed(s, env_id, c):
                 pair = (env_id, f"capo{c}", f"capo-batch-mean{c}")
                 control = str(s.difference(*pair) or s.why_not_compared(*pair))
-            old = [a for a in (f"capo{c}", f"ppo{c}") if set(s.seeds(env_id, a)) & set((stale or {}).get((env_id, a), {}))]
+            old = stale_arms(s, stale or {}, env_id, (f"capo{c}", f"ppo{c}"))
             mark = f" (stale: {', '.join(old)})" if old else ""  # made by earlier scripts or settings: see Completeness
             lines.append(f"| {env_id} | {setting} | {paper.diff:.2f} {interval(paper.lo, paper.hi)} | {d.diff:.2f} | {interval(d.lo, d.hi)} | "
                          f"{d.n_a}, {d.n_b}{mark} | {poi_text(s, f'capo{c}', f'ppo{c}', [env_id], args.bootstrap)} | {control} |")
@@ -573,6 +573,11 @@ def verdict_section(args: Args, s: Scored, stale: dict | None = None) -> list[st
     return lines
 
 
+def stale_arms(s: Scored, stale: dict, env_id: str, arms: tuple[str, ...]) -> list[str]:
+    """Those of the arms whose reported seeds are stale (made by earlier scripts or settings)."""
+    return [a for a in arms if set(s.seeds(env_id, a)) & set(stale.get((env_id, a), {}))]
+
+
 def readme_verdict(args: Args, s: Scored, stale: dict) -> list[str]:
     """The verdict in a short table for the README: per environment the paper's CAPO - PPO, ours in both settings, and
     the outcome in a few words."""
@@ -581,7 +586,7 @@ def readme_verdict(args: Args, s: Scored, stale: dict) -> list[str]:
         paper, cells, words = paper_difference(env_id), [], {}
         for c in SETTINGS:
             d = s.difference(env_id, f"capo{c}", f"ppo{c}")
-            old = any(set(s.seeds(env_id, a)) & set(stale.get((env_id, a), {})) for a in (f"capo{c}", f"ppo{c}"))
+            old = stale_arms(s, stale, env_id, (f"capo{c}", f"ppo{c}"))
             if d is None:
                 cells.append(s.why_not_compared(env_id, f"capo{c}", f"ppo{c}"))
                 continue
@@ -876,24 +881,28 @@ def completeness_section(args: Args, s: Scored, expected: dict, stale: dict, pre
     return lines
 
 
-def wall_time_section(args: Args, s: Scored) -> list[str]:
+def wall_time_section(args: Args, s: Scored, stale: dict) -> list[str]:
     """Per environment, what its reported runs cost: the processes that made them (seeds packed per process,
-    meta.process) and their summed wall time, each process on one core."""
+    meta.process) and their summed wall time, each process on one core; stale runs' processes apart, beside them."""
     processes = {}
     for (env_id, arm, seed), r in s.runs.items():
         m = r["meta"]
         if "external" in m:
             continue
         proc = m.get("process") or {"seeds": [seed], "wall_time_s": m["wall_time_s"]}
-        processes[env_id, arm, tuple(proc["seeds"]), m["git_commit"]] = (proc["wall_time_s"], proc.get("resumed_from_step"))
+        old = seed in stale.get((env_id, arm), {})
+        processes[env_id, arm, tuple(proc["seeds"]), m["git_commit"], old] = (proc["wall_time_s"], proc.get("resumed_from_step"))
     lines = ["", "## Wall time", "", "The reported runs' processes (one torch thread each; a sweep runs `--workers` of them "
-             "at once) and their summed wall time. A process resumed from a checkpoint counts from its resume only.", "",
-             "| environment | processes | runs | summed wall time (core-hours) | of them resumed |", "|---|---|---|---|---|"]
+             "at once) and their summed wall time. A process resumed from a checkpoint counts from its resume only. "
+             "Stale runs' processes (made by earlier scripts or settings) are counted apart.", "",
+             "| environment | processes | runs | summed wall time (core-hours) | of them resumed | stale runs: processes, core-hours |",
+             "|---|---|---|---|---|---|"]
     for env_id in args.envs:
-        mine = [(k, v) for k, v in processes.items() if k[0] == env_id]
-        if mine:
-            lines.append(f"| {env_id} | {len(mine)} | {sum(len(k[2]) for k, _ in mine)} | "
-                         f"{sum(v[0] for _, v in mine) / 3600:.2f} | {sum(v[1] is not None for _, v in mine)} |")
+        mine = [(k, v) for k, v in processes.items() if k[0] == env_id and not k[4]]
+        old = [v for k, v in processes.items() if k[0] == env_id and k[4]]
+        if mine or old:
+            lines.append(f"| {env_id} | {len(mine)} | {sum(len(k[2]) for k, _ in mine)} | {sum(v[0] for _, v in mine) / 3600:.2f} | "
+                         f"{sum(v[1] is not None for _, v in mine)} | {len(old)}, {sum(v[0] for v in old) / 3600:.2f} |")
     return lines
 
 

@@ -253,14 +253,19 @@ def test_readme_gets_the_short_verdict_between_its_markers(tmp_path, monkeypatch
         run_report(tmp_path, readme=readme)
 
 
-def test_wall_time_counts_each_process_once(tmp_path):
-    # seeds 1 and 2 shared one process of an hour; seed 3 ran alone for half an hour, resumed: 2 processes, 1.5 h
+def test_wall_time_counts_each_process_once_and_stale_ones_apart(tmp_path, monkeypatch):
+    import benchmark
+
+    # seeds 1 and 2 shared one process of an hour; seed 3 ran alone for half an hour, resumed: 2 processes, 1.5 h;
+    # ppo's seed 1 (a process of 2 h) is stale: counted apart
+    monkeypatch.setattr(benchmark, "staleness", lambda run, path: "made by another version" if run.algo == "ppo" else None)
     res = tmp_path / "results"
     for seed in (1, 2):
         write_run(res, "CartPole-v1", "capo", seed, [[900, 1.0]], process={"seeds": [1, 2], "wall_time_s": 3600.0, "resumed_from_step": None})
     write_run(res, "CartPole-v1", "capo", 3, [[900, 1.0]], process={"seeds": [3], "wall_time_s": 1800.0, "resumed_from_step": 500})
+    write_run(res, "CartPole-v1", "ppo", 1, [[900, 1.0]], process={"seeds": [1], "wall_time_s": 7200.0, "resumed_from_step": None})
     write_run(res, "CartPole-v1", "cleanrl-ppo", 1, [[900, 1.0]], external={"source": "CleanRL ppo.py"})  # not ours: not counted
-    assert "| CartPole-v1 | 2 | 3 | 1.50 | 1 |" in section(run_report(tmp_path), "## Wall time")
+    assert "| CartPole-v1 | 2 | 3 | 1.50 | 1 | 1, 2.00 |" in section(run_report(tmp_path), "## Wall time")
 
 
 # --- completeness against the grid ------------------------------------------------------------------------
