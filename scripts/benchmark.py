@@ -33,6 +33,7 @@ import ast
 import dataclasses
 import fcntl
 import hashlib
+import heapq
 import json
 import logging
 import os
@@ -665,18 +666,30 @@ def group_seconds(groups: list[tuple[Run, ...]], results_dir: Path, throughput_d
     return out
 
 
+def makespan(seconds: list[float], workers: int) -> float:
+    """When the last of these processes ends if each, in this order, starts on the first of `workers` slots to free
+    up (what the sweep's pool does): a process is not split across slots, so 3 equal ones on 2 slots take 2 lengths."""
+    slots = [0.0] * workers
+    for s in seconds:
+        heapq.heapreplace(slots, slots[0] + s)
+    return max(slots)
+
+
 def wall_estimate(groups: list[tuple[Run, ...]], results_dir: Path, workers: int, throughput_dir: Path = ROOT / "benchmark") -> dict:
-    """The groups' estimated wall time at `workers` processes at once: {"total": s, "envs": {env: s}, "fallbacks":
-    [(group, source)], "unknown": [groups]}, seconds of the groups with a speed only."""
-    out = {"total": 0.0, "envs": {}, "fallbacks": [], "unknown": []}
+    """The groups' estimated wall time at `workers` processes at once, in the sweep's order: {"total": s, "envs":
+    {env: s, each environment's groups run alone}, "fallbacks": [(group, source)], "unknown": [groups]}, seconds of
+    the groups with a speed only."""
+    out, known = {"total": 0.0, "envs": {}, "fallbacks": [], "unknown": []}, []
     for group, (seconds, fallback) in zip(groups, group_seconds(groups, results_dir, throughput_dir)):
         if seconds is None:
             out["unknown"].append(group)
             continue
-        out["total"] += seconds / workers
-        out["envs"][group[0].env_id] = out["envs"].get(group[0].env_id, 0.0) + seconds / workers
+        known.append((group[0].env_id, seconds))
         if fallback:
             out["fallbacks"].append((group, fallback))
+    out["total"] = makespan([s for _, s in known], workers)
+    for env_id in dict.fromkeys(e for e, _ in known):
+        out["envs"][env_id] = makespan([s for e, s in known if e == env_id], workers)
     return out
 
 

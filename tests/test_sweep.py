@@ -229,13 +229,20 @@ def test_wall_time_estimate_by_hand(tmp_path):
               group("LunarLander-v3", "capo", (1, 2, 3), 30_000),
               group("MountainCarContinuous-v0", "ppo", (1,), 10_000)]  # no speed anywhere
     est = benchmark.wall_estimate(groups, res, workers=2, throughput_dir=bench)
-    assert est["total"] == pytest.approx((40 + 20 + 100 + 90) / 2)
-    assert est["envs"] == pytest.approx({"CartPole-v1": 30.0, "Acrobot-v1": 50.0, "LunarLander-v3": 45.0})
+    # in order on 2 slots: 40 | 20, then 100 takes the slot free at 20 (ends 120), 90 the one free at 40 (ends 130)
+    assert est["total"] == pytest.approx(130.0)
+    assert est["envs"] == pytest.approx({"CartPole-v1": 40.0, "Acrobot-v1": 100.0, "LunarLander-v3": 90.0})  # each alone
     assert est["fallbacks"] == [(groups[2], "benchmark/throughput_seeds.json"),
                                 (groups[3], "benchmark/throughput.json at 1 seed(s) per process, x 0.67 for 3")]
     # beyond the largest size measured the gain is held: 7 seeds share 3.0
     assert benchmark.per_seed_factor(7, benchmark.packing_gains(bench)) == pytest.approx(3 / 7)
     assert est["unknown"] == [groups[4]]
+
+
+def test_makespan_does_not_split_a_process_across_slots():
+    assert benchmark.makespan([60.0, 60.0, 60.0], workers=2) == 120.0  # not 90: the third runs alone after
+    assert benchmark.makespan([10.0, 50.0, 30.0, 20.0], workers=2) == 60.0  # 10 | 50; 30 after 10 (40); 20 after 40
+    assert benchmark.makespan([45.0], workers=2) == 45.0 and benchmark.makespan([], workers=2) == 0.0
 
 
 def test_dry_run_prints_the_estimate_from_the_store(tmp_path, capsys):
