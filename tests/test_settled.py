@@ -164,12 +164,15 @@ def wandb_records(path):
 
 
 def test_track_logs_each_seed_to_its_own_offline_wandb_run(tmp_path, monkeypatch):
-    pytest.importorskip("wandb")
+    wandb = pytest.importorskip("wandb")
     monkeypatch.setenv("WANDB_MODE", "offline")
     monkeypatch.setenv("WANDB_DIR", str(tmp_path))
     monkeypatch.setenv("WANDB_SILENT", "true")
     m, args = args_for("capo_discrete", tmp_path / "runs", num_seeds=2, track=True)
     m.main(args)
+    # run.finish() can return before W&B's service has written the run's file (one in ~4 runs, a 7-byte file here);
+    # a real process flushes at exit, and teardown is that exit's flush
+    wandb.teardown()
     runs = {}
     for f in glob.glob(str(tmp_path / "wandb" / "offline-run-*" / "run-*.wandb")):
         name, rows = None, []
