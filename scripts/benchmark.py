@@ -29,7 +29,6 @@ Arms: an algorithm (capo, ppo, a2c), a CAPO ablation (capo-adv-only, ...), eithe
 change what PPO and CAPO share (the sensitivity study): +term (time limits as terminations), +vclip (CleanRL's
 clipped, halved value loss), +mbnorm (advantages normalised per minibatch), +ref (all three: CleanRL's ppo.py).
 """
-import ast
 import dataclasses
 import fcntl
 import hashlib
@@ -53,6 +52,9 @@ from importlib import metadata
 from pathlib import Path
 
 import tyro
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from code_hash import CODE_HASH_SCHEME, code_sha256, normalised_code  # noqa: E402,F401 (normalised_code: for the tests)
 
 ROOT = Path(__file__).resolve().parent.parent
 PAPER_ENVS = ("CartPole-v1", "Acrobot-v1", "LunarLander-v3", "MountainCarContinuous-v0", "LunarLanderContinuous-v3", "BipedalWalker-v3")
@@ -346,39 +348,24 @@ def script_sha256(script: str) -> str:
     return hashlib.sha256((ROOT / script).read_bytes()).hexdigest()
 
 
-def normalised_code(source: str) -> str:
-    """The code of a script as Python runs it, as text: its syntax tree without line numbers (comments never reach
-    it), without docstrings or other bare strings (the Args fields' help), and with the top-level functions and
-    classes sorted by name after the other top-level statements, which keep their order."""
-    tree = ast.parse(source)
-    for node in ast.walk(tree):
-        if isinstance(getattr(node, "body", None), list):
-            node.body = [s for s in node.body if not (isinstance(s, ast.Expr) and isinstance(s.value, ast.Constant)
-                                                      and isinstance(s.value.value, str))] or [ast.Pass()]
-    definition = (ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef)
-    tree.body = ([s for s in tree.body if not isinstance(s, definition)]
-                 + sorted((s for s in tree.body if isinstance(s, definition)), key=lambda s: s.name))  # stable: a redefinition stays after
-    return ast.dump(tree)
-
-
 CODE_HASHES: dict[str, str] = {}  # the bytes' SHA-256 -> the code's: a script is parsed once per version
 
 
 def script_code_sha256(script: str) -> str:
-    """SHA-256 of the script's normalised code: the same for a script that differs only in comments, docstrings or the
-    order of its functions. (ast.dump's text can change with the Python version: a store stays with one Python.)"""
+    """SHA-256 of the script's normalised code (scripts/code_hash.py): the same for a script that differs only in
+    comments, docstrings or the order of its functions, and the same under every Python 3.11+."""
     source = (ROOT / script).read_bytes()
     key = hashlib.sha256(source).hexdigest()
     if key not in CODE_HASHES:
-        CODE_HASHES[key] = hashlib.sha256(normalised_code(source.decode()).encode()).hexdigest()
+        CODE_HASHES[key] = code_sha256(source.decode())
     return CODE_HASHES[key]
 
 
 def fingerprint(run: Run) -> dict:
     """What determines a run's result: its script (name and code) and every argument it runs with. The bytes' hash
     is recorded too, for information (scripts/report.py reads it); whether a result is current is the code's."""
-    return {"script": run.script, "script_code_sha256": script_code_sha256(run.script), "script_sha256": script_sha256(run.script),
-            "args": full_args(run)}
+    return {"script": run.script, "script_code_sha256": script_code_sha256(run.script), "code_hash_scheme": CODE_HASH_SCHEME,
+            "script_sha256": script_sha256(run.script), "args": full_args(run)}
 
 
 def staleness(run: Run, path: Path) -> str | None:
@@ -400,6 +387,9 @@ def staleness(run: Run, path: Path) -> str | None:
         reasons.append(f"made by {meta.get('script')}, not {run.script}")
     elif "script_code_sha256" not in meta:
         reasons.append("records no code hash")
+    elif meta.get("code_hash_scheme") != CODE_HASH_SCHEME:
+        reasons.append("records the code hash of an older kind, which depends on the Python version "
+                       "(python scripts/migrate_code_hash.py converts a store without rerunning it)")
     elif meta["script_code_sha256"] != now["script_code_sha256"]:
         reasons.append(f"made by another version of {run.script} (its code differs)")
     return "; ".join(reasons) or None

@@ -508,6 +508,7 @@ def main(args: Args) -> None:
              "do not edit by hand.", "", __doc__.split("Definitions (also written into the report):")[1].strip(), ""]
     lines += ["## Budgets (scripts/presets.toml)", "", "| environment | steps | why |", "|---|---|---|"]
     lines += [f"| {e} | {presets[e]['total_timesteps']} | {presets[e].get('budget', '')} |" for e in args.envs if e in presets]
+    lines += python_line(runs)
     lines += verdict_section(args, s, stale)
     lines += table2_section(args, s, stale)
     lines += tables34_section(args, s)
@@ -534,6 +535,18 @@ def main(args: Args) -> None:
         write_readme_verdict(readme, readme_verdict(args, s, stale))
     missing = sum(len(set(seeds) - set(s.seeds(*cell))) for cell, seeds in expected.items())
     print(f"wrote {args.out} ({len(runs)} runs, {missing} missing, {sum(map(len, stale.values()))} stale) and {len(figures)} figures")
+
+
+def python_line(runs: dict) -> list[str]:
+    """One line naming the Pythons the reported runs were made under (imported runs of other code record none)."""
+    made = {}
+    for r in runs.values():
+        if r["meta"].get("python"):
+            made[r["meta"]["python"]] = made.get(r["meta"]["python"], 0) + 1
+    if len(made) > 1:
+        return ["", "Runs were made under more than one Python: " + ", ".join(f"{v} ({n} runs)" for v, n in sorted(made.items()))
+                + ". The code fingerprint is the same under each; a rerun matches in distribution, not bit for bit (README)."]
+    return ["", f"Every run that records its Python was made under Python {next(iter(made))} ({sum(made.values())} runs)."] if made else []
 
 
 def verdict_section(args: Args, s: Scored, stale: dict | None = None) -> list[str]:

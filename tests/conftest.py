@@ -82,3 +82,12 @@ def module(request):
 @pytest.fixture(params=CAPO)
 def capo(request):
     return script(request.param)
+
+
+def pytest_terminal_summary(terminalreporter):
+    """Say which interpreters tests/test_code_hash.py compared the code fingerprint under (CI has what it has)."""
+    import sys
+
+    found = getattr(sys.modules.get("test_code_hash"), "INTERPRETERS", None)
+    if found:
+        terminalreporter.write_line(f"code fingerprint compared under Python {', '.join(sorted(found))}")

@@ -354,3 +354,13 @@ def test_figures_one_colour_per_algorithm_n_in_every_legend_no_empty_panel(tmp_p
     band = fig4.axes[0].collections[0].get_paths()[0].vertices[:, 1]
     assert band.max() == pytest.approx(15 + math.sqrt(50)) and band.min() == pytest.approx(15 - math.sqrt(50))
     plt.close("all")
+
+
+def test_the_report_says_in_one_line_when_runs_were_made_under_more_than_one_python(tmp_path):
+    write_scores(tmp_path / "results", "CartPole-v1", "capo", [1, 2], python="3.11.7")
+    write_scores(tmp_path / "results", "CartPole-v1", "ppo", [1, 2], python="3.11.7")
+    assert "made under Python 3.11.7 (4 runs)." in run_report(tmp_path)
+    write_scores(tmp_path / "results", "CartPole-v1", "ppo", [1], first_seed=2, python="3.13.0")
+    text = run_report(tmp_path)
+    assert "Runs were made under more than one Python: 3.11.7 (3 runs), 3.13.0 (1 runs)." in text
+    assert "made under Python 3.11.7 (" not in text

@@ -46,7 +46,7 @@ def code_tree(tmp_path) -> Path:
     (root / "scripts").mkdir(parents=True)
     for name in ("capo_discrete.py", "capo_continuous.py", "ppo_discrete.py", "ppo_continuous.py", "a2c.py"):
         shutil.copy(ROOT / name, root / name)
-    for name in ("benchmark.py", "evaluate.py", "presets.toml"):
+    for name in ("benchmark.py", "code_hash.py", "evaluate.py", "presets.toml"):
         shutil.copy(ROOT / "scripts" / name, root / "scripts" / name)
     return root
 
