@@ -58,7 +58,8 @@ from code_hash import CODE_HASH_SCHEME, code_sha256, normalised_code  # noqa: E4
 
 ROOT = Path(__file__).resolve().parent.parent
 PAPER_ENVS = ("CartPole-v1", "Acrobot-v1", "LunarLander-v3", "MountainCarContinuous-v0", "LunarLanderContinuous-v3", "BipedalWalker-v3")
-CONTINUOUS = {"MountainCarContinuous-v0", "LunarLanderContinuous-v3", "BipedalWalker-v3"}
+MUJOCO_ENVS = ("Hopper-v4", "Walker2d-v4", "HalfCheetah-v4")  # beyond the paper (the mujoco extra): never in its tables or IQM
+CONTINUOUS = {"MountainCarContinuous-v0", "LunarLanderContinuous-v3", "BipedalWalker-v3", *MUJOCO_ENVS}
 ALGOS = ("capo", "ppo", "a2c")
 # Ablation arms (scripts/ablations.sh): CAPO with one switch thrown; each uses CAPO's presets.
 ABLATIONS = {"capo-adv-only": {"adaptive_clip": False}, "capo-clip-only": {"adaptive_advantage": False},
@@ -594,7 +595,7 @@ def measured_speeds(env_id: str, algo: str, results_dir: Path, throughput_dir: P
             store.setdefault(k, []).append(sps)
     sources = [("the store", {k: sum(v) / len(v) for k, v in store.items()})]
     script = script_for(algo, env_id)
-    for name in ("throughput_seeds.json", "throughput.json"):
+    for name in ("throughput_seeds.json", "throughput_mujoco.json", "throughput.json"):
         try:
             rows = [r for r in json.loads((throughput_dir / name).read_text())
                     if (r.get("env"), r.get("script"), r.get("backend")) == (env_id, script, "gymnasium") and r.get("train_sps", 0) > 0]
