@@ -33,6 +33,7 @@ import dataclasses
 import fcntl
 import hashlib
 import heapq
+import importlib.util
 import json
 import logging
 import os
@@ -148,9 +149,29 @@ def base_algo(algo: str) -> str:
     return parse_arm(algo)[0]
 
 
+ACTION_KINDS: dict[str, bool] = {}  # environment -> whether its actions are continuous, for environments not listed above
+
+
+def continuous(env_id: str) -> bool:
+    """Whether the environment's actions are a Box: known for the presets' environments, else read off the environment
+    (gymnasium makes "module:Env-v0" after importing module). One sentence if it cannot be made."""
+    if env_id in CONTINUOUS or env_id in PAPER_ENVS:
+        return env_id in CONTINUOUS
+    if env_id not in ACTION_KINDS:
+        import gymnasium as gym
+
+        try:
+            env = gym.make(env_id)
+        except Exception as e:  # an unknown id, a module that fails to import, a missing extra: the user's to fix
+            sys.exit(f"error: --envs {env_id} cannot be made by gymnasium ({type(e).__name__}: {e}).")
+        ACTION_KINDS[env_id] = isinstance(env.action_space, gym.spaces.Box)
+        env.close()
+    return ACTION_KINDS[env_id]
+
+
 def script_for(algo: str, env_id: str) -> str:
     base = base_algo(algo)
-    return "a2c.py" if base == "a2c" else f"{base}_{'continuous' if env_id in CONTINUOUS else 'discrete'}.py"
+    return "a2c.py" if base == "a2c" else f"{base}_{'continuous' if continuous(env_id) else 'discrete'}.py"
 
 
 def preset_values(preset: dict, algo: str, total_timesteps: int | None) -> dict:
@@ -234,15 +255,20 @@ def read_presets(path: Path) -> dict:
 
 
 def build_grid(args: Args) -> list[Run]:
+    """Every run of the sweep. An environment without a presets entry (a user's own, `module:Env-v0` included) runs
+    at the scripts' defaults; main() says so, and keeps such runs out of the committed store."""
     presets = read_presets(args.presets)
     for algo in args.algos:
         parse_arm(algo)
+    validate_presets(presets, tuple(e for e in args.envs if e in presets), args.presets)
+    runs = []
     for env_id in args.envs:
-        if env_id not in presets:
-            sys.exit(f"error: --envs {env_id} has no entry in {args.presets}.")
-    validate_presets(presets, args.envs, args.presets)
-    return [Run(env_id, algo, seed, script_for(algo, env_id), tuple(preset_flags(presets[env_id], algo, args.total_timesteps)))
-            for env_id in args.envs for algo in args.algos for seed in args.seeds]
+        for algo in args.algos:
+            script = script_for(algo, env_id)
+            preset = presets.get(env_id) or {"total_timesteps": load_args_class(script)().total_timesteps}  # the script's budget
+            flags = tuple(preset_flags(preset, algo, args.total_timesteps))
+            runs += [Run(env_id, algo, seed, script, flags) for seed in args.seeds]
+    return runs
 
 
 def pack(runs: list[Run], size: int) -> list[tuple[Run, ...]]:
@@ -268,7 +294,7 @@ def group_name(group: tuple[Run, ...]) -> str:
 def checkpoint_every(env_id: str, args: Args) -> int:
     if args.checkpoint_every is not None:
         return args.checkpoint_every
-    return read_presets(args.presets)[env_id].get("checkpoint_every", 0)
+    return read_presets(args.presets).get(env_id, {}).get("checkpoint_every", 0)
 
 
 def command(group: tuple[Run, ...], args: Args, resume: bool = False) -> list[str]:
@@ -720,7 +746,16 @@ def main(args: Args) -> None:
         if trial:
             print(f"note: --total-timesteps overrides the presets' budgets, so results go to {args.results_dir}, "
                   "not the committed store (give --results-dir to choose).")
+    if (need := [e for e in args.envs if e in MUJOCO_ENVS]) and importlib.util.find_spec("mujoco") is None:
+        sys.exit(f"error: --envs {need[0]} needs MuJoCo, which is not installed: pip install -e \".[mujoco]\".")
+    unpreset = [e for e in args.envs if e not in read_presets(args.presets)]
+    if unpreset and args.results_dir.resolve() == (ROOT / "benchmark" / "results").resolve():
+        sys.exit(f"error: --envs {unpreset[0]} has no entry in {args.presets}, and the committed store takes only the presets' "
+                 "environments: give --results-dir for its runs (or --presets with an entry for it).")
     grid = build_grid(args)
+    for env_id in unpreset:
+        print(f"note: {env_id} has no entry in {args.presets}: its runs use the scripts' defaults "
+              f"({', '.join(dict.fromkeys(script_for(a, env_id) for a in args.algos))}), plus what each arm's name sets.")
     if args.slurm is not None:
         return write_slurm(args.slurm, pack(grid, args.seeds_per_process), args)
     if args.only_index is not None:

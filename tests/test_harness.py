@@ -323,7 +323,7 @@ def test_ablation_arms_run_capo_with_one_switch(tmp_path):
 
 def test_bad_sweep_input(tmp_path):
     r = sweep(tmp_path, "--envs", "Pong-v5", "--dry-run")
-    assert r.returncode == 1 and "--envs Pong-v5 has no entry in" in r.stderr
+    assert r.returncode == 1 and "error: --envs Pong-v5 cannot be made by gymnasium (" in r.stderr and "Traceback" not in r.stderr
     r = sweep(tmp_path, "--algos", "sac", "--dry-run")
     assert r.returncode == 1 and "--algos sac is not one of capo, ppo, a2c, capo-adv-only," in r.stderr
 

@@ -3,7 +3,6 @@ statistics, normalisation, clipping and optimizer, and gets its own folder and m
 equals K single-seed updates."""
 import dataclasses
 
-import numpy as np
 import pytest
 import torch
 from conftest import read_scalars, script
