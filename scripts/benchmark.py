@@ -27,7 +27,9 @@ seeds of its process are recorded, the failed one is reported and trained again 
 
 Arms: an algorithm (capo, ppo, a2c), a CAPO ablation (capo-adv-only, ...), either followed by "+switch" parts that
 change what PPO and CAPO share (the sensitivity study): +term (time limits as terminations), +vclip (CleanRL's
-clipped, halved value loss), +mbnorm (advantages normalised per minibatch), +ref (all three: CleanRL's ppo.py).
+clipped, halved value loss), +mbnorm (advantages normalised per minibatch), +ref (all three: CleanRL's ppo.py), and
++lam85 / +lam97 (PPO's GAE lambda at either of CAPO's two; refused on CAPO arms that fuse two GAEs).
+An environment without a presets entry runs at the scripts' defaults, into a --results-dir of the user's only.
 """
 import dataclasses
 import fcntl
@@ -69,7 +71,9 @@ ABLATIONS = {"capo-adv-only": {"adaptive_clip": False}, "capo-clip-only": {"adap
 SWITCHES = {"term": {"truncation": "terminal"},                   # CleanRL (and the paper's d_t): time limits end episodes
             "vclip": {"clip_vloss": True, "vf_coef": 0.25},      # CleanRL's value loss: clipped, and 0.5 x its vf_coef 0.5
             "mbnorm": {"norm_adv_scope": "minibatch"}}           # CleanRL's advantage normalisation scope
-SWITCHES["ref"] = {**SWITCHES["term"], **SWITCHES["vclip"], **SWITCHES["mbnorm"]}  # CleanRL's ppo.py; with [env.ref] of the presets:
+SWITCHES["ref"] = {**SWITCHES["term"], **SWITCHES["vclip"], **SWITCHES["mbnorm"]}
+# PPO at each of the two lambda CAPO mixes (issue 26); not on CAPO arms that fuse two GAEs, where --gae-lambda is unused
+SWITCHES |= {"lam85": {"gae_lambda": 0.85}, "lam97": {"gae_lambda": 0.97}}  # CleanRL's ppo.py; with [env.ref] of the presets:
 # CleanRL's ppo_continuous_action.py (ent_coef 0, normalisation statistics per env that see the final observations)
 PRESET_TABLES = {"all": ("capo", "ppo", "a2c"), "ppo_capo": ("capo", "ppo"), "ppo": ("ppo",), "capo": ("capo",), "a2c": ("a2c",),
                  "ref": ("capo", "ppo")}  # [env.ref]: what +ref adds on that environment (CleanRL's continuous PPO differs from ppo.py)
@@ -139,6 +143,9 @@ def parse_arm(arm: str) -> tuple[str, dict]:
             sys.exit(f"error: --algos {arm}: +{s} is not one of {', '.join('+' + k for k in SWITCHES)}.")
     if head == "a2c" and switches:
         sys.exit(f"error: --algos {arm}: the +switches change PPO and CAPO only.")
+    if (lam := next((s for s in switches if "gae_lambda" in SWITCHES[s]), None)) and head in ("capo", *ABLATIONS) and head != "capo-clip-only":
+        sys.exit(f"error: --algos {arm}: +{lam} sets the single GAE lambda, which {head} does not use (it fuses lambda_s and "
+                 "lambda_l); it applies to ppo and capo-clip-only.")
     settings = dict(ABLATIONS.get(head, {}))
     for s in switches:
         settings.update(SWITCHES[s])

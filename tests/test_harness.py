@@ -448,8 +448,16 @@ def test_arms_compose_switches_and_refuse_unknown_ones(tmp_path):
     assert "--truncation terminal --clip-vloss --vf-coef 0.25 --norm-adv-scope minibatch --num-threads" in lines[0]
     assert "ppo_discrete.py" in lines[0] and "--run-name CartPole-v1__ppo+ref__seed1" in lines[0]
     assert "capo_discrete.py" in lines[1] and "--omega-source batch-mean --truncation terminal --num-threads" in lines[1]
-    for arm, words in [("ppo+vcilp", "--algos ppo+vcilp: +vcilp is not one of +term, +vclip, +mbnorm, +ref."),
-                       ("a2c+term", "--algos a2c+term: the +switches change PPO and CAPO only.")]:
+    r = sweep(tmp_path, "--envs", "CartPole-v1", "--seeds", "1", "--algos", "ppo+lam85", "ppo+lam97+ref", "--dry-run")
+    lines = commands(r)
+    assert "--num-steps 128 --gae-lambda 0.85 --num-threads" in lines[0]  # PPO's 0.95 replaced, nothing else changed
+    assert "--gae-lambda 0.97 --truncation terminal --clip-vloss --vf-coef 0.25 --norm-adv-scope minibatch --num-threads" in lines[1]
+    for arm, words in [("ppo+vcilp", "--algos ppo+vcilp: +vcilp is not one of +term, +vclip, +mbnorm, +ref, +lam85, +lam97."),
+                       ("a2c+term", "--algos a2c+term: the +switches change PPO and CAPO only."),
+                       ("capo+lam85", "--algos capo+lam85: +lam85 sets the single GAE lambda, which capo does not use (it fuses "
+                                      "lambda_s and lambda_l); it applies to ppo and capo-clip-only."),
+                       ("capo-shuffled+ref+lam97", "--algos capo-shuffled+ref+lam97: +lam97 sets the single GAE lambda, which "
+                                                   "capo-shuffled does not use (it fuses lambda_s and lambda_l); it applies to ppo and capo-clip-only.")]:
         r = sweep(tmp_path, "--envs", "CartPole-v1", "--algos", arm, "--dry-run")
         assert r.returncode == 1 and r.stderr == f"error: {words}\n"
 
