@@ -364,3 +364,33 @@ def test_the_report_says_in_one_line_when_runs_were_made_under_more_than_one_pyt
     text = run_report(tmp_path)
     assert "Runs were made under more than one Python: 3.11.7 (3 runs), 3.13.0 (1 runs)." in text
     assert "made under Python 3.11.7 (" not in text
+
+
+def test_mujoco_part_by_hand_apart_from_the_papers_tables(tmp_path):
+    res = tmp_path / "results"
+    write_scores(res, "CartPole-v1", "capo", [1, 2])
+    write_scores(res, "CartPole-v1", "ppo", [1, 2])
+    # Hopper-v4: 150 episodes per run, returns 0..149 shifted per seed; the final stage (after 700 of 1000 steps) holds
+    # the episodes at steps 701..749. CleanRL's metric: the mean of the last 100 episodes = mean(50..149) + shift = 99.5 + shift.
+    for arm, shift in (("ppo+ref", 0.0), ("capo+ref", 1000.0)):
+        for seed, extra in ((1, 0.0), (2, 10.0), (3, 20.0)):
+            returns = [[600 + i, float(i) + shift + extra] for i in range(150)]
+            write_run(res, "Hopper-v4", arm, seed, returns, evaluation=dict(episodes=1, mean=shift + extra, std=0.0, returns=[shift + extra],
+                                                                            env_seed=1, deterministic=True))
+    (tmp_path / "README.md").write_text(f"{report.README_START}\n{report.README_END}\n")
+    text = run_report(tmp_path, readme=tmp_path / "README.md")
+    part = section(text, "## Beyond the paper: MuJoCo locomotion")
+    # final stage: episodes 101..149 (steps 701..749): mean 125 + shift + extra
+    assert "| Hopper-v4 | ppo+ref | 125.00, 135.00, 145.00 | 135.00 ± 10.00 (n=3) | 10.00 ± 10.00 (n=3 × 1 episodes) |" in part
+    assert "| Hopper-v4 | +1000.00 | [" in part  # CAPO − PPO, beyond noise: the batch-mean control is then expected
+    assert "Hopper-v4 capo-batch-mean+ref seeds 1-10" in part and "Walker2d-v4 ppo+ref seeds 1-10" in part
+    mean, std = report.CLEANRL_MUJOCO["Hopper-v4"]
+    ours = np.array([99.5, 109.5, 119.5])
+    lo, hi = report.welch_from_stats(ours.mean(), ours.std(ddof=1), 3, mean, std * math.sqrt(1.5), 3)
+    assert f"| Hopper-v4 | 2382.86 ± 271.74 | 109.50 ± 10.00 (n=3) | {109.5 - mean:+.2f} | [{lo:.2f}, {hi:.2f}] (n=3, 3) | yes, lower |" in part
+    assert "| Walker2d-v4 | 2287.95 ± 571.78 | not run |" in part and "**Walker2d-v4.** Not run yet." in part
+    # never in the paper's tables: Table 2 and the IQM list CartPole-v1 only
+    assert "Hopper-v4" not in section(text, "## Table 2: final-stage return") and "Hopper-v4" not in section(text, "## IQM")
+    readme = (tmp_path / "README.md").read_text()
+    assert "| *beyond the paper: MuJoCo, reference PPO only* | | | | |\n| Hopper-v4 | none (not in the paper) | not run | +1000.00 [" in readme
+    assert "CAPO higher under the reference PPO |" in readme and "| Walker2d-v4 | none (not in the paper) | not run | not run | not measured yet |" in readme
