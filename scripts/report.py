@@ -1160,7 +1160,9 @@ def beyond_section(args: Args, s: Scored, stale: dict) -> list[str]:
 
 
 def beyond_readme_rows(args: Args, s: Scored, stale: dict) -> list[str]:
-    """The README verdict's rows for the environments beyond the paper, under a row that says so."""
+    """The README verdict's rows for the environments beyond the paper, under a row that says so; none before any run."""
+    if not s.cells:
+        return []
     rows = ["| *beyond the paper: MuJoCo, reference PPO only* | | | | |"]
     for env_id in args.beyond_envs:
         d = s.difference(env_id, "capo+ref", "ppo+ref")
