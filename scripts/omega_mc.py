@@ -52,7 +52,8 @@ import tyro
 
 ROOT = Path(__file__).resolve().parent.parent
 ENVS = ("CartPole-v1", "Acrobot-v1", "MountainCarContinuous-v0")
-BUDGETS = {"CartPole-v1": 200_000, "Acrobot-v1": 200_000, "MountainCarContinuous-v0": 100_000}
+BUDGETS = {"CartPole-v1": 200_000, "Acrobot-v1": 200_000, "MountainCarContinuous-v0": 100_000,
+           "Hopper-v4": 300_000, "HalfCheetah-v4": 300_000}  # MuJoCo: 30% of the sweep's 1M, to keep the study near 3 core-hours
 ESTIMATORS = ("A_s", "A_l", "A", "GAE(0.95)")
 # gym.make's wrappers that keep no state of the episode but the TimeLimit's count, which a Sim keeps itself
 STATELESS_WRAPPERS = ("TimeLimit", "OrderEnforcing", "PassiveEnvChecker")
@@ -62,11 +63,12 @@ ETA = 1e-8
 @dataclass
 class Args:
     envs: tuple[str, ...] = ENVS
-    """environments (their state must be copyable: classic control)"""
+    """environments whose state can be copied exactly: classic control, and MuJoCo's (Hopper-v4, HalfCheetah-v4, ...)"""
     seeds: tuple[int, ...] = (1, 2, 3)
     """one CAPO training run per seed and environment"""
     budget: int | None = None
-    """training steps of every environment; default 200k for CartPole-v1 and Acrobot-v1, 100k for MountainCarContinuous-v0"""
+    """training steps of every environment; default 200k for CartPole-v1 and Acrobot-v1, 100k for MountainCarContinuous-v0,
+    300k for Hopper-v4 and HalfCheetah-v4"""
     points: tuple[float, ...] = (0.1, 0.3, 0.6, 1.0)
     """the points of each training run (fractions of its budget) at which the estimators are tested"""
     samples: int = 256
@@ -148,7 +150,20 @@ class Sim:
     def copy(self) -> "Sim":
         twin = copy.copy(self)
         twin.core = copy.deepcopy(self.core)
+        if hasattr(self.core, "model") and type(self.core.data).__name__ == "MjData":  # MuJoCo: see copy_mujoco_state
+            copy_mujoco_state(self.core, twin.core)
         return twin
+
+
+def copy_mujoco_state(src, dst) -> None:
+    """A deep copy of a MuJoCo env is a new env built from its constructor's arguments (gymnasium's EzPickle), at the
+    model's initial state; so the copy's MjData is overwritten with the source's whole MjData (mj_copyData): time,
+    positions, velocities, activations, controls, the solver's warm start and every derived quantity, which is all
+    that mj_step and the env's reward read. The env's generator is deep-copied with it (the v4 and v5 locomotion tasks
+    draw from it at reset only)."""
+    import mujoco
+
+    mujoco.mj_copyData(dst.data, dst.model, src.data)
 
 
 def make_sim(env_id: str) -> Sim:

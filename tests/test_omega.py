@@ -286,6 +286,29 @@ def test_the_classic_control_environments_are_restorable(env_id):
         assert omega_mc.same_step(sim.step(action), copy.step(action))
 
 
+@pytest.mark.parametrize("env_id", ["Hopper-v4", "HalfCheetah-v4"])
+def test_mujoco_locomotion_is_restorable_and_a_batch_state_repeats_its_step(env_id):
+    import copy as copying
+
+    assert omega_mc.check_restorable(env_id) is None
+    sim = omega_mc.make_sim(env_id)
+    sim.reset(seed=3)
+    for _ in range(20):
+        sim.step(np.full(sim.core.action_space.shape, 0.5, np.float32))
+    # a deep copy alone is a new env at the model's initial state (EzPickle): the state must be copied into it
+    assert not np.array_equal(copying.deepcopy(sim.core).data.qpos, sim.core.data.qpos)
+    twin = sim.copy()
+    for name in ("qpos", "qvel", "qacc_warmstart", "xpos"):
+        assert np.array_equal(getattr(twin.core.data, name), getattr(sim.core.data, name)), name
+    assert twin.elapsed == sim.elapsed == 20
+    # the tool's own check on a batch: a copy of each picked state, stepped with the batch's action, repeats its step
+    policy = fresh_policy(script("capo_continuous"), env_id)
+    sims = [omega_mc.make_sim(env_id) for _ in range(2)]
+    batch, snaps, _ = omega_mc.collect(policy, sims, 40, [7, 30], {(3, 0), (25, 1), (39, 0)}, seed=2)
+    assert len(snaps) == 3
+    omega_mc.verify(list(snaps.values()), env_id)  # refuses (SystemExit) if any copy parts from the batch
+
+
 # --- the report, end to end at toy size ---------------------------------------------------------------------------
 @pytest.mark.parametrize("env_id,seeds,budget,h", [("CartPole-v1", (1, 2), 2048, "| 299 | 500 |"),
                                                    ("MountainCarContinuous-v0", (1,), 4096, "(> the time limit: to the episode's end) | 999 |")])
