@@ -1,0 +1,17 @@
+#!/usr/bin/env bash
+# Beyond the paper's grid, in the order the sweeps were queued: MuJoCo locomotion (issue 25), then why CAPO loses
+# where it loses (issue 26): LunarLander-v3's ablations under the reference PPO, Acrobot-v1's ablations at 10 seeds,
+# and PPO at CAPO's own two lambda. Resumable like reproduce_paper.sh: rerun it and only unfinished runs are done.
+#   bash scripts/beyond_paper.sh --workers 2        # extra flags go to scripts/benchmark.py
+# Needs the mujoco extra (pip install -e ".[mujoco]"). The MuJoCo batch-mean control is added where CAPO - PPO
+# excludes 0 (RESULTS.md's MuJoCo part lists it as missing then); omega in locomotion is scripts/omega_mc.py's.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+seeds10=(1 2 3 4 5 6 7 8 9 10)
+python scripts/benchmark.py --envs Hopper-v4 Walker2d-v4 HalfCheetah-v4 --algos ppo+ref capo+ref --seeds "${seeds10[@]}" "$@"
+python scripts/benchmark.py --envs LunarLander-v3 --algos capo-adv-only+ref capo-clip-only+ref capo-shuffled+ref --seeds "${seeds10[@]}" "$@"
+python scripts/benchmark.py --envs Acrobot-v1 --algos capo-adv-only capo-clip-only capo-batch-mean capo-shuffled \
+    --seeds "${seeds10[@]}" --rerun-stale "$@"   # seeds 1-3 were made by an earlier capo_discrete.py
+python scripts/benchmark.py --envs CartPole-v1 Acrobot-v1 LunarLander-v3 MountainCarContinuous-v0 LunarLanderContinuous-v3 \
+    --algos ppo+lam85 ppo+lam97 ppo+lam85+ref ppo+lam97+ref --seeds "${seeds10[@]}" "$@"
+python scripts/report.py
