@@ -532,6 +532,7 @@ def main(args: Args) -> None:
     lines += continuous_reference_section(args)
     lines += sensitivity_section(args, s)
     lines += ablation_section(args, s)
+    lines += lambda_section(args, s)
     lines += completeness_section(args, s, expected, stale, presets)
     lines += wall_time_section(args, s, stale)
     lines += beyond_section(args, beyond, beyond_stale)
@@ -842,24 +843,96 @@ def sensitivity_section(args: Args, s: Scored) -> list[str]:
     return lines
 
 
+ABLATION_MEANS = {  # what each ablation switches off, and what a difference to CAPO says about that part
+    "capo-adv-only": ("the per-sample clip (fixed clip 0.2, the fused advantage kept)", "the per-sample clip"),
+    "capo-clip-only": ("the fused advantage (GAE(0.95), the per-sample clip kept)", "the fused advantage"),
+    "capo-batch-mean": ("the per-sample signal (every sample gets its batch's mean omega)", "the per-sample signal"),
+    "capo-shuffled": ("which sample gets which omega (omega permuted across the batch)", "the assignment of omega to samples"),
+}
+
+
+def ablation_sentence(s: Scored, env_id: str, arm: str, c: str) -> str:
+    """What one ablation shows on one environment and setting, in words, from its differences to CAPO and PPO."""
+    head = arm.removesuffix(c)
+    off, part = ABLATION_MEANS[head]
+    d, p = s.difference(env_id, arm, f"capo{c}"), s.difference(env_id, arm, f"ppo{c}")
+    if d is None:
+        return f"`{arm}` switches off {off}; it is {s.why_not_compared(env_id, arm, f'capo{c}')}."
+    vs_ppo = "" if p is None else f"; against PPO {p.diff:+.2f} {interval(p.lo, p.hi)}"
+    meaning = {1: f"without it CAPO does better, so {part} costs CAPO here",
+               -1: f"without it CAPO does worse, so {part} helps CAPO here",
+               0: f"the seeds cannot tell it from CAPO, so they do not show {part} mattering here"}[d.direction]
+    if d.direction == 1 and p is not None and p.direction == 0:
+        meaning += ", and switching it off brings CAPO level with PPO"
+    return f"`{arm}` switches off {off}: {d.diff:+.2f} {interval(d.lo, d.hi)} against CAPO (n = {d.n_a}, {d.n_b}){vs_ppo}: {meaning}."
+
+
 def ablation_section(args: Args, s: Scored) -> list[str]:
-    envs = [e for e in args.envs if any(s.seeds(e, a) for a in args.ablations)]
-    if not envs:
+    blocks = [(e, c) for c in SETTINGS for e in args.envs if any(s.seeds(e, f"{a}{c}") for a in args.ablations)]
+    if not blocks:
         return []
     lines = ["", "## Ablations", "", "CAPO with one part switched off (`scripts/ablations.sh`): `capo-adv-only` keeps the fused "
              "advantage with the fixed clip 0.2, `capo-clip-only` keeps the per-sample clip with GAE(0.95), `capo-batch-mean` "
-             "gives every sample the batch-mean omega, `capo-shuffled` permutes omega across the batch. Difference to capo "
-             "with Welch's 95% interval over seeds.", "",
-             "| environment | arm | per seed | mean ± std | arm − capo | 95% CI (n) | beyond noise? |", "|---|---|---|---|---|---|---|"]
-    for env_id in envs:
-        base = s.scores(env_id, "capo")
-        for arm in ["capo", *args.ablations, *(a for a in args.algos if a != "capo" and "+" not in a)]:
+             "gives every sample the batch-mean omega, `capo-shuffled` permutes omega across the batch; `+ref` arms do so "
+             "under the reference PPO, against `capo+ref`. Difference to CAPO of the same setting with Welch's 95% interval "
+             "over seeds; below each table a sentence per arm.", ""]
+    for env_id, c in blocks:
+        capo = f"capo{c}"
+        base = s.scores(env_id, capo)
+        lines += [f"### {env_id}, {SETTINGS[c]}", "",
+                  "| environment | arm | per seed | mean ± std | arm − capo | 95% CI (n) | beyond noise? |", "|---|---|---|---|---|---|---|"]
+        others = [f"ppo{c}"] if c else [a for a in args.algos if a != "capo" and "+" not in a]
+        for arm in [capo, *(f"{a}{c}" for a in args.ablations), *others]:
             vals = s.scores(env_id, arm)
             if not len(vals):
                 lines.append(f"| {env_id} | {arm} | not run | | | | |")
                 continue
-            diff, ci, verdict = diff_cells(vals, base) if arm != "capo" else ("", "", "")
+            diff, ci, verdict = diff_cells(vals, base) if arm != capo else ("", "", "")
             lines.append(f"| {env_id} | {arm} | {', '.join(fmt(v) for v in vals)} | {mean_std(vals)} | {diff} | {ci} | {verdict} |")
+        lines += [""] + [x for a in args.ablations if s.seeds(env_id, f"{a}{c}") for x in (ablation_sentence(s, env_id, f"{a}{c}", c), "")]
+    return lines
+
+
+LAMBDAS = (("+lam85", 0.85), ("", 0.95), ("+lam97", 0.97))  # PPO's arms at CAPO's lambda_s, its own default, CAPO's lambda_l
+
+
+def lambda_section(args: Args, s: Scored) -> list[str]:
+    """Issue 26: PPO at each of the two lambda CAPO mixes beside PPO's 0.95 and CAPO, per setting: does CAPO beat the
+    best of the three?"""
+    arm = lambda lam, c: f"ppo{lam}{c}"  # noqa: E731  ppo+lam85+ref: the lambda switch first, as the sweep names it
+    blocks = [c for c in SETTINGS if any(s.seeds(e, arm("+lam85", c)) or s.seeds(e, arm("+lam97", c)) for e in args.envs)]
+    if not blocks:
+        return []
+    lines = ["", "## PPO at CAPO's own λ", "",
+             "CAPO mixes GAE(0.85) and GAE(0.97); `ppo+lam85` and `ppo+lam97` are PPO with either λ alone (all else PPO's), "
+             "beside PPO's own 0.95 and CAPO, in each setting. CAPO − best PPO compares CAPO with whichever of the three "
+             "λ scores highest on that environment: picking the best by its observed mean favours PPO a little (the "
+             "winner of three noisy means is biased upward), so an interval that still lies above 0 is strong evidence "
+             "for CAPO, and one that contains 0 is not evidence against it.", ""]
+    for c in blocks:
+        lines += [f"### {SETTINGS[c]}", "", "| environment | PPO λ 0.85 | PPO λ 0.95 | PPO λ 0.97 | CAPO | best PPO | "
+                  "CAPO − best PPO [95% CI] (n) |", "|---|---|---|---|---|---|---|"]
+        sentences = []
+        for env_id in args.envs:
+            ppo = {lam: s.scores(env_id, arm(tag, c)) for tag, lam in LAMBDAS}
+            capo = s.scores(env_id, f"capo{c}")
+            ranked = sorted(((finite(v).mean(), lam) for lam, v in ppo.items() if len(finite(v))), reverse=True)
+            if not ranked and not len(capo):
+                continue
+            best = ranked[0][1] if ranked else None
+            d = difference(capo, ppo[best]) if best is not None else None
+            lines.append(f"| {env_id} | " + " | ".join(mean_std(ppo[lam]) for _, lam in LAMBDAS) + f" | {mean_std(capo)} | "
+                         f"{'' if best is None else f'λ {best}'} | {'' if d is None else str(d)} |")
+            if d is not None and all(len(finite(v)) > 1 for v in ppo.values()):
+                sentences.append(f"**{env_id}** ({SETTINGS[c]}): PPO's best λ is {best} ({ranked[0][0]:.2f}; the others "
+                                 + ", ".join(f"λ {lam} {m:.2f}" for m, lam in ranked[1:]) + f"); CAPO − it is {d.diff:+.2f} "
+                                 f"{interval(d.lo, d.hi)} (n = {d.n_a}, {d.n_b}): "
+                                 + {1: "CAPO beats the best single λ beyond noise.", -1: "CAPO is below the best single λ beyond noise.",
+                                    0: "the seeds cannot tell CAPO from PPO at its best λ."}[d.direction])
+            elif d is not None:
+                sentences.append(f"**{env_id}** ({SETTINGS[c]}): not every λ has two seeds yet; CAPO − the best so far (λ {best}) "
+                                 f"is {d.diff:+.2f} {interval(d.lo, d.hi)} (n = {d.n_a}, {d.n_b}).")
+        lines += [""] + [x for t in sentences for x in (t, "")]
     return lines
 
 

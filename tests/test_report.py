@@ -394,3 +394,42 @@ def test_mujoco_part_by_hand_apart_from_the_papers_tables(tmp_path):
     readme = (tmp_path / "README.md").read_text()
     assert "| *beyond the paper: MuJoCo, reference PPO only* | | | | |\n| Hopper-v4 | none (not in the paper) | not run | +1000.00 [" in readme
     assert "CAPO higher under the reference PPO |" in readme and "| Walker2d-v4 | none (not in the paper) | not run | not run | not measured yet |" in readme
+
+
+def test_ablations_under_the_reference_ppo_get_their_own_table_and_a_sentence_per_arm(tmp_path, monkeypatch):
+    import benchmark
+
+    monkeypatch.setattr(benchmark, "staleness", lambda run, path: None)
+    res = tmp_path / "results"
+    write_scores(res, "LunarLander-v3", "capo+ref", [10, 12])
+    write_scores(res, "LunarLander-v3", "ppo+ref", [20, 22])
+    write_scores(res, "LunarLander-v3", "capo-adv-only+ref", [10, 12])   # CAPO's score: the clip is not the cost
+    write_scores(res, "LunarLander-v3", "capo-clip-only+ref", [20, 22])  # PPO's: the fused advantage is
+    text = run_report(tmp_path, envs=("LunarLander-v3",), algos=("capo+ref", "ppo+ref"))
+    part = section(text, "## Ablations")
+    assert "### LunarLander-v3, reference PPO" in part and "### LunarLander-v3, paper's settings" not in part
+    assert "| LunarLander-v3 | capo-clip-only+ref | 20.00, 22.00 | 21.00 ± 1.41 (n=2) | 10.00 | [3.92, 16.08] (n=2, 2) | yes, higher |" in part
+    assert ("`capo-clip-only+ref` switches off the fused advantage (GAE(0.95), the per-sample clip kept): +10.00 [3.92, 16.08] "
+            "against CAPO (n = 2, 2); against PPO +0.00 [-6.08, 6.08]: without it CAPO does better, so the fused advantage costs "
+            "CAPO here, and switching it off brings CAPO level with PPO.") in part
+    assert ("`capo-adv-only+ref` switches off the per-sample clip (fixed clip 0.2, the fused advantage kept): +0.00 [-6.08, 6.08] "
+            "against CAPO (n = 2, 2); against PPO -10.00 [-16.08, -3.92]: the seeds cannot tell it from CAPO") in part
+    assert "| LunarLander-v3 | capo-shuffled+ref | not run |" in part
+
+
+def test_ppo_at_capos_own_lambda_against_the_best_of_three(tmp_path, monkeypatch):
+    import benchmark
+
+    monkeypatch.setattr(benchmark, "staleness", lambda run, path: None)
+    res = tmp_path / "results"
+    write_scores(res, "CartPole-v1", "capo", [20, 22])
+    write_scores(res, "CartPole-v1", "ppo", [10, 12])
+    write_scores(res, "CartPole-v1", "ppo+lam85", [30, 32])  # the best of PPO's three: CAPO − it = -10 [-16.08, -3.92]
+    write_scores(res, "CartPole-v1", "ppo+lam97", [0, 2])
+    text = run_report(tmp_path)
+    part = section(text, "## PPO at CAPO's own λ")
+    assert "### reference PPO" not in part  # no +ref lambda arms: no table for that setting
+    assert ("| CartPole-v1 | 31.00 ± 1.41 (n=2) | 11.00 ± 1.41 (n=2) | 1.00 ± 1.41 (n=2) | 21.00 ± 1.41 (n=2) | λ 0.85 | "
+            "-10.00 [-16.08, -3.92] (n=2, 2) |") in part
+    assert ("**CartPole-v1** (paper's settings): PPO's best λ is 0.85 (31.00; the others λ 0.95 11.00, λ 0.97 1.00); CAPO − it "
+            "is -10.00 [-16.08, -3.92] (n = 2, 2): CAPO is below the best single λ beyond noise.") in part
