@@ -54,6 +54,11 @@ ROOT = Path(__file__).resolve().parent.parent
 ENVS = ("CartPole-v1", "Acrobot-v1", "MountainCarContinuous-v0")
 BUDGETS = {"CartPole-v1": 200_000, "Acrobot-v1": 200_000, "MountainCarContinuous-v0": 100_000,
            "Hopper-v4": 300_000, "HalfCheetah-v4": 300_000}  # MuJoCo: 30% of the sweep's 1M, to keep the study near 3 core-hours
+# Samples per point and Monte Carlo rollouts per sample where the defaults (256, 48) would cost too much: MuJoCo's steps
+# are 10-50x classic control's, and its rollouts run the full horizon h = 299 while the policy stays up. At 128 x 32
+# the MuJoCo part costs about 2.3 core-hours here (estimated from the measured step and copy times); its standard
+# errors are sqrt(48/32) = 1.22x the classic ones and its deciles hold half the samples.
+REDUCED = {"Hopper-v4": (128, 32), "HalfCheetah-v4": (128, 32)}
 ESTIMATORS = ("A_s", "A_l", "A", "GAE(0.95)")
 # gym.make's wrappers that keep no state of the episode but the TimeLimit's count, which a Sim keeps itself
 STATELESS_WRAPPERS = ("TimeLimit", "OrderEnforcing", "PassiveEnvChecker")
@@ -71,10 +76,11 @@ class Args:
     300k for Hopper-v4 and HalfCheetah-v4"""
     points: tuple[float, ...] = (0.1, 0.3, 0.6, 1.0)
     """the points of each training run (fractions of its budget) at which the estimators are tested"""
-    samples: int = 256
-    """samples of each batch whose true advantage is estimated"""
-    rollouts: int = 48
-    """Monte Carlo rollouts for Q(s, a) and as many for V(s), per sample (the issue asks for at least 16)"""
+    samples: int | None = None
+    """samples of each batch whose true advantage is estimated; default 256 (128 on MuJoCo: REDUCED)"""
+    rollouts: int | None = None
+    """Monte Carlo rollouts for Q(s, a) and as many for V(s), per sample (the issue asks for at least 16); default 48
+    (32 on MuJoCo: REDUCED)"""
     cut: float = 0.05
     """the Monte Carlo horizon h is the smallest with gamma^h <= cut (then the critic bootstraps)"""
     presets: Path = ROOT / "scripts" / "presets.toml"
@@ -752,11 +758,12 @@ def write_report(args: Args, results: dict, settings: dict, command: str, cost: 
     for e in envs:
         s = settings[e]
         L.append(f"| {e} | {s['script']} | {s['budget']:,} ({s['preset_budget']:,}) | {s['flags'] or '–'} | {s['batch']} | {s['gamma']} | "
-                 f"{s['h_text']} | {s['limit']} | {args.samples} | {args.rollouts} + {args.rollouts} |")
+                 f"{s['h_text']} | {s['limit']} | {s['samples']} | {s['rollouts']} + {s['rollouts']} |")
     L += ["", f"Seeds {', '.join(map(str, args.seeds))}; training points {', '.join(f'{p:.0%}' for p in points)} of the budget (the "
           "first checkpoint at or after it). The issue's numbers (≥ 256 samples, ≥ 16 + 16 rollouts, h with γ^h ≤ 0.05, "
           "≥ 3 environments × 3 seeds × 4 points) are "
-          + ("met" if args.samples >= 256 and args.rollouts >= 16 and args.cut <= 0.05 else "**not** met (see above)")
+          + ("met" if all(settings[e]["samples"] >= 256 and settings[e]["rollouts"] >= 16 for e in envs) and args.cut <= 0.05
+             else "**not** met everywhere (see the settings: MuJoCo's counts are reduced, omega_mc.REDUCED)")
           + "; the budgets are below the presets' (the paper's thresholds are reached at 18k–99k steps, so the points "
           "span learning and after it).", "",
           f"Cost: {cost['total'] / 60:.1f} core-minutes in all (training {cost['train'] / 60:.1f}, batches {cost['collect'] / 60:.1f}, "
@@ -859,6 +866,23 @@ def write_report(args: Args, results: dict, settings: dict, command: str, cost: 
                          + " | ".join(fmt(row[f"sign {n}"], 2) for n in ESTIMATORS) + " |")
             L.append("")
 
+    groups = {"classic control": [e for e in envs if e not in REDUCED], "locomotion (MuJoCo)": [e for e in envs if e in REDUCED]}
+    if all(groups.values()):
+        L += ["## Locomotion against classic control", "",
+              "The paper expects its gains where locomotion's long, smooth credit assignment should favour `A_l`. Per group: "
+              "r(ω, D) over its runs (each the mean over its points), the ω-decile cells (environment × point × decile) where "
+              "`A_l` has the lower MSE or is the closer estimate for most samples, and the mean share of samples where `A_l` "
+              "is closer. MuJoCo's counts are reduced (Settings), so its intervals are wider.", "",
+              "| group | environments | r(ω, D), 95% CI (runs) | cells with MSE(A_l) < MSE(A_s) | cells with A_l closer for most | mean share A_l closer |",
+              "|---|---|---|---|---|---|"]
+        for name, members in groups.items():
+            r_runs = [over_points("pearson", e, k) for e in members for k in range(len(args.seeds))]
+            rows = [row for e in members for p in points if results[e].get(p) for row in deciles(results[e][p])]
+            L.append(f"| {name} | {', '.join(members)} | {rci(*r_interval(r_runs))} ({len(r_runs)}) | "
+                     f"{sum(r['mse A_l'] < r['mse A_s'] for r in rows)} of {len(rows)} | {sum(r['l closer'] > 0.5 for r in rows)} of {len(rows)} | "
+                     f"{fmt(np.mean([r['l closer'] for r in rows]), 2)} |")
+        L.append("")
+
     # plain words, from the numbers above
     L += ["## In plain words", ""]
     words = []
@@ -925,7 +949,7 @@ def main(args: Args) -> None:
     for p in args.points:
         if not 0 < p <= 1:
             refuse(f"--points {p} must lie in (0, 1].")
-    if args.samples < 2 or args.rollouts < 2:
+    if (args.samples is not None and args.samples < 2) or (args.rollouts is not None and args.rollouts < 2):
         refuse("--samples and --rollouts must be at least 2 (the standard error needs two pairs).")
     command = "python scripts/omega_mc.py" + "".join(f" {a}" for a in sys.argv[1:] if a != "--report-only")
     results, settings, cost = {}, {}, {"train": 0.0, "collect": 0.0, "mc": 0.0}
@@ -940,12 +964,13 @@ def main(args: Args) -> None:
         except OSError:
             preset_budget = module.Args.total_timesteps
         budget = args.budget or BUDGETS.get(env_id, preset_budget)
+        samples, rollouts = args.samples or REDUCED.get(env_id, (256, 48))[0], args.rollouts or REDUCED.get(env_id, (256, 48))[1]
         train_args = module.Args(env_id=env_id, total_timesteps=budget, **flags)
         sim = make_sim(env_id)
         h = horizon(train_args.gamma, args.cut)
         settings[env_id] = dict(script=name, budget=budget, preset_budget=preset_budget, gamma=train_args.gamma,
                                 flags=", ".join(f"{k}={v}" for k, v in flags.items()), batch=f"{train_args.num_envs} × {train_args.num_steps}",
-                                limit=sim.max_steps or "none", h=h,
+                                limit=sim.max_steps or "none", h=h, samples=samples, rollouts=rollouts,
                                 h_text=str(h) if sim.max_steps is None or h < sim.max_steps else f"{h} (> the time limit: to the episode's end)")
         results[env_id] = {p: [] for p in args.points}
         for seed in args.seeds:
@@ -960,8 +985,8 @@ def main(args: Args) -> None:
                     if paths[p].exists():
                         continue
                     ss = np.random.SeedSequence([seed, env_index, k]).generate_state(1)[0]
-                    r = measure_point(module, env_id, states[p], train_args, args.samples, args.rollouts, h, int(ss) % 2**31)
-                    r.update(cpu_train=np.float64(train_cpu / len(args.points)), budget=np.int64(budget), rollouts=np.int64(args.rollouts), h=np.int64(h))
+                    r = measure_point(module, env_id, states[p], train_args, samples, rollouts, h, int(ss) % 2**31)
+                    r.update(cpu_train=np.float64(train_cpu / len(args.points)), budget=np.int64(budget), rollouts=np.int64(rollouts), h=np.int64(h))
                     paths[p].parent.mkdir(parents=True, exist_ok=True)
                     np.savez(paths[p], **r)
                     print(f"{env_id} seed {seed} {p:.0%} (step {int(r['global_step'])}): {len(r['omega'])} samples, "
@@ -969,9 +994,9 @@ def main(args: Args) -> None:
             for p in args.points:
                 with np.load(paths[p]) as z:
                     r = {k: z[k] for k in z.files}
-                if len(r["omega"]) != min(args.samples, train_args.num_envs * train_args.num_steps):
-                    refuse(f"{paths[p]} holds {len(r['omega'])} samples, not --samples {args.samples}; remove {args.work_dir / 'mc'} to recompute.")
-                made = {"budget": budget, "rollouts": args.rollouts, "h": h}
+                if len(r["omega"]) != min(samples, train_args.num_envs * train_args.num_steps):
+                    refuse(f"{paths[p]} holds {len(r['omega'])} samples, not --samples {samples}; remove {args.work_dir / 'mc'} to recompute.")
+                made = {"budget": budget, "rollouts": rollouts, "h": h}
                 for key, value in made.items():
                     if int(r[key]) != value:
                         refuse(f"{paths[p]} was computed with {key} {int(r[key])}, not {value}; remove {args.work_dir / 'mc'} to recompute.")

@@ -324,3 +324,18 @@ def test_report_end_to_end(tmp_path, monkeypatch, env_id, seeds, budget, h):
     first = text
     omega_mc.main(omega_mc.Args(**{**vars(args), "report_only": True}))
     assert args.report.read_text() == first  # the report comes from the stored samples alone
+
+
+def test_report_compares_locomotion_with_classic_control_and_says_which_counts_were_reduced(tmp_path, monkeypatch):
+    monkeypatch.setattr(sys, "argv", ["omega_mc.py"])
+    monkeypatch.setattr(omega_mc, "REDUCED", {"Hopper-v4": (6, 2)})  # toy size; CartPole-v1 keeps the default 256 samples
+    args = omega_mc.Args(envs=("CartPole-v1", "Hopper-v4"), seeds=(1,), budget=2048, points=(1.0,), rollouts=2,
+                         work_dir=tmp_path / "w", report=tmp_path / "OMEGA.md", figure=tmp_path / "omega_error.png")
+    omega_mc.main(args)
+    text = args.report.read_text()
+    assert "| Hopper-v4 | capo_continuous.py | 2,048 (1,000,000) |" in text and "| 299 | 1000 | 6 | 2 + 2 |" in text
+    assert "| CartPole-v1 | capo_discrete.py | 2,048 (500,000) |" in text and "| 299 | 500 | 256 | 2 + 2 |" in text
+    assert "**not** met everywhere" in text
+    part = text[text.index("## Locomotion against classic control"):text.index("## In plain words")]
+    assert "| classic control | CartPole-v1 |" in part and "| locomotion (MuJoCo) | Hopper-v4 |" in part
+    assert part.count(" of 10 | ") == 4  # one point x ten deciles in each group, two counts per group
