@@ -338,4 +338,5 @@ def test_report_compares_locomotion_with_classic_control_and_says_which_counts_w
     assert "**not** met everywhere" in text
     part = text[text.index("## Locomotion against classic control"):text.index("## In plain words")]
     assert "| classic control | CartPole-v1 |" in part and "| locomotion (MuJoCo) | Hopper-v4 |" in part
-    assert part.count(" of 10 | ") == 4  # one point x ten deciles in each group, two counts per group
+    # one point: ten deciles of CartPole's 256 samples; Hopper's 6 samples make 6 groups of one
+    assert part.count(" of 10 | ") == 2 and part.count(" of 6 | ") == 2
