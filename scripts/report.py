@@ -1160,8 +1160,9 @@ def beyond_paragraph(args: Args, s: Scored, env_id: str) -> str:
     ev = {a: [e["mean"] for e in s.evaluations(env_id, a)] for a in BEYOND_ARMS}
     if all(len(v) > 1 for v in ev.values()):
         e = difference(ev["capo+ref"], ev["ppo+ref"])
-        text.append(f"The deterministic evaluations agree in direction{'' if e.direction == d.direction else ' only loosely'}: "
-                    f"CAPO − PPO {e.diff:+.2f} {interval(e.lo, e.hi)} (n = {e.n_a}, {e.n_b}).")
+        agree = ("cannot tell them apart either" if e.direction == d.direction == 0 else "agree" if e.direction == d.direction
+                 else "say otherwise")
+        text.append(f"The deterministic evaluations {agree}: CAPO − PPO {e.diff:+.2f} {interval(e.lo, e.hi)} (n = {e.n_a}, {e.n_b}).")
     if d.direction != 0:
         control = s.difference(env_id, "capo+ref", "capo-batch-mean+ref")
         text.append(f"CAPO − `capo-batch-mean+ref` is {control if control else s.why_not_compared(env_id, 'capo+ref', 'capo-batch-mean+ref')}.")
