@@ -1242,10 +1242,10 @@ def beyond_readme_rows(args: Args, s: Scored, stale: dict) -> list[str]:
         d = s.difference(env_id, "capo+ref", "ppo+ref")
         old = " stale" if stale_arms(s, stale, env_id, BEYOND_ARMS) else ""
         if d is None:
-            rows.append(f"| {env_id} | none (not in the paper) | not run | {s.why_not_compared(env_id, 'capo+ref', 'ppo+ref')} | not measured yet |")
+            rows.append(f"| {env_id} | none (not in the paper) | – (the paper sets none) | {s.why_not_compared(env_id, 'capo+ref', 'ppo+ref')} | not measured yet |")
             continue
         word = {1: "CAPO higher", -1: "CAPO lower", 0: "no difference"}[d.direction]
-        rows.append(f"| {env_id} | none (not in the paper) | not run | {d.diff:+.2f} {interval(d.lo, d.hi)} (n = {d.n_a}, {d.n_b}){old} | "
+        rows.append(f"| {env_id} | none (not in the paper) | – (the paper sets none) | {d.diff:+.2f} {interval(d.lo, d.hi)} (n = {d.n_a}, {d.n_b}){old} | "
                     f"{word} under the reference PPO |")
     return rows
 

@@ -392,8 +392,8 @@ def test_mujoco_part_by_hand_apart_from_the_papers_tables(tmp_path):
     # never in the paper's tables: Table 2 and the IQM list CartPole-v1 only
     assert "Hopper-v4" not in section(text, "## Table 2: final-stage return") and "Hopper-v4" not in section(text, "## IQM")
     readme = (tmp_path / "README.md").read_text()
-    assert "| *beyond the paper: MuJoCo, reference PPO only* | | | | |\n| Hopper-v4 | none (not in the paper) | not run | +1000.00 [" in readme
-    assert "CAPO higher under the reference PPO |" in readme and "| Walker2d-v4 | none (not in the paper) | not run | not run | not measured yet |" in readme
+    assert "| *beyond the paper: MuJoCo, reference PPO only* | | | | |\n| Hopper-v4 | none (not in the paper) | – (the paper sets none) | +1000.00 [" in readme
+    assert "CAPO higher under the reference PPO |" in readme and "| Walker2d-v4 | none (not in the paper) | – (the paper sets none) | not run | not measured yet |" in readme
 
 
 def test_ablations_under_the_reference_ppo_get_their_own_table_and_a_sentence_per_arm(tmp_path, monkeypatch):
