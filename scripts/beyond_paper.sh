@@ -4,7 +4,7 @@
 # and PPO at CAPO's own two lambda. Resumable like reproduce_paper.sh: rerun it and only unfinished runs are done.
 #   bash scripts/beyond_paper.sh --workers 2        # extra flags go to scripts/benchmark.py
 # Needs the mujoco extra (pip install -e ".[mujoco]"). The MuJoCo batch-mean control is added where CAPO - PPO
-# excludes 0 (RESULTS.md's MuJoCo part lists it as missing then); omega in locomotion is scripts/omega_mc.py's.
+# excludes 0 (RESULTS.md's MuJoCo part lists it as missing then). Last, benchmark/OMEGA.md with Hopper and HalfCheetah.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 seeds10=(1 2 3 4 5 6 7 8 9 10)
@@ -15,3 +15,5 @@ python scripts/benchmark.py --envs Acrobot-v1 --algos capo-adv-only capo-clip-on
 python scripts/benchmark.py --envs CartPole-v1 Acrobot-v1 LunarLander-v3 MountainCarContinuous-v0 LunarLanderContinuous-v3 \
     --algos ppo+lam85 ppo+lam97 ppo+lam85+ref ppo+lam97+ref --seeds "${seeds10[@]}" "$@"
 python scripts/report.py
+# omega against Monte Carlo truth, classic control (31 core-minutes) and now locomotion (about 2.3 core-hours, reduced counts)
+python scripts/omega_mc.py --envs CartPole-v1 Acrobot-v1 MountainCarContinuous-v0 Hopper-v4 HalfCheetah-v4
