@@ -9,6 +9,8 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 seeds10=(1 2 3 4 5 6 7 8 9 10)
 python scripts/benchmark.py --envs Hopper-v4 Walker2d-v4 HalfCheetah-v4 --algos ppo+ref capo+ref --seeds "${seeds10[@]}" "$@"
+# HalfCheetah-v4's batch-mean control: at seeds 1-6 CAPO - PPO there was +107.75 [44.22, 171.28], excluding 0
+python scripts/benchmark.py --envs HalfCheetah-v4 --algos capo-batch-mean+ref --seeds "${seeds10[@]}" "$@"
 python scripts/benchmark.py --envs LunarLander-v3 --algos capo-adv-only+ref capo-clip-only+ref capo-shuffled+ref --seeds "${seeds10[@]}" "$@"
 python scripts/benchmark.py --envs Acrobot-v1 --algos capo-adv-only capo-clip-only capo-batch-mean capo-shuffled \
     --seeds "${seeds10[@]}" --rerun-stale "$@"   # seeds 1-3 were made by an earlier capo_discrete.py
