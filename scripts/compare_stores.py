@@ -33,9 +33,9 @@ class Args:
     ours: Path = ROOT / "benchmark" / "results"
     """the store to check it against; default the committed one"""
     envs: tuple[str, ...] | None = None
-    """environments to compare; default every one both stores hold"""
+    """environments to compare; default every one either store holds (a cell in one store only is named, not compared)"""
     algos: tuple[str, ...] | None = None
-    """arms to compare; default every one both stores hold"""
+    """arms to compare; default every one either store holds"""
     final_fraction: float = 0.3
     """the share of the budget at the end that the final-stage return averages (as scripts/report.py)"""
     json: Path | None = None
