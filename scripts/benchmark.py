@@ -71,10 +71,10 @@ ABLATIONS = {"capo-adv-only": {"adaptive_clip": False}, "capo-clip-only": {"adap
 SWITCHES = {"term": {"truncation": "terminal"},                   # CleanRL (and the paper's d_t): time limits end episodes
             "vclip": {"clip_vloss": True, "vf_coef": 0.25},      # CleanRL's value loss: clipped, and 0.5 x its vf_coef 0.5
             "mbnorm": {"norm_adv_scope": "minibatch"}}           # CleanRL's advantage normalisation scope
-SWITCHES["ref"] = {**SWITCHES["term"], **SWITCHES["vclip"], **SWITCHES["mbnorm"]}
-# PPO at each of the two lambda CAPO mixes (issue 26); not on CAPO arms that fuse two GAEs, where --gae-lambda is unused
-SWITCHES |= {"lam85": {"gae_lambda": 0.85}, "lam97": {"gae_lambda": 0.97}}  # CleanRL's ppo.py; with [env.ref] of the presets:
+SWITCHES["ref"] = {**SWITCHES["term"], **SWITCHES["vclip"], **SWITCHES["mbnorm"]}  # CleanRL's ppo.py; with [env.ref] of the presets:
 # CleanRL's ppo_continuous_action.py (ent_coef 0, normalisation statistics per env that see the final observations)
+# PPO at each of the two lambda CAPO mixes (issue 26); not on CAPO arms that fuse two GAEs, where --gae-lambda is unused
+SWITCHES |= {"lam85": {"gae_lambda": 0.85}, "lam97": {"gae_lambda": 0.97}}
 PRESET_TABLES = {"all": ("capo", "ppo", "a2c"), "ppo_capo": ("capo", "ppo"), "ppo": ("ppo",), "capo": ("capo",), "a2c": ("a2c",),
                  "ref": ("capo", "ppo")}  # [env.ref]: what +ref adds on that environment (CleanRL's continuous PPO differs from ppo.py)
 SET_BY_RUNNER = {"env_id", "seed", "run_dir", "run_name", "num_threads", "total_timesteps", "exp_name", "save_model", "capture_video",

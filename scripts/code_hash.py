@@ -35,8 +35,8 @@ def canonical(node) -> str:
     return repr(node)  # a constant's value, an identifier, an operator's kind string
 
 
-def normalised_code(source: str) -> str:
-    """The code of a script as Python runs it, as version-independent text (the module docstring says what is left out)."""
+def normalised_tree(source: str) -> ast.Module:
+    """The script's syntax tree without docstrings or other bare strings, its top-level definitions sorted by name."""
     tree = ast.parse(source)
     for node in ast.walk(tree):
         if isinstance(getattr(node, "body", None), list):
@@ -44,7 +44,12 @@ def normalised_code(source: str) -> str:
                                                       and isinstance(s.value.value, str))] or [ast.Pass()]
     tree.body = ([s for s in tree.body if not isinstance(s, DEFINITIONS)]
                  + sorted((s for s in tree.body if isinstance(s, DEFINITIONS)), key=lambda s: s.name))  # stable: a redefinition stays after
-    return canonical(tree)
+    return tree
+
+
+def normalised_code(source: str) -> str:
+    """The code of a script as Python runs it, as version-independent text (the module docstring says what is left out)."""
+    return canonical(normalised_tree(source))
 
 
 def code_sha256(source: str) -> str:

@@ -25,7 +25,7 @@ from pathlib import Path
 import tyro
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from code_hash import CODE_HASH_SCHEME, DEFINITIONS, code_sha256  # noqa: E402
+from code_hash import CODE_HASH_SCHEME, code_sha256, normalised_tree  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -40,14 +40,7 @@ class Args:
 
 def old_code_sha256(source: str) -> str:
     """The hash stores recorded before scheme 2: sha256 of ast.dump of the same normalised tree (Python-version dependent)."""
-    tree = ast.parse(source)
-    for node in ast.walk(tree):
-        if isinstance(getattr(node, "body", None), list):
-            node.body = [s for s in node.body if not (isinstance(s, ast.Expr) and isinstance(s.value, ast.Constant)
-                                                      and isinstance(s.value.value, str))] or [ast.Pass()]
-    tree.body = ([s for s in tree.body if not isinstance(s, DEFINITIONS)]
-                 + sorted((s for s in tree.body if isinstance(s, DEFINITIONS)), key=lambda s: s.name))
-    return hashlib.sha256(ast.dump(tree).encode()).hexdigest()
+    return hashlib.sha256(ast.dump(normalised_tree(source)).encode()).hexdigest()
 
 
 def source_at(commit: str, script: str, cache: dict) -> str | None:

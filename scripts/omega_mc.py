@@ -54,11 +54,11 @@ ROOT = Path(__file__).resolve().parent.parent
 ENVS = ("CartPole-v1", "Acrobot-v1", "MountainCarContinuous-v0")
 BUDGETS = {"CartPole-v1": 200_000, "Acrobot-v1": 200_000, "MountainCarContinuous-v0": 100_000,
            "Hopper-v4": 300_000, "HalfCheetah-v4": 300_000}  # MuJoCo: 30% of the sweep's 1M, to keep the study near 3 core-hours
-# Samples per point and Monte Carlo rollouts per sample where the defaults (256, 48) would cost too much: MuJoCo's steps
-# are 10-50x classic control's, and its rollouts run the full horizon h = 299 while the policy stays up. At 128 x 32
-# the MuJoCo part costs about 2.3 core-hours here (estimated from the measured step and copy times); its standard
-# errors are sqrt(48/32) = 1.22x the classic ones and its deciles hold half the samples.
-REDUCED = {"Hopper-v4": (128, 32), "HalfCheetah-v4": (128, 32)}
+# Samples per point and Monte Carlo rollouts per sample by default; on MuJoCo (Sim.mujoco) fewer, since its steps are
+# 10-50x classic control's and its rollouts run the full horizon h = 299 while the policy stays up. At 128 x 32
+# Hopper-v4 and HalfCheetah-v4 cost about 2.3 core-hours here (estimated from the measured step and copy times); their
+# standard errors are sqrt(48/32) = 1.22x the classic ones and their deciles hold half the samples.
+COUNTS, MUJOCO_COUNTS = (256, 48), (128, 32)
 ESTIMATORS = ("A_s", "A_l", "A", "GAE(0.95)")
 # gym.make's wrappers that keep no state of the episode but the TimeLimit's count, which a Sim keeps itself
 STATELESS_WRAPPERS = ("TimeLimit", "OrderEnforcing", "PassiveEnvChecker")
@@ -77,10 +77,10 @@ class Args:
     points: tuple[float, ...] = (0.1, 0.3, 0.6, 1.0)
     """the points of each training run (fractions of its budget) at which the estimators are tested"""
     samples: int | None = None
-    """samples of each batch whose true advantage is estimated; default 256 (128 on MuJoCo: REDUCED)"""
+    """samples of each batch whose true advantage is estimated; default 256 (128 on MuJoCo: MUJOCO_COUNTS)"""
     rollouts: int | None = None
     """Monte Carlo rollouts for Q(s, a) and as many for V(s), per sample (the issue asks for at least 16); default 48
-    (32 on MuJoCo: REDUCED)"""
+    (32 on MuJoCo: MUJOCO_COUNTS)"""
     cut: float = 0.05
     """the Monte Carlo horizon h is the smallest with gamma^h <= cut (then the critic bootstraps)"""
     presets: Path = ROOT / "scripts" / "presets.toml"
@@ -131,6 +131,7 @@ class Sim:
 
     def __init__(self, core: gym.Env, max_steps: int | None, env_id: str):
         self.core, self.max_steps, self.env_id, self.elapsed = core, max_steps, env_id, 0
+        self.mujoco = type(getattr(core, "data", None)).__name__ == "MjData"  # its state is copied by copy_mujoco_state
         space = core.action_space
         self.discrete = isinstance(space, gym.spaces.Discrete)
         self.start = int(space.start) if self.discrete else 0
@@ -156,7 +157,7 @@ class Sim:
     def copy(self) -> "Sim":
         twin = copy.copy(self)
         twin.core = copy.deepcopy(self.core)
-        if hasattr(self.core, "model") and type(self.core.data).__name__ == "MjData":  # MuJoCo: see copy_mujoco_state
+        if self.mujoco:
             copy_mujoco_state(self.core, twin.core)
         return twin
 
@@ -763,7 +764,7 @@ def write_report(args: Args, results: dict, settings: dict, command: str, cost: 
           "first checkpoint at or after it). The issue's numbers (≥ 256 samples, ≥ 16 + 16 rollouts, h with γ^h ≤ 0.05, "
           "≥ 3 environments × 3 seeds × 4 points) are "
           + ("met" if all(settings[e]["samples"] >= 256 and settings[e]["rollouts"] >= 16 for e in envs) and args.cut <= 0.05
-             else "**not** met everywhere (see the settings: MuJoCo's counts are reduced, omega_mc.REDUCED)")
+             else "**not** met everywhere (see the settings: MuJoCo's counts are reduced, omega_mc.MUJOCO_COUNTS)")
           + "; the budgets are below the presets' (the paper's thresholds are reached at 18k–99k steps, so the points "
           "span learning and after it).", "",
           f"Cost: {cost['total'] / 60:.1f} core-minutes in all (training {cost['train'] / 60:.1f}, batches {cost['collect'] / 60:.1f}, "
@@ -866,7 +867,7 @@ def write_report(args: Args, results: dict, settings: dict, command: str, cost: 
                          + " | ".join(fmt(row[f"sign {n}"], 2) for n in ESTIMATORS) + " |")
             L.append("")
 
-    groups = {"classic control": [e for e in envs if e not in REDUCED], "locomotion (MuJoCo)": [e for e in envs if e in REDUCED]}
+    groups = {"classic control": [e for e in envs if not settings[e]["mujoco"]], "locomotion (MuJoCo)": [e for e in envs if settings[e]["mujoco"]]}
     if all(groups.values()):
         L += ["## Locomotion against classic control", "",
               "The paper expects its gains where locomotion's long, smooth credit assignment should favour `A_l`. Per group: "
@@ -964,13 +965,14 @@ def main(args: Args) -> None:
         except OSError:
             preset_budget = module.Args.total_timesteps
         budget = args.budget or BUDGETS.get(env_id, preset_budget)
-        samples, rollouts = args.samples or REDUCED.get(env_id, (256, 48))[0], args.rollouts or REDUCED.get(env_id, (256, 48))[1]
-        train_args = module.Args(env_id=env_id, total_timesteps=budget, **flags)
         sim = make_sim(env_id)
+        counts = MUJOCO_COUNTS if sim.mujoco else COUNTS
+        samples, rollouts = args.samples or counts[0], args.rollouts or counts[1]
+        train_args = module.Args(env_id=env_id, total_timesteps=budget, **flags)
         h = horizon(train_args.gamma, args.cut)
         settings[env_id] = dict(script=name, budget=budget, preset_budget=preset_budget, gamma=train_args.gamma,
                                 flags=", ".join(f"{k}={v}" for k, v in flags.items()), batch=f"{train_args.num_envs} × {train_args.num_steps}",
-                                limit=sim.max_steps or "none", h=h, samples=samples, rollouts=rollouts,
+                                limit=sim.max_steps or "none", h=h, samples=samples, rollouts=rollouts, mujoco=sim.mujoco,
                                 h_text=str(h) if sim.max_steps is None or h < sim.max_steps else f"{h} (> the time limit: to the episode's end)")
         results[env_id] = {p: [] for p in args.points}
         for seed in args.seeds:

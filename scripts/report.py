@@ -40,7 +40,6 @@ Definitions (also written into the report):
   current runs averages those only and names its stale seeds; a cell whose every run is stale is reported as it was
   made, its seeds named stale.
 """
-import dataclasses
 import hashlib
 import json
 import math
@@ -504,18 +503,24 @@ def expected_cells(args: Args, s: Scored, store: dict) -> dict[tuple[str, str], 
 
 
 # --- the report -------------------------------------------------------------------------------------------
-def main(args: Args) -> None:
-    store = scan_store(args.results_dir, args.envs)
+def load(args: Args, envs: tuple[str, ...]) -> tuple[dict, Scored, dict]:
+    """The store's cells of envs, their runs scored (the current ones first: current_first), and the stale runs."""
+    store = scan_store(args.results_dir, envs)
     runs = {(e, a, seed): read_result(args.results_dir / e / a / f"seed{seed}.json")
             for (e, a), seeds in store.items() for seed in seeds if args.seeds is None or seed in args.seeds}
     stale = stale_runs(runs, args.presets, args.results_dir)
     runs = current_first(runs, stale)
     check_cells(runs)
-    s = score(args, runs)
+    return store, score(args, runs), stale
+
+
+def main(args: Args) -> None:
+    store, s, stale = load(args, args.envs)
+    runs = s.runs
     presets = tomllib.loads(args.presets.read_text()) if args.presets.exists() else {}
     expected = expected_cells(args, s, store)
     figures, figure_notes = plot(args, s)
-    beyond, beyond_stale = load_beyond(args)
+    _, beyond, beyond_stale = load(args, args.beyond_envs)  # scored apart: never in the paper's tables or IQM
     if (fig := beyond_figure(args, beyond)) is not None:
         figures.append(fig)
 
@@ -983,7 +988,7 @@ def completeness_section(args: Args, s: Scored, expected: dict, stale: dict, pre
     return lines
 
 
-def wall_time_section(args: Args, s: Scored, stale: dict) -> list[str]:
+def wall_time_section(args: Args, s: Scored, stale: dict, heading: str = "## Wall time") -> list[str]:
     """Per environment, what its reported runs cost: the processes that made them (seeds packed per process,
     meta.process) and their summed wall time, each process on one core; stale runs' processes apart, beside them."""
     processes = {}
@@ -994,12 +999,12 @@ def wall_time_section(args: Args, s: Scored, stale: dict) -> list[str]:
         proc = m.get("process") or {"seeds": [seed], "wall_time_s": m["wall_time_s"]}
         old = seed in stale.get((env_id, arm), {})
         processes[env_id, arm, tuple(proc["seeds"]), m["git_commit"], old] = (proc["wall_time_s"], proc.get("resumed_from_step"))
-    lines = ["", "## Wall time", "", "The reported runs' processes (one torch thread each; a sweep runs `--workers` of them "
+    lines = ["", heading, "", "The reported runs' processes (one torch thread each; a sweep runs `--workers` of them "
              "at once) and their summed wall time. A process resumed from a checkpoint counts from its resume only. "
              "Stale runs' processes (made by earlier scripts or settings) are counted apart.", "",
              "| environment | processes | runs | summed wall time (core-hours) | of them resumed | stale runs: processes, core-hours |",
              "|---|---|---|---|---|---|"]
-    for env_id in args.envs:
+    for env_id in (*args.envs, *args.beyond_envs):  # those s has runs of
         mine = [(k, v) for k, v in processes.items() if k[0] == env_id and not k[4]]
         old = [v for k, v in processes.items() if k[0] == env_id and k[4]]
         if mine or old:
@@ -1120,17 +1125,6 @@ def plot(args: Args, s: Scored) -> tuple[list[Path], list[str]]:
 
 
 # --- beyond the paper: MuJoCo locomotion -------------------------------------------------------------------
-def load_beyond(args: Args) -> tuple[Scored, dict]:
-    """The store's runs of the environments beyond the paper, scored apart from the paper's (their own Scored)."""
-    store = scan_store(args.results_dir, args.beyond_envs)
-    runs = {(e, a, seed): read_result(args.results_dir / e / a / f"seed{seed}.json")
-            for (e, a), seeds in store.items() for seed in seeds if args.seeds is None or seed in args.seeds}
-    stale = stale_runs(runs, args.presets, args.results_dir)
-    runs = current_first(runs, stale)
-    check_cells(runs)
-    return score(args, runs), stale
-
-
 def last_episodes_mean(r: dict, last: int = CLEANRL_LAST_EPISODES) -> float:
     """Open RL Benchmark's score of a run: the mean of its last `last` episodic returns (all of them if fewer)."""
     returns = [v for _, v in r["returns"]]
@@ -1224,10 +1218,10 @@ def beyond_section(args: Args, s: Scored, stale: dict) -> list[str]:
     missing = [f"{e} {a} seeds {seed_list(m)}" for (e, a), want in expected.items()
                if (m := sorted(set(want) - set(s.seeds(e, a)) - set(stale.get((e, a), {}))))]
     old = [f"{e} {a} seeds {seed_list(seeds)}" for (e, a), seeds in stale.items()]
-    lines += ["", "### Completeness and cost", "",
+    lines += ["", "### Completeness", "",
               f"Expected: seeds 1-10 of {', '.join(BEYOND_ARMS)} on each, and of `capo-batch-mean+ref` where CAPO − PPO "
-              f"excludes 0. Missing: {'; '.join(missing) or 'none'}. Stale: {'; '.join(old) or 'none'}.", ""]
-    lines += wall_time_section(dataclasses.replace(args, envs=args.beyond_envs), s, stale)[3:]
+              f"excludes 0. Missing: {'; '.join(missing) or 'none'}. Stale: {'; '.join(old) or 'none'}."]
+    lines += wall_time_section(args, s, stale, "### Wall time")
     lines += ["", "![mujoco_returns](" + Path(os.path.relpath(args.figures_dir, args.out.parent)).as_posix() + "/mujoco_returns.png)"
               if any(s.curves) else "No learning curves yet: no runs."]
     return lines

@@ -328,7 +328,7 @@ def test_report_end_to_end(tmp_path, monkeypatch, env_id, seeds, budget, h):
 
 def test_report_compares_locomotion_with_classic_control_and_says_which_counts_were_reduced(tmp_path, monkeypatch):
     monkeypatch.setattr(sys, "argv", ["omega_mc.py"])
-    monkeypatch.setattr(omega_mc, "REDUCED", {"Hopper-v4": (6, 2)})  # toy size; CartPole-v1 keeps the default 256 samples
+    monkeypatch.setattr(omega_mc, "MUJOCO_COUNTS", (6, 2))  # toy size; CartPole-v1 keeps the default 256 samples
     args = omega_mc.Args(envs=("CartPole-v1", "Hopper-v4"), seeds=(1,), budget=2048, points=(1.0,), rollouts=2,
                          work_dir=tmp_path / "w", report=tmp_path / "OMEGA.md", figure=tmp_path / "omega_error.png")
     omega_mc.main(args)
