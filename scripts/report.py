@@ -92,6 +92,11 @@ README_END = "<!-- /verdict -->"
 SETTINGS = {"": "paper's settings", "+ref": "reference PPO"}
 IN_SETTING = {"": "at the paper's settings", "+ref": "under the reference PPO"}
 GRID_EXTRAS_ENV = "CartPole-v1"  # where the grid also reruns the sensitivity and ablation arms already in the store
+FOLLOW_UPS = (  # issue 26 (why CAPO loses), seeds 1-10: LunarLander-v3's halves of CAPO under the reference PPO,
+    # Acrobot-v1's ablations, PPO at CAPO's own two lambda on the five paper environments below BipedalWalker-v3
+    [("LunarLander-v3", f"{a}+ref") for a in ("capo-adv-only", "capo-clip-only", "capo-shuffled")]
+    + [("Acrobot-v1", a) for a in ("capo-adv-only", "capo-clip-only", "capo-batch-mean", "capo-shuffled")]
+    + [(e, a) for e in PAPER_ENVS[:5] for a in ("ppo+lam85", "ppo+lam97", "ppo+lam85+ref", "ppo+lam97+ref")])
 # One colour per algorithm in every figure, one line style per setting (+switches) it runs under.
 COLOURS = {"capo": "tab:blue", "ppo": "tab:orange", "a2c": "tab:green", "capo-batch-mean": "tab:purple",
            "capo-adv-only": "tab:brown", "capo-clip-only": "tab:pink", "capo-shuffled": "tab:olive", "cleanrl-ppo": "tab:gray"}
@@ -490,8 +495,8 @@ def control_needed(s: Scored, env_id: str, c: str) -> bool:
 def expected_cells(args: Args, s: Scored, store: dict) -> dict[tuple[str, str], tuple[int, ...]]:
     """(environment, arm) -> the seeds the report expects. With --seeds: those seeds of every arm of the report and of
     every arm in the store. Without: issue 17's grid (grid_seeds) of the report's arms, of the arms already in the
-    store on GRID_EXTRAS_ENV, and of the batch-mean control wherever CAPO - PPO excludes 0, at capo's seeds there.
-    Imported arms are expected of no seed."""
+    store on GRID_EXTRAS_ENV, of the batch-mean control wherever CAPO - PPO excludes 0, at capo's seeds there,
+    and of issue 26's FOLLOW_UPS at seeds 1-10. Imported arms are expected of no seed."""
     imported = {cell for cell in store if s.external(*cell)}
     if args.seeds is not None:
         cells = [(e, a) for e in args.envs for a in args.algos] + list(store)
@@ -499,6 +504,7 @@ def expected_cells(args: Args, s: Scored, store: dict) -> dict[tuple[str, str], 
     expected = {(e, a): grid_seeds(e, a) for e in args.envs for a in args.algos}
     expected |= {cell: grid_seeds(*cell) for cell in store if cell[0] == GRID_EXTRAS_ENV and cell not in imported}
     expected |= {(e, f"capo-batch-mean{c}"): grid_seeds(e, f"capo{c}") for e in args.envs for c in SETTINGS if control_needed(s, e, c)}
+    expected |= {cell: tuple(range(1, 11)) for cell in FOLLOW_UPS if cell[0] in args.envs}
     return expected
 
 
@@ -949,7 +955,10 @@ def completeness_section(args: Args, s: Scored, expected: dict, stale: dict, pre
         grid = (f"Expected: issue 17's grid. Seeds 1-10 of {', '.join(args.algos)} on every environment (on BipedalWalker-v3 "
                 f"seeds 1-6, and 1-10 of capo and ppo); on {GRID_EXTRAS_ENV} also the sensitivity and ablation arms in the "
                 "store; and wherever CAPO − PPO excludes 0 in a setting, `capo-batch-mean` of that setting at capo's seeds "
-                "(the batch-mean control). Imported arms are not the runner's, and other arms in the store are outside the grid.")
+                "(the batch-mean control); and issue 26's follow-ups at seeds 1-10: on LunarLander-v3 `capo-adv-only+ref`, "
+                "`capo-clip-only+ref`, `capo-shuffled+ref`; on Acrobot-v1 the four ablation arms; on the five environments "
+                "below BipedalWalker-v3 `ppo+lam85`, `ppo+lam97` and their `+ref` (FOLLOW_UPS). Imported arms are not the runner's, "
+                "and other arms in the store are outside the grid.")
     order = {a: i for i, a in enumerate(args.algos)}
     cells = sorted(set(expected) | set(s.cells), key=lambda c: (args.envs.index(c[0]), order.get(c[1], len(order)), c[1]))
     lines = ["", "## Completeness against the grid", "", grid, "",

@@ -277,6 +277,7 @@ def test_completeness_against_issue_17s_grid(tmp_path, monkeypatch):
     write_scores(res, "CartPole-v1", "ppo", [10, 11, 12])
     write_scores(res, "CartPole-v1", "capo-shuffled", [15, 16])
     write_scores(res, "Acrobot-v1", "capo-shuffled", [15, 16])
+    write_scores(res, "Acrobot-v1", "ppo+term", [15, 16])
     write_scores(res, "CartPole-v1", "cleanrl-ppo", [30, 31], external={"source": "CleanRL ppo.py"})
     # the report asks the runner's own staleness check (whatever it compares) which runs are stale
     monkeypatch.setattr(benchmark, "staleness", lambda run, path: "made by another version" if run.seed == 2 else None)
@@ -288,11 +289,15 @@ def test_completeness_against_issue_17s_grid(tmp_path, monkeypatch):
                 "| CartPole-v1 | capo-shuffled | 1-10 | 1 | 2 | 3-10 | 1000 (presets: 500000) |",  # CartPole's extra arms
                 "| CartPole-v1 | capo-batch-mean | 1-10 | none | none | 1-10 |  |",  # CAPO - PPO excludes 0: its control
                 "| CartPole-v1 | cleanrl-ppo | imported | 1-2 | none | none | 1000 (presets: 500000) |",
-                "| Acrobot-v1 | capo-shuffled | outside the grid | 1 | 2 | none | 1000 (presets: 500000) |",
+                "| Acrobot-v1 | capo-shuffled | 1-10 | 1 | 2 | 3-10 | 1000 (presets: 500000) |",  # issue 26: FOLLOW_UPS
+                "| Acrobot-v1 | capo-adv-only | 1-10 | none | none | 1-10 |  |",
+                "| Acrobot-v1 | ppo+lam85+ref | 1-10 | none | none | 1-10 |  |",
+                "| Acrobot-v1 | ppo+term | outside the grid | 1 | 2 | none | 1000 (presets: 500000) |",
                 "| Acrobot-v1 | capo | 1-10 | none | none | 1-10 |  |",
                 "| BipedalWalker-v3 | capo | 1-10 | none | none | 1-10 |  |",
                 "| BipedalWalker-v3 | ppo+ref | 1-6 | none | none | 1-6 |  |"]:
         assert row in grid, grid
+    assert "| BipedalWalker-v3 | ppo+lam85" not in grid and "| LunarLander-v3 |" not in grid  # follow-ups of envs reported only
     assert "| CartPole-v1 | capo-batch-mean | 1-10 |" in section(text, "### Missing runs")
     assert "| CartPole-v1 | capo | 2 | made by another version |" in section(text, "### Stale runs")
     assert "| CartPole-v1 | capo | 20.00, 22.00 | 21.00 ± 1.41 (n=2) | 394.58 ± 4.90 | — | 1, 3 (stale: 2) |" in text
