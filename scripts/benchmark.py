@@ -612,13 +612,11 @@ def budget(run: Run) -> int:
     return int(run.flags[run.flags.index("--total-timesteps") + 1])  # preset_flags always gives it
 
 
-def measured_speeds(env_id: str, algo: str, results_dir: Path, throughput_dir: Path) -> list[tuple[str, dict[int, float]]]:
-    """Per-seed steps per second of (env_id, algo) by the number of seeds that shared a process, from each source in
-    the order they are trusted: the store's own results (meta.sps is each seed's; meta.process.seeds says how many
-    shared its process; imported runs are not counted), then scripts/throughput.py's measurements of its script
-    (train_sps is the whole process's: divided by its seeds)."""
+def store_speeds(cell: Path) -> dict[int, float]:
+    """k -> the mean per-seed steps per second of a store cell's runs that shared a process with k seeds (meta.sps is
+    each seed's; meta.process.seeds says how many shared its process; imported runs are not counted)."""
     store: dict[int, list[float]] = {}
-    for path in sorted((results_dir / env_id / algo).glob("seed*.json")):
+    for path in sorted(cell.glob("seed*.json")):
         try:
             meta = json.loads(path.read_text())["meta"]
             sps, k = float(meta["sps"]), len((meta.get("process") or {}).get("seeds") or [None])
@@ -626,7 +624,19 @@ def measured_speeds(env_id: str, algo: str, results_dir: Path, throughput_dir: P
             continue
         if sps > 0 and "external" not in meta:
             store.setdefault(k, []).append(sps)
-    sources = [("the store", {k: sum(v) / len(v) for k, v in store.items()})]
+    return {k: sum(v) / len(v) for k, v in store.items()}
+
+
+def measured_speeds(env_id: str, algo: str, results_dir: Path, throughput_dir: Path) -> list[tuple[str, dict[int, float]]]:
+    """Per-seed steps per second of (env_id, algo) by the number of seeds that shared a process, from each source in
+    the order they are trusted: the store's own results; for an arm with a GAE-lambda switch, which changes a number
+    and not the work, the store's results of the arm without it (ppo+lam85+ref runs as fast as ppo+ref); then
+    scripts/throughput.py's measurements of its script (train_sps is the whole process's: divided by its seeds)."""
+    sources = [("the store", store_speeds(results_dir / env_id / algo))]
+    head, *switches = algo.split("+")
+    if any("gae_lambda" in SWITCHES[s] for s in switches):
+        same_cost = "+".join([head, *(s for s in switches if "gae_lambda" not in SWITCHES[s])])
+        sources.append((f"the store's {same_cost}", store_speeds(results_dir / env_id / same_cost)))
     script = script_for(algo, env_id)
     for name in ("throughput_seeds.json", "throughput_mujoco.json", "throughput.json"):
         try:

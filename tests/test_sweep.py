@@ -239,6 +239,16 @@ def test_wall_time_estimate_by_hand(tmp_path):
     assert est["unknown"] == [groups[4]]
 
 
+def test_a_lambda_arm_is_estimated_from_its_arm_without_the_switch(tmp_path):
+    res = tmp_path / "results"
+    store_result(res, "Acrobot-v1", "ppo+ref", 1, 500.0, seeds=[1, 2])
+    store_result(res, "Acrobot-v1", "ppo", 1, 4000.0, seeds=[1, 2])  # another setting: not the same work
+    runs = [benchmark.Run("Acrobot-v1", "ppo+lam97+ref", s, "ppo_discrete.py", ("--total-timesteps", "50000")) for s in (1, 2)]
+    assert benchmark.group_seconds([tuple(runs)], res, tmp_path) == [(100.0, "the store's ppo+ref")]  # 50000 / 500
+    store_result(res, "Acrobot-v1", "ppo+lam97+ref", 3, 250.0, seeds=[1, 2])  # its own runs come first, and are no fallback
+    assert benchmark.group_seconds([tuple(runs)], res, tmp_path) == [(200.0, None)]
+
+
 def test_makespan_does_not_split_a_process_across_slots():
     assert benchmark.makespan([60.0, 60.0, 60.0], workers=2) == 120.0  # not 90: the third runs alone after
     assert benchmark.makespan([10.0, 50.0, 30.0, 20.0], workers=2) == 60.0  # 10 | 50; 30 after 10 (40); 20 after 40
