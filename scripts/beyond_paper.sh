@@ -17,5 +17,14 @@ python scripts/benchmark.py --envs Acrobot-v1 --algos capo-adv-only capo-clip-on
 python scripts/benchmark.py --envs CartPole-v1 Acrobot-v1 LunarLander-v3 MountainCarContinuous-v0 LunarLanderContinuous-v3 \
     --algos ppo+lam85 ppo+lam97 ppo+lam85+ref ppo+lam97+ref --seeds "${seeds10[@]}" "$@"
 python scripts/report.py
-# omega against Monte Carlo truth, classic control (31 core-minutes) and now locomotion (about 2.3 core-hours, reduced counts)
-python scripts/omega_mc.py --envs CartPole-v1 Acrobot-v1 MountainCarContinuous-v0 Hopper-v4 HalfCheetah-v4
+# omega against Monte Carlo truth, classic control (31 core-minutes) and now locomotion (about 2.3 core-hours, reduced
+# counts). omega_mc.py runs on one core: two processes share the environments (each resumes from runs/omega/mc/ like a
+# single one), then one report of all five from their stored samples, the same as one process of all five would write.
+omega=(CartPole-v1 Acrobot-v1 MountainCarContinuous-v0 Hopper-v4 HalfCheetah-v4)
+parts=runs/omega/parts
+mkdir -p "$parts"
+python scripts/omega_mc.py --envs Hopper-v4 --report "$parts/hopper.md" --figure "$parts/hopper.png" &
+hopper=$!
+python scripts/omega_mc.py --envs CartPole-v1 Acrobot-v1 MountainCarContinuous-v0 HalfCheetah-v4 --report "$parts/rest.md" --figure "$parts/rest.png"
+wait "$hopper"
+python scripts/omega_mc.py --envs "${omega[@]}" --report-only
