@@ -2,6 +2,7 @@
 
     python scripts/compare_stores.py --theirs runs/my-rerun            # against the committed benchmark/results
     python scripts/compare_stores.py --theirs A --ours B --envs CartPole-v1 --json cmp.json
+    python scripts/compare_stores.py --theirs runs/seeds-1-3 --shared-seeds   # only the seeds both stores hold
 
 A cell is one (environment, arm) that both stores hold. Its score per seed is scripts/report.py's final-stage return.
 Per cell: the mean of each store, Welch's 95% interval of theirs - ours with n of each, how many seeds are identical
@@ -36,6 +37,9 @@ class Args:
     """environments to compare; default every one either store holds (a cell in one store only is named, not compared)"""
     algos: tuple[str, ...] | None = None
     """arms to compare; default every one either store holds"""
+    shared_seeds: bool = False
+    """compare only the seeds both stores hold in a cell (a partial rerun against the same seeds of ours); default
+    every seed of each"""
     final_fraction: float = 0.3
     """the share of the budget at the end that the final-stage return averages (as scripts/report.py)"""
     json: Path | None = None
@@ -80,7 +84,13 @@ def compare(args: Args) -> tuple[dict, list[str]]:
     results, skipped = {}, [f"{e} / {a}: only in {where}" for where, only in (("--theirs", theirs.keys() - ours.keys()), ("--ours", ours.keys() - theirs.keys()))
                             for e, a in sorted(only) if args.algos is None or a in args.algos]
     for env_id, arm in cells:
-        t, o = load_cell(args.theirs, env_id, arm, theirs[env_id, arm]), load_cell(args.ours, env_id, arm, ours[env_id, arm])
+        seeds_t, seeds_o = theirs[env_id, arm], ours[env_id, arm]
+        if args.shared_seeds:
+            seeds_t = seeds_o = sorted(set(seeds_t) & set(seeds_o))
+            if not seeds_t:
+                skipped.append(f"{env_id} / {arm}: no seed in both stores (--shared-seeds); not compared")
+                continue
+        t, o = load_cell(args.theirs, env_id, arm, seeds_t), load_cell(args.ours, env_id, arm, seeds_o)
         kt, ko = made_by(t), made_by(o)
         if len(kt) > 1 or len(ko) > 1:
             skipped.append(f"{env_id} / {arm}: {'--theirs' if len(kt) > 1 else '--ours'} mixes runs made under different settings or code; not compared")

@@ -82,3 +82,16 @@ def test_a_rerun_on_the_same_machine_repeats_every_run_bit_for_bit(tmp_path):
     assert "4 of 4 shared seeds identical bit for bit." in r.stdout
     evaluation = [json.loads((tmp_path / s / "CartPole-v1/ppo/seed2.json").read_text())["evaluation"] for s in ("first", "second")]
     assert evaluation[0] == evaluation[1]
+
+
+def test_shared_seeds_compares_only_the_seeds_both_stores_hold(tmp_path):
+    write_store(tmp_path / "a", {("CartPole-v1", "ppo"): [10, 12], ("Acrobot-v1", "ppo"): [-90]})  # a partial rerun
+    (tmp_path / "a/Acrobot-v1/ppo/seed1.json").rename(tmp_path / "a/Acrobot-v1/ppo/seed5.json")  # a seed ours lacks
+    write_store(tmp_path / "b", {("CartPole-v1", "ppo"): [10, 12, 40, 44], ("Acrobot-v1", "ppo"): [-90, -85]})
+    every = compare_stores.compare(compare_stores.Args(theirs=tmp_path / "a", ours=tmp_path / "b"))[0]["CartPole-v1 / ppo"]
+    assert (every["n_ours"], every["mean_ours"], every["identical_seeds"], every["shared_seeds"]) == (4, 26.5, 2, 2)
+    results, skipped = compare_stores.compare(compare_stores.Args(theirs=tmp_path / "a", ours=tmp_path / "b", shared_seeds=True))
+    cell, same = results["CartPole-v1 / ppo"], np.array([10, 12.0])
+    assert (cell["n_ours"], cell["mean_ours"], cell["difference"]) == (2, 11.0, 0.0)
+    assert cell["interval"] == list(report.welch_ci(same, same)) and cell["beyond_noise"] is False
+    assert list(results) == ["CartPole-v1 / ppo"] and skipped == ["Acrobot-v1 / ppo: no seed in both stores (--shared-seeds); not compared"]
