@@ -389,6 +389,17 @@ class Difference:
         return 1 if self.lo > 0 else -1 if self.hi < 0 else 0
 
 
+def chance_line(diffs: list[Difference]) -> str:
+    """How many of these CAPO - PPO comparisons exclude 0, beside what chance alone gives: each interval excludes 0
+    with probability 5% where the arms do not differ, so among N independent cells the count is Binomial(N, 0.05)."""
+    n, up, down = len(diffs), sum(d.direction == 1 for d in diffs), sum(d.direction == -1 for d in diffs)
+    k = up + down
+    p = 1 - sum(math.comb(n, i) * 0.05 ** i * 0.95 ** (n - i) for i in range(k))
+    return (f"Of these {n} comparison{'s' * (n != 1)}, {k} exclude{'s' * (k == 1)} 0 ({up} with CAPO higher, {down} lower). Each is a 5% test, so were "
+            f"CAPO and PPO alike everywhere about {0.05 * n:.2f} would exclude 0 by chance, and {k} or more would with "
+            f"probability {p:.2f}.")
+
+
 def difference(a, b) -> Difference | None:
     """The Difference of two arms' scores over their finite values; None below 2 each."""
     a, b = finite(a), finite(b)
@@ -609,6 +620,8 @@ def verdict_section(args: Args, s: Scored, stale: dict | None = None) -> list[st
         both = [e for e in envs if s.difference(e, f"capo{c}", f"ppo{c}")]
         if len(both) > 1:
             lines.append(f"| mean over {', '.join(both)} | {setting} | | | | | {poi_text(s, f'capo{c}', f'ppo{c}', both, args.bootstrap)} | |")
+    if diffs := [d for e in envs for c in SETTINGS if (d := s.difference(e, f"capo{c}", f"ppo{c}"))]:
+        lines += ["", chance_line(diffs)]
     for env_id in envs:
         lines += ["", verdict_paragraph(s, env_id)]
     return lines
@@ -1206,6 +1219,8 @@ def beyond_section(args: Args, s: Scored, stale: dict) -> list[str]:
                                                   or s.why_not_compared(env_id, "capo+ref", "capo-batch-mean+ref"))
         lines.append(f"| {env_id} | {d.diff:+.2f} | {interval(d.lo, d.hi)} | {d.n_a}, {d.n_b} | "
                      f"{poi_text(s, 'capo+ref', 'ppo+ref', [env_id], args.bootstrap)} | {control} |")
+    if diffs := [d for e in args.beyond_envs if (d := s.difference(e, "capo+ref", "ppo+ref"))]:
+        lines += ["", chance_line(diffs)]
     lines += [""] + [x for env_id in args.beyond_envs for x in (beyond_paragraph(args, s, env_id), "")]
     lines += ["### Anchor: our PPO beside CleanRL's published `ppo_continuous_action.py`", "",
               "CleanRL's MuJoCo v4 table (its docs, `docs/rl-algorithms/ppo.md`, from `docs/benchmark/ppo_continuous_action.md`: "

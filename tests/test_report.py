@@ -154,6 +154,7 @@ def test_verdict_table_and_paragraph_by_hand(tmp_path, monkeypatch):
             "paper; under the reference PPO it is not run.") in verdict
     assert "CAPO − `capo-batch-mean` is +2.00 [-2.53, 6.53] (n = 3, 3): the batch-mean control cannot be told from CAPO" in verdict
     assert "**LunarLander-v3.** The paper reports CAPO 83.79 against PPO 130.04, CAPO − PPO -46.25 [" in verdict
+    assert "Of these 1 comparison, 1 excludes 0 (1 with CAPO higher, 0 lower)." in verdict  # the one cell measured
     (res / "CartPole-v1" / "capo-batch-mean").rename(tmp_path / "elsewhere")
     verdict = section(run_report(tmp_path), "## Verdict")
     assert "| 1.00 [1.00, 1.00] | not run |" in verdict
@@ -218,6 +219,17 @@ def test_continuous_reference_check_is_reported_from_its_own_store(tmp_path):
     assert "| BipedalWalker-v3 | cleanrl-ppo-continuous | 10.00, 12.00 | 11.00 ± 1.41 (n=2) |  |  |  |" in part
     assert "| BipedalWalker-v3 | ppo+ref | 14.00, 16.00 | 15.00 ± 1.41 (n=2) | 4.00 | [-2.08, 10.08] (n=2, 2) | no |" in part
     assert "| BipedalWalker-v3 | ppo |" not in part  # the check's store holds the reference and ppo+ref only
+
+
+def test_chance_line_counts_the_cells_that_exclude_0_against_binomial_chance():
+    up, down, none = report.Difference(5, 1, 9, 10, 10), report.Difference(-5, -9, -1, 10, 10), report.Difference(0, -1, 1, 10, 10)
+    # 3 cells, 2 exclude 0: P(X >= 2) for X ~ Binomial(3, 0.05) = 3 x 0.05^2 x 0.95 + 0.05^3 = 0.00725
+    assert report.chance_line([up, down, none]) == (
+        "Of these 3 comparisons, 2 exclude 0 (1 with CAPO higher, 1 lower). Each is a 5% test, so were CAPO and PPO alike "
+        "everywhere about 0.15 would exclude 0 by chance, and 2 or more would with probability 0.01.")
+    # 12 cells, 2 exclude 0: 1 - 0.95^12 - 12 x 0.05 x 0.95^11 = 0.118
+    assert report.chance_line([up, down] + [none] * 10).endswith("about 0.60 would exclude 0 by chance, and 2 or more would with probability 0.12.")
+    assert report.chance_line([none] * 4).endswith("0 or more would with probability 1.00.")
 
 
 def test_readme_gets_the_short_verdict_between_its_markers(tmp_path, monkeypatch):
