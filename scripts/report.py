@@ -497,6 +497,13 @@ def paper_difference(env_id: str) -> Difference:
     return Difference(ca - cb, *welch_from_stats(ca, sa, PAPER_SEEDS, cb, sb, PAPER_SEEDS), PAPER_SEEDS, PAPER_SEEDS)
 
 
+CONTROL_MEANING = {  # where CAPO beats PPO: what CAPO - capo-batch-mean says, by the direction of its interval
+    1: "CAPO beats its batch-mean control: the per-sample signal, not only its average, makes the difference here",
+    -1: "the batch-mean control scores higher than CAPO: the average omega does as well",
+    0: "the batch-mean control cannot be told from CAPO, so these seeds do not show that the per-sample signal, "
+       "rather than its batch average, makes the difference"}
+
+
 def control_needed(s: Scored, env_id: str, c: str) -> bool:
     """Whether CAPO - PPO excludes 0 in setting c, so that its batch-mean control is part of the grid."""
     d = s.difference(env_id, f"capo{c}", f"ppo{c}")
@@ -632,6 +639,17 @@ def stale_arms(s: Scored, stale: dict, env_id: str, arms: tuple[str, ...]) -> li
     return [a for a in arms if set(s.seeds(env_id, a)) & set(stale.get((env_id, a), {}))]
 
 
+def short_outcome(s: Scored, env_id: str, c: str, d: Difference) -> str:
+    """CAPO - PPO in setting c in a few words, and where CAPO is higher what its batch-mean control says."""
+    word = {1: "CAPO higher", -1: "CAPO lower", 0: "no difference"}[d.direction]
+    if d.direction == 1:
+        control = s.difference(env_id, f"capo{c}", f"capo-batch-mean{c}")
+        word += " (batch-mean control not run yet)" if control is None else {
+            1: " and higher than its batch-mean control", -1: " but lower than its batch-mean control",
+            0: ", not told from its batch-mean control"}[control.direction]
+    return word
+
+
 def readme_verdict(args: Args, s: Scored, stale: dict) -> list[str]:
     """The verdict in a short table for the README: per environment the paper's CAPO - PPO, ours in both settings, and
     the outcome in a few words."""
@@ -645,13 +663,7 @@ def readme_verdict(args: Args, s: Scored, stale: dict) -> list[str]:
                 cells.append(s.why_not_compared(env_id, f"capo{c}", f"ppo{c}"))
                 continue
             cells.append(f"{d.diff:+.2f} {interval(d.lo, d.hi)} (n = {d.n_a}, {d.n_b}){' stale' if old else ''}")
-            word = {1: "CAPO higher", -1: "CAPO lower", 0: "no difference"}[d.direction]
-            if d.direction == 1:
-                control = s.difference(env_id, f"capo{c}", f"capo-batch-mean{c}")
-                word += " (batch-mean control not run yet)" if control is None else {
-                    1: " and higher than its batch-mean control", -1: " but lower than its batch-mean control",
-                    0: ", not told from its batch-mean control"}[control.direction]
-            words[c] = word
+            words[c] = short_outcome(s, env_id, c, d)
         if len(words) == 2 and len(set(words.values())) == 1:
             short = f"{words['']} in either setting"
         else:
@@ -699,12 +711,8 @@ def verdict_paragraph(s: Scored, env_id: str) -> str:
             text.append(f"Where CAPO wins ({IN_SETTING[c]}), `capo-batch-mean{c}` is {s.why_not_compared(*pair)}, "
                         "so the coherence signal is not yet told from its batch average.")
             continue
-        meaning = {1: "CAPO beats its batch-mean control: the per-sample signal, not only its average, makes the difference here",
-                   -1: "the batch-mean control scores higher than CAPO: the average omega does as well",
-                   0: "the batch-mean control cannot be told from CAPO, so these seeds do not show that the per-sample signal, "
-                      "rather than its batch average, makes the difference"}[control.direction]
         text.append(f"Where CAPO wins ({IN_SETTING[c]}), CAPO − `capo-batch-mean{c}` is {control.diff:+.2f} "
-                    f"{interval(control.lo, control.hi)} (n = {control.n_a}, {control.n_b}): {meaning}.")
+                    f"{interval(control.lo, control.hi)} (n = {control.n_a}, {control.n_b}): {CONTROL_MEANING[control.direction]}.")
     return " ".join(text)
 
 
@@ -1181,7 +1189,8 @@ def beyond_paragraph(args: Args, s: Scored, env_id: str) -> str:
         text.append(f"The deterministic evaluations {agree}: CAPO − PPO {e.diff:+.2f} {interval(e.lo, e.hi)} (n = {e.n_a}, {e.n_b}).")
     if d.direction != 0:
         control = s.difference(env_id, "capo+ref", "capo-batch-mean+ref")
-        text.append(f"CAPO − `capo-batch-mean+ref` is {control if control else s.why_not_compared(env_id, 'capo+ref', 'capo-batch-mean+ref')}.")
+        meaning = f": {CONTROL_MEANING[control.direction]}" if control and d.direction == 1 else ""
+        text.append(f"CAPO − `capo-batch-mean+ref` is {control if control else s.why_not_compared(env_id, 'capo+ref', 'capo-batch-mean+ref')}{meaning}.")
     ours, anchor = beyond_anchor(s, env_id)
     if anchor is not None:
         text.append(f"Our PPO by CleanRL's metric is {ours.mean():.2f} against CleanRL's published {CLEANRL_MUJOCO[env_id][0]:.2f}: "
@@ -1262,9 +1271,8 @@ def beyond_readme_rows(args: Args, s: Scored, stale: dict) -> list[str]:
         if d is None:
             rows.append(f"| {env_id} | none (not in the paper) | – (the paper sets none) | {s.why_not_compared(env_id, 'capo+ref', 'ppo+ref')} | not measured yet |")
             continue
-        word = {1: "CAPO higher", -1: "CAPO lower", 0: "no difference"}[d.direction]
         rows.append(f"| {env_id} | none (not in the paper) | – (the paper sets none) | {d.diff:+.2f} {interval(d.lo, d.hi)} (n = {d.n_a}, {d.n_b}){old} | "
-                    f"{word} under the reference PPO |")
+                    f"{short_outcome(s, env_id, '+ref', d)} under the reference PPO |")
     return rows
 
 

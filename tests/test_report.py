@@ -410,7 +410,15 @@ def test_mujoco_part_by_hand_apart_from_the_papers_tables(tmp_path):
     assert "Hopper-v4" not in section(text, "## Table 2: final-stage return") and "Hopper-v4" not in section(text, "## IQM")
     readme = (tmp_path / "README.md").read_text()
     assert "| *beyond the paper: MuJoCo, reference PPO only* | | | | |\n| Hopper-v4 | none (not in the paper) | – (the paper sets none) | +1000.00 [" in readme
-    assert "CAPO higher under the reference PPO |" in readme and "| Walker2d-v4 | none (not in the paper) | – (the paper sets none) | not run | not measured yet |" in readme
+    assert "CAPO higher (batch-mean control not run yet) under the reference PPO |" in readme
+    assert "| Walker2d-v4 | none (not in the paper) | – (the paper sets none) | not run | not measured yet |" in readme
+    # the batch-mean control, as high as CAPO: said in the paragraph and the README row
+    for seed, extra in ((1, 0.0), (2, 10.0), (3, 20.0)):
+        write_run(res, "Hopper-v4", "capo-batch-mean+ref", seed, [[600 + i, float(i) + 1000.0 + extra] for i in range(150)])
+    text = run_report(tmp_path, readme=tmp_path / "README.md")
+    assert ("CAPO − `capo-batch-mean+ref` is 0.00 [-22.67, 22.67] (n=3, 3): the batch-mean control cannot be told from CAPO, "
+            "so these seeds do not show that the per-sample signal") in section(text, "## Beyond the paper: MuJoCo locomotion")
+    assert "CAPO higher, not told from its batch-mean control under the reference PPO |" in (tmp_path / "README.md").read_text()
 
 
 def test_ablations_under_the_reference_ppo_get_their_own_table_and_a_sentence_per_arm(tmp_path, monkeypatch):
