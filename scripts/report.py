@@ -932,20 +932,24 @@ def lambda_section(args: Args, s: Scored) -> list[str]:
     """Issue 26: PPO at each of the two lambda CAPO mixes beside PPO's 0.95 and CAPO, per setting: does CAPO beat the
     best of the three?"""
     arm = lambda lam, c: f"ppo{lam}{c}"  # noqa: E731  ppo+lam85+ref: the lambda switch first, as the sweep names it
-    blocks = [c for c in SETTINGS if any(s.seeds(e, arm("+lam85", c)) or s.seeds(e, arm("+lam97", c)) for e in args.envs)]
+    has_lambda = lambda e, c: bool(s.seeds(e, arm("+lam85", c)) or s.seeds(e, arm("+lam97", c)))  # noqa: E731
+    blocks = [c for c in SETTINGS if any(has_lambda(e, c) for e in args.envs)]
     if not blocks:
         return []
+    envs = [e for e in args.envs if (e, "ppo+lam85") in FOLLOW_UPS or any(has_lambda(e, c) for c in SETTINGS)]
+    left_out = [e for e in args.envs if e not in envs]
     lines = ["", "## PPO at CAPO's own λ", "",
              "CAPO mixes GAE(0.85) and GAE(0.97); `ppo+lam85` and `ppo+lam97` are PPO with either λ alone (all else PPO's), "
              "beside PPO's own 0.95 and CAPO, in each setting. CAPO − best PPO compares CAPO with whichever of the three "
              "λ scores highest on that environment: picking the best by its observed mean favours PPO a little (the "
              "winner of three noisy means is biased upward), so an interval that still lies above 0 is strong evidence "
-             "for CAPO, and one that contains 0 is not evidence against it.", ""]
+             "for CAPO, and one that contains 0 is not evidence against it."
+             + (f" {', '.join(left_out)}: no λ arms (outside issue 26's grid), left out." if left_out else ""), ""]
     for c in blocks:
         lines += [f"### {SETTINGS[c]}", "", "| environment | PPO λ 0.85 | PPO λ 0.95 | PPO λ 0.97 | CAPO | best PPO | "
                   "CAPO − best PPO [95% CI] (n) |", "|---|---|---|---|---|---|---|"]
         sentences = []
-        for env_id in args.envs:
+        for env_id in envs:
             ppo = {lam: s.scores(env_id, arm(tag, c)) for tag, lam in LAMBDAS}
             capo = s.scores(env_id, f"capo{c}")
             ranked = sorted(((finite(v).mean(), lam) for lam, v in ppo.items() if len(finite(v))), reverse=True)

@@ -458,3 +458,9 @@ def test_ppo_at_capos_own_lambda_against_the_best_of_three(tmp_path, monkeypatch
             "-10.00 [-16.08, -3.92] (n=2, 2) |") in part
     assert ("**CartPole-v1** (paper's settings): PPO's best λ is 0.85 (31.00; the others λ 0.95 11.00, λ 0.97 1.00); CAPO − it "
             "is -10.00 [-16.08, -3.92] (n = 2, 2): CAPO is below the best single λ beyond noise.") in part
+    # an environment of issue 26's lambda grid without lambda arms yet keeps its row; one outside the grid is left out
+    write_scores(res, "Acrobot-v1", "capo", [-80, -82])
+    write_scores(res, "BipedalWalker-v3", "capo", [200, 220])
+    part = section(run_report(tmp_path, envs=("CartPole-v1", "Acrobot-v1", "BipedalWalker-v3")), "## PPO at CAPO's own λ")
+    assert "| Acrobot-v1 | – | – | – | -81.00 ± 1.41 (n=2) |  |  |" in part
+    assert "| BipedalWalker-v3 |" not in part and "BipedalWalker-v3: no λ arms (outside issue 26's grid), left out." in part
