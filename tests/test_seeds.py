@@ -124,7 +124,7 @@ def test_one_seeds_huge_rewards_leave_the_others_untouched(name, norm, tmp_path,
 
     def scaled_make_envs(*a, **k):
         envs = make_envs(*a, **k)
-        step, reset, n = envs.step, envs.reset, envs.num_envs // 2
+        step, n = envs.step, envs.num_envs // 2
 
         def scaled_step(actions):
             obs, reward, term, trunc, infos = step(actions)
