@@ -19,12 +19,16 @@ python scripts/benchmark.py --envs CartPole-v1 Acrobot-v1 LunarLander-v3 Mountai
 python scripts/report.py
 # omega against Monte Carlo truth, classic control (31 core-minutes) and now locomotion (about 2.3 core-hours, reduced
 # counts). omega_mc.py runs on one core: two processes share the environments (each resumes from runs/omega/mc/ like a
-# single one), then one report of all five from their stored samples, the same as one process of all five would write.
+# single one; each point's random seed follows the environment's name, not its place in --envs), then one report of all
+# five from their stored samples, the same as one process of all five would write. Stopping the script stops both.
 omega=(CartPole-v1 Acrobot-v1 MountainCarContinuous-v0 Hopper-v4 HalfCheetah-v4)
 parts=runs/omega/parts
 mkdir -p "$parts"
 python scripts/omega_mc.py --envs Hopper-v4 --report "$parts/hopper.md" --figure "$parts/hopper.png" &
 hopper=$!
+trap 'kill "$hopper" 2>/dev/null || true' EXIT
+trap 'exit 130' INT TERM
 python scripts/omega_mc.py --envs CartPole-v1 Acrobot-v1 MountainCarContinuous-v0 HalfCheetah-v4 --report "$parts/rest.md" --figure "$parts/rest.png"
 wait "$hopper"
+trap - EXIT INT TERM
 python scripts/omega_mc.py --envs "${omega[@]}" --report-only

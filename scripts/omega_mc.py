@@ -42,6 +42,7 @@ import sys
 import threading
 import time
 import tomllib
+import zlib
 from dataclasses import dataclass, fields
 from pathlib import Path
 
@@ -941,6 +942,15 @@ def write_report(args: Args, results: dict, settings: dict, command: str, cost: 
 
 
 # --- driver -------------------------------------------------------------------------------------------------------
+def point_seed(seed: int, env_id: str, k: int) -> int:
+    """The random seed of point k's batch and Monte Carlo rollouts: fixed by the training seed, the environment's name
+    and the point, never by the environment's place in --envs, so that a study split over processes (scripts/
+    beyond_paper.sh) draws what one process of all its environments would. The classic-control environments keep
+    their place in ENVS (the numbers of the first OMEGA.md); others take the CRC-32 of their id."""
+    stream = ENVS.index(env_id) if env_id in ENVS else zlib.crc32(env_id.encode())
+    return int(np.random.SeedSequence([seed, stream, k]).generate_state(1)[0]) % 2**31
+
+
 def mc_path(work_dir: Path, env_id: str, seed: int, point: float) -> Path:
     return work_dir / "mc" / f"{env_id}__{seed}__{round(point * 1000):04d}.npz"
 
@@ -954,7 +964,7 @@ def main(args: Args) -> None:
         refuse("--samples and --rollouts must be at least 2 (the standard error needs two pairs).")
     command = "python scripts/omega_mc.py" + "".join(f" {a}" for a in sys.argv[1:] if a != "--report-only")
     results, settings, cost = {}, {}, {"train": 0.0, "collect": 0.0, "mc": 0.0}
-    for env_index, env_id in enumerate(args.envs):
+    for env_id in args.envs:
         name = script_for(env_id)
         module = load_script(name)
         if not args.report_only:
@@ -986,8 +996,7 @@ def main(args: Args) -> None:
                 for k, p in enumerate(args.points):
                     if paths[p].exists():
                         continue
-                    ss = np.random.SeedSequence([seed, env_index, k]).generate_state(1)[0]
-                    r = measure_point(module, env_id, states[p], train_args, samples, rollouts, h, int(ss) % 2**31)
+                    r = measure_point(module, env_id, states[p], train_args, samples, rollouts, h, point_seed(seed, env_id, k))
                     r.update(cpu_train=np.float64(train_cpu / len(args.points)), budget=np.int64(budget), rollouts=np.int64(rollouts), h=np.int64(h))
                     paths[p].parent.mkdir(parents=True, exist_ok=True)
                     np.savez(paths[p], **r)

@@ -93,10 +93,10 @@ SETTINGS = {"": "paper's settings", "+ref": "reference PPO"}
 IN_SETTING = {"": "at the paper's settings", "+ref": "under the reference PPO"}
 GRID_EXTRAS_ENV = "CartPole-v1"  # where the grid also reruns the sensitivity and ablation arms already in the store
 FOLLOW_UPS = (  # issue 26 (why CAPO loses), seeds 1-10: LunarLander-v3's halves of CAPO under the reference PPO,
-    # Acrobot-v1's ablations, PPO at CAPO's own two lambda on the five paper environments below BipedalWalker-v3
+    # Acrobot-v1's ablations, PPO at CAPO's own two lambda on the paper's environments other than BipedalWalker-v3
     [("LunarLander-v3", f"{a}+ref") for a in ("capo-adv-only", "capo-clip-only", "capo-shuffled")]
     + [("Acrobot-v1", a) for a in ("capo-adv-only", "capo-clip-only", "capo-batch-mean", "capo-shuffled")]
-    + [(e, a) for e in PAPER_ENVS[:5] for a in ("ppo+lam85", "ppo+lam97", "ppo+lam85+ref", "ppo+lam97+ref")])
+    + [(e, a) for e in PAPER_ENVS if e != "BipedalWalker-v3" for a in ("ppo+lam85", "ppo+lam97", "ppo+lam85+ref", "ppo+lam97+ref")])
 # One colour per algorithm in every figure, one line style per setting (+switches) it runs under.
 COLOURS = {"capo": "tab:blue", "ppo": "tab:orange", "a2c": "tab:green", "capo-batch-mean": "tab:purple",
            "capo-adv-only": "tab:brown", "capo-clip-only": "tab:pink", "capo-shuffled": "tab:olive", "cleanrl-ppo": "tab:gray"}
@@ -391,13 +391,15 @@ class Difference:
 
 def chance_line(diffs: list[Difference]) -> str:
     """How many of these CAPO - PPO comparisons exclude 0, beside what chance alone gives: each interval excludes 0
-    with probability 5% where the arms do not differ, so among N independent cells the count is Binomial(N, 0.05)."""
+    with probability about 5% where the arms do not differ (Welch's interval is approximate at 6-10 seeds), and the
+    cells are separate runs, so with no difference anywhere the count is about Binomial(N, 0.05)."""
     n, up, down = len(diffs), sum(d.direction == 1 for d in diffs), sum(d.direction == -1 for d in diffs)
     k = up + down
     p = 1 - sum(math.comb(n, i) * 0.05 ** i * 0.95 ** (n - i) for i in range(k))
-    return (f"Of these {n} comparison{'s' * (n != 1)}, {k} exclude{'s' * (k == 1)} 0 ({up} with CAPO higher, {down} lower). Each is a 5% test, so were "
-            f"CAPO and PPO alike everywhere about {0.05 * n:.2f} would exclude 0 by chance, and {k} or more would with "
-            f"probability {p:.2f}.")
+    odds = f", and {k} or more would with probability {p:.2f}" if k else ""
+    return (f"Of {'these' if n != 1 else 'this'} {n} comparison{'s' * (n != 1)}, {k} exclude{'s' * (k == 1)} 0 ({up} with CAPO "
+            f"higher, {down} lower). Each is a 5% test, so were CAPO and PPO alike everywhere about {0.05 * n:.2f} would "
+            f"exclude 0 by chance{odds}.")
 
 
 def difference(a, b) -> Difference | None:
@@ -639,15 +641,16 @@ def stale_arms(s: Scored, stale: dict, env_id: str, arms: tuple[str, ...]) -> li
     return [a for a in arms if set(s.seeds(env_id, a)) & set(stale.get((env_id, a), {}))]
 
 
-def short_outcome(s: Scored, env_id: str, c: str, d: Difference) -> str:
-    """CAPO - PPO in setting c in a few words, and where CAPO is higher what its batch-mean control says."""
-    word = {1: "CAPO higher", -1: "CAPO lower", 0: "no difference"}[d.direction]
+def short_outcome(s: Scored, env_id: str, c: str, d: Difference) -> tuple[str, str]:
+    """CAPO - PPO in setting c in a few words, and (after the setting is named) where CAPO is higher what its
+    batch-mean control says: ("CAPO higher", ", not told from its batch-mean control")."""
+    word, control_words = {1: "CAPO higher", -1: "CAPO lower", 0: "no difference"}[d.direction], ""
     if d.direction == 1:
         control = s.difference(env_id, f"capo{c}", f"capo-batch-mean{c}")
-        word += " (batch-mean control not run yet)" if control is None else {
-            1: " and higher than its batch-mean control", -1: " but lower than its batch-mean control",
+        control_words = " (batch-mean control not run yet)" if control is None else {
+            1: ", and higher than its batch-mean control", -1: ", but lower than its batch-mean control",
             0: ", not told from its batch-mean control"}[control.direction]
-    return word
+    return word, control_words
 
 
 def readme_verdict(args: Args, s: Scored, stale: dict) -> list[str]:
@@ -665,9 +668,9 @@ def readme_verdict(args: Args, s: Scored, stale: dict) -> list[str]:
             cells.append(f"{d.diff:+.2f} {interval(d.lo, d.hi)} (n = {d.n_a}, {d.n_b}){' stale' if old else ''}")
             words[c] = short_outcome(s, env_id, c, d)
         if len(words) == 2 and len(set(words.values())) == 1:
-            short = f"{words['']} in either setting"
+            short = "{} in either setting{}".format(*words[""])
         else:
-            short = "; ".join(f"{w} {IN_SETTING[c]}" for c, w in words.items()) or "not measured yet"
+            short = "; ".join(f"{w} {IN_SETTING[c]}{tail}" for c, (w, tail) in words.items()) or "not measured yet"
         lines.append(f"| {env_id} | {paper.diff:+.2f} {interval(paper.lo, paper.hi)} | {' | '.join(cells)} | {short} |")
     return lines
 
@@ -981,8 +984,8 @@ def completeness_section(args: Args, s: Scored, expected: dict, stale: dict, pre
                 f"seeds 1-6, and 1-10 of capo and ppo); on {GRID_EXTRAS_ENV} also the sensitivity and ablation arms in the "
                 "store; and wherever CAPO − PPO excludes 0 in a setting, `capo-batch-mean` of that setting at capo's seeds "
                 "(the batch-mean control); and issue 26's follow-ups at seeds 1-10: on LunarLander-v3 `capo-adv-only+ref`, "
-                "`capo-clip-only+ref`, `capo-shuffled+ref`; on Acrobot-v1 the four ablation arms; on the five environments "
-                "below BipedalWalker-v3 `ppo+lam85`, `ppo+lam97` and their `+ref` (FOLLOW_UPS). Imported arms are not the runner's, "
+                "`capo-clip-only+ref`, `capo-shuffled+ref`; on Acrobot-v1 the four ablation arms; on the paper's environments "
+                "other than BipedalWalker-v3 `ppo+lam85`, `ppo+lam97` and their `+ref` (FOLLOW_UPS). Imported arms are not the runner's, "
                 "and other arms in the store are outside the grid.")
     order = {a: i for i, a in enumerate(args.algos)}
     cells = sorted(set(expected) | set(s.cells), key=lambda c: (args.envs.index(c[0]), order.get(c[1], len(order)), c[1]))
@@ -1276,7 +1279,7 @@ def beyond_readme_rows(args: Args, s: Scored, stale: dict) -> list[str]:
             rows.append(f"| {env_id} | none (not in the paper) | – (the paper sets none) | {s.why_not_compared(env_id, 'capo+ref', 'ppo+ref')} | not measured yet |")
             continue
         rows.append(f"| {env_id} | none (not in the paper) | – (the paper sets none) | {d.diff:+.2f} {interval(d.lo, d.hi)} (n = {d.n_a}, {d.n_b}){old} | "
-                    f"{short_outcome(s, env_id, '+ref', d)} under the reference PPO |")
+                    "{} under the reference PPO{} |".format(*short_outcome(s, env_id, "+ref", d)))
     return rows
 
 

@@ -85,13 +85,14 @@ def test_a_rerun_on_the_same_machine_repeats_every_run_bit_for_bit(tmp_path):
 
 
 def test_shared_seeds_compares_only_the_seeds_both_stores_hold(tmp_path):
-    write_store(tmp_path / "a", {("CartPole-v1", "ppo"): [10, 12], ("Acrobot-v1", "ppo"): [-90]})  # a partial rerun
-    (tmp_path / "a/Acrobot-v1/ppo/seed1.json").rename(tmp_path / "a/Acrobot-v1/ppo/seed5.json")  # a seed ours lacks
+    write_store(tmp_path / "a", {("CartPole-v1", "ppo"): [10, 12, 99], ("Acrobot-v1", "ppo"): [-90]})  # a partial rerun
+    (tmp_path / "a/CartPole-v1/ppo/seed3.json").rename(tmp_path / "a/CartPole-v1/ppo/seed9.json")  # seeds 1, 2 and one ours lacks
+    (tmp_path / "a/Acrobot-v1/ppo/seed1.json").rename(tmp_path / "a/Acrobot-v1/ppo/seed5.json")  # only a seed ours lacks
     write_store(tmp_path / "b", {("CartPole-v1", "ppo"): [10, 12, 40, 44], ("Acrobot-v1", "ppo"): [-90, -85]})
     every = compare_stores.compare(compare_stores.Args(theirs=tmp_path / "a", ours=tmp_path / "b"))[0]["CartPole-v1 / ppo"]
-    assert (every["n_ours"], every["mean_ours"], every["identical_seeds"], every["shared_seeds"]) == (4, 26.5, 2, 2)
+    assert (every["n_theirs"], every["n_ours"], every["mean_ours"], every["identical_seeds"], every["shared_seeds"]) == (3, 4, 26.5, 2, 2)
     results, skipped = compare_stores.compare(compare_stores.Args(theirs=tmp_path / "a", ours=tmp_path / "b", shared_seeds=True))
     cell, same = results["CartPole-v1 / ppo"], np.array([10, 12.0])
-    assert (cell["n_ours"], cell["mean_ours"], cell["difference"]) == (2, 11.0, 0.0)
+    assert (cell["n_theirs"], cell["mean_theirs"], cell["n_ours"], cell["mean_ours"], cell["difference"]) == (2, 11.0, 2, 11.0, 0.0)
     assert cell["interval"] == list(report.welch_ci(same, same)) and cell["beyond_noise"] is False
     assert list(results) == ["CartPole-v1 / ppo"] and skipped == ["Acrobot-v1 / ppo: no seed in both stores (--shared-seeds); not compared"]

@@ -3,6 +3,7 @@ own functions on the same batch, the batch's bookkeeping, and the refusal of an 
 restored."""
 import math
 import sys
+import zlib
 from pathlib import Path
 
 import gymnasium as gym
@@ -169,6 +170,17 @@ def test_horizon_is_the_first_step_with_gamma_power_at_most_the_cut():
         h = omega_mc.horizon(gamma, 0.05)
         assert gamma**h <= 0.05 < gamma ** (h - 1)
     assert omega_mc.horizon(0.99, 0.05) == 299
+
+
+def test_a_points_random_seed_follows_the_environments_name_not_its_place_in_envs():
+    first = lambda seed, stream, k: int(np.random.SeedSequence([seed, stream, k]).generate_state(1)[0]) % 2**31  # noqa: E731
+    # the classic environments keep the seeds of the first OMEGA.md, which numbered them by their place in ENVS
+    assert [omega_mc.point_seed(2, e, 3) for e in ("CartPole-v1", "Acrobot-v1", "MountainCarContinuous-v0")] == [first(2, i, 3) for i in range(3)]
+    # a MuJoCo environment draws the same whether it is studied alone or fourth of five (scripts/beyond_paper.sh)
+    # (by place it would draw first(1, 0, 0) alone and first(1, 3, 0) fourth, and share CartPole-v1's stream alone)
+    hopper = omega_mc.point_seed(1, "Hopper-v4", 0)
+    assert hopper == first(1, zlib.crc32(b"Hopper-v4"), 0) and hopper not in (first(1, 0, 0), first(1, 3, 0))
+    assert len({omega_mc.point_seed(1, e, 0) for e in ("CartPole-v1", "Hopper-v4", "HalfCheetah-v4", "Walker2d-v4")}) == 4
 
 
 # --- the batch and the estimators, as training computes them -----------------------------------------------------

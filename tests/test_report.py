@@ -154,7 +154,7 @@ def test_verdict_table_and_paragraph_by_hand(tmp_path, monkeypatch):
             "paper; under the reference PPO it is not run.") in verdict
     assert "CAPO − `capo-batch-mean` is +2.00 [-2.53, 6.53] (n = 3, 3): the batch-mean control cannot be told from CAPO" in verdict
     assert "**LunarLander-v3.** The paper reports CAPO 83.79 against PPO 130.04, CAPO − PPO -46.25 [" in verdict
-    assert "Of these 1 comparison, 1 excludes 0 (1 with CAPO higher, 0 lower)." in verdict  # the one cell measured
+    assert "Of this 1 comparison, 1 excludes 0 (1 with CAPO higher, 0 lower)." in verdict  # the one cell measured
     (res / "CartPole-v1" / "capo-batch-mean").rename(tmp_path / "elsewhere")
     verdict = section(run_report(tmp_path), "## Verdict")
     assert "| 1.00 [1.00, 1.00] | not run |" in verdict
@@ -229,7 +229,10 @@ def test_chance_line_counts_the_cells_that_exclude_0_against_binomial_chance():
         "everywhere about 0.15 would exclude 0 by chance, and 2 or more would with probability 0.01.")
     # 12 cells, 2 exclude 0: 1 - 0.95^12 - 12 x 0.05 x 0.95^11 = 0.118
     assert report.chance_line([up, down] + [none] * 10).endswith("about 0.60 would exclude 0 by chance, and 2 or more would with probability 0.12.")
-    assert report.chance_line([none] * 4).endswith("0 or more would with probability 1.00.")
+    # 20 cells, 1 excludes 0: P(X >= 1) = 1 - 0.95^20 = 0.64 (P(X = 1) alone would be 0.38)
+    assert report.chance_line([up] + [none] * 19).endswith("about 1.00 would exclude 0 by chance, and 1 or more would with probability 0.64.")
+    assert report.chance_line([none] * 4).endswith("0 exclude 0 (0 with CAPO higher, 0 lower). Each is a 5% test, so were CAPO "
+                                                   "and PPO alike everywhere about 0.20 would exclude 0 by chance.")
 
 
 def test_readme_gets_the_short_verdict_between_its_markers(tmp_path, monkeypatch):
@@ -253,7 +256,7 @@ def test_readme_gets_the_short_verdict_between_its_markers(tmp_path, monkeypatch
         f"# title\n{report.README_START}\n"
         "| environment | paper: CAPO − PPO | ours, paper's settings | ours, reference PPO | in short |\n|---|---|---|---|---|\n"
         "| CartPole-v1 | +22.85 [8.37, 37.33] | +10.00 [3.92, 16.08] (n = 2, 2) | not run | "
-        "CAPO higher, not told from its batch-mean control at the paper's settings |\n"
+        "CAPO higher at the paper's settings, not told from its batch-mean control |\n"
         "| Acrobot-v1 | +13.26 [9.52, 17.00] | +0.00 [-6.08, 6.08] (n = 2, 2) | +0.00 [-6.08, 6.08] (n = 2, 2) | "
         "no difference in either setting |\n"
         f"{report.README_END}\nafter\n")
@@ -400,6 +403,7 @@ def test_mujoco_part_by_hand_apart_from_the_papers_tables(tmp_path):
     # final stage: episodes 101..149 (steps 701..749): mean 125 + shift + extra
     assert "| Hopper-v4 | ppo+ref | 125.00, 135.00, 145.00 | 135.00 ± 10.00 (n=3) | 10.00 ± 10.00 (n=3 × 1 episodes) |" in part
     assert "| Hopper-v4 | +1000.00 | [" in part  # CAPO − PPO, beyond noise: the batch-mean control is then expected
+    assert "Of this 1 comparison, 1 excludes 0 (1 with CAPO higher, 0 lower)." in part  # Walker2d-v4, HalfCheetah-v4 not run
     assert "Hopper-v4 capo-batch-mean+ref seeds 1-10" in part and "Walker2d-v4 ppo+ref seeds 1-10" in part
     mean, std = report.CLEANRL_MUJOCO["Hopper-v4"]
     ours = np.array([99.5, 109.5, 119.5])
@@ -410,7 +414,7 @@ def test_mujoco_part_by_hand_apart_from_the_papers_tables(tmp_path):
     assert "Hopper-v4" not in section(text, "## Table 2: final-stage return") and "Hopper-v4" not in section(text, "## IQM")
     readme = (tmp_path / "README.md").read_text()
     assert "| *beyond the paper: MuJoCo, reference PPO only* | | | | |\n| Hopper-v4 | none (not in the paper) | – (the paper sets none) | +1000.00 [" in readme
-    assert "CAPO higher (batch-mean control not run yet) under the reference PPO |" in readme
+    assert "CAPO higher under the reference PPO (batch-mean control not run yet) |" in readme
     assert "| Walker2d-v4 | none (not in the paper) | – (the paper sets none) | not run | not measured yet |" in readme
     # the batch-mean control, as high as CAPO: said in the paragraph and the README row
     for seed, extra in ((1, 0.0), (2, 10.0), (3, 20.0)):
@@ -418,7 +422,7 @@ def test_mujoco_part_by_hand_apart_from_the_papers_tables(tmp_path):
     text = run_report(tmp_path, readme=tmp_path / "README.md")
     assert ("CAPO − `capo-batch-mean+ref` is 0.00 [-22.67, 22.67] (n=3, 3): the batch-mean control cannot be told from CAPO, "
             "so these seeds do not show that the per-sample signal") in section(text, "## Beyond the paper: MuJoCo locomotion")
-    assert "CAPO higher, not told from its batch-mean control under the reference PPO |" in (tmp_path / "README.md").read_text()
+    assert "CAPO higher under the reference PPO, not told from its batch-mean control |" in (tmp_path / "README.md").read_text()
 
 
 def test_ablations_under_the_reference_ppo_get_their_own_table_and_a_sentence_per_arm(tmp_path, monkeypatch):
