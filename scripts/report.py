@@ -1253,8 +1253,7 @@ def beyond_section(args: Args, s: Scored, stale: dict) -> list[str]:
         lines.append(f"| {env_id} | {mean:.2f} ± {std:.2f} | {mean_std(ours) if len(ours) else 'not run'} | "
                      f"{'' if anchor is None else f'{anchor.diff:+.2f}'} | {'' if anchor is None else f'{interval(anchor.lo, anchor.hi)} (n={anchor.n_a}, 3)'} | {verdict} |")
     expected = {(e, a): tuple(range(1, 11)) for e in args.beyond_envs for a in BEYOND_ARMS}
-    expected |= {(e, "capo-batch-mean+ref"): tuple(range(1, 11)) for e in args.beyond_envs
-                 if (d := s.difference(e, "capo+ref", "ppo+ref")) is not None and d.direction != 0}
+    expected |= {(e, "capo-batch-mean+ref"): tuple(range(1, 11)) for e in args.beyond_envs if control_needed(s, e, "+ref")}
     missing = [f"{e} {a} seeds {seed_list(m)}" for (e, a), want in expected.items()
                if (m := sorted(set(want) - set(s.seeds(e, a)) - set(stale.get((e, a), {}))))]
     old = [f"{e} {a} seeds {seed_list(seeds)}" for (e, a), seeds in stale.items()]
