@@ -60,6 +60,9 @@ BUDGETS = {"CartPole-v1": 200_000, "Acrobot-v1": 200_000, "MountainCarContinuous
 # Hopper-v4 and HalfCheetah-v4 cost about 2.3 core-hours here (estimated from the measured step and copy times); their
 # standard errors are sqrt(48/32) = 1.22x the classic ones and their deciles hold half the samples.
 COUNTS, MUJOCO_COUNTS = (256, 48), (128, 32)
+# A MuJoCo copy holds about 1 MiB (its own model and data): all 2 x 128 x 32 rollouts' copies at once took 10-14 GB per
+# process, so MuJoCo's Monte Carlo runs 16 samples (1,024 copies) at a time; classic control's copies are small.
+MUJOCO_COPIES = 1024
 ESTIMATORS = ("A_s", "A_l", "A", "GAE(0.95)")
 # gym.make's wrappers that keep no state of the episode but the TimeLimit's count, which a Sim keeps itself
 STATELESS_WRAPPERS = ("TimeLimit", "OrderEnforcing", "PassiveEnvChecker")
@@ -468,23 +471,39 @@ def verify(snapshots: list[Snapshot], env_id: str) -> None:
             refuse(NOT_RESTORABLE.format(env_id=env_id, why="a copy of a batch state did not repeat the batch's step"))
 
 
-def mc_advantages(policy: Policy, snapshots: list[Snapshot], gamma: float, h: int, rollouts: int, seed: int):
+def mc_advantages(policy: Policy, snapshots: list[Snapshot], gamma: float, h: int, rollouts: int, seed: int,
+                  max_copies: int | None = None):
     """A*(s, a) = Q(s, a) - V(s) for each snapshot, with its standard error: `rollouts` pairs of rollouts from copies
     of the state, one taking the snapshot's action first (Q), one sampling it (V); both to the episode's end or h
     steps, a time limit or the cut bootstrapped with the critic; pair j shares its random numbers after the first
-    action (and its environment random stream). Returns (A*, SE, Q, V), the last two as the (n, rollouts) returns."""
+    action (and its environment random stream). At most `max_copies` environment copies live at once: the samples go
+    in chunks, each drawing the random numbers one pass of all would (mc_returns). Returns (A*, SE, Q, V), the last
+    two as the (n, rollouts) returns."""
     n, R = len(snapshots), rollouts
-    M = 2 * n * R  # copy m = 2 (i R + j) + side: side 0 the Q rollout, 1 the V rollout of pair j of sample i
+    per = max(1, max_copies // (2 * R)) if max_copies else n
+    parts = [mc_returns(policy, snapshots, range(a, min(n, a + per)), gamma, h, R, seed) for a in range(0, n, per)]
+    q, v = (np.concatenate(side) for side in zip(*parts))
+    diff = q - v
+    se = diff.std(1, ddof=1) / math.sqrt(R) if R > 1 else np.full(n, np.inf)
+    return diff.mean(1), se, q, v
+
+
+def mc_returns(policy: Policy, snapshots: list[Snapshot], chunk: range, gamma: float, h: int, R: int, seed: int):
+    """The (len(chunk), R) Q and V returns of the samples `chunk` of `snapshots`. Every step draws the noise of all
+    the samples' rollouts and uses the chunk's rows, so the chunks of a split give the random numbers of one pass."""
+    n, snaps = len(snapshots), [snapshots[i] for i in chunk]
+    M = 2 * len(snaps) * R  # copy m = 2 (i R + j) + side: side 0 the Q rollout, 1 the V rollout of pair j of sample i
+    rows = slice(chunk.start * R, chunk.stop * R)  # the chunk's pairs i R + j in a step's noise
     seeds = np.random.SeedSequence(seed).generate_state(n * R)
     sims = []
-    for i, snap in enumerate(snapshots):
+    for i in chunk:
         for j in range(R):
             for _ in range(2):
-                sim = snap.sim.copy()
+                sim = snapshots[i].sim.copy()
                 sim.core.np_random = np.random.Generator(np.random.PCG64(int(seeds[i * R + j])))
                 sims.append(sim)
-    raw = np.repeat(np.stack([s.raw_obs for s in snapshots]), 2 * R, axis=0)
-    group = np.repeat([s.column for s in snapshots], 2 * R)
+    raw = np.repeat(np.stack([s.raw_obs for s in snaps]), 2 * R, axis=0)
+    group = np.repeat([s.column for s in snaps], 2 * R)
     generator = torch.Generator().manual_seed(int(seed))
     returns, discount, alive = np.zeros(M), np.ones(M), np.ones(M, dtype=bool)
     for k in range(h):
@@ -492,11 +511,11 @@ def mc_advantages(policy: Policy, snapshots: list[Snapshot], gamma: float, h: in
         if not len(live):
             break
         if k == 0:  # Q: the batch's action; V: one of its own, with noise of its own
-            actions = np.repeat(np.stack([s.action for s in snapshots]), 2 * R, axis=0)
+            actions = np.repeat(np.stack([s.action for s in snaps]), 2 * R, axis=0)
             own = np.arange(1, M, 2)
-            actions[own] = policy.sample(raw[own], policy.noise(len(own), generator), group[own])
+            actions[own] = policy.sample(raw[own], policy.noise(n * R, generator)[rows], group[own])
         else:
-            shared = policy.noise(n * R, generator).repeat_interleave(2, dim=0)  # pair j's two rollouts alike
+            shared = policy.noise(n * R, generator)[rows].repeat_interleave(2, dim=0)  # pair j's two rollouts alike
             actions = np.zeros((M,) + actions.shape[1:], dtype=actions.dtype)
             actions[live] = policy.sample(raw[live], shared[live], group[live])
         rewards, boot = np.zeros(len(live)), []
@@ -514,10 +533,7 @@ def mc_advantages(policy: Policy, snapshots: list[Snapshot], gamma: float, h: in
     rest = np.flatnonzero(alive)
     if len(rest):  # the cut at h: the critic's value of where the rollout got to
         returns[rest] += discount[rest] * policy.value(raw[rest], group[rest])
-    q, v = returns[0::2].reshape(n, R), returns[1::2].reshape(n, R)
-    diff = q - v
-    se = diff.std(1, ddof=1) / math.sqrt(R) if R > 1 else np.full(n, np.inf)
-    return diff.mean(1), se, q, v
+    return returns[0::2].reshape(len(snaps), R), returns[1::2].reshape(len(snaps), R)
 
 
 # --- one point of one run -----------------------------------------------------------------------------------------
@@ -538,7 +554,8 @@ def measure_point(module, env_id: str, state: dict, args_train, samples: int, ro
     snaps = [snapshots[p] for p in picks]
     verify(snaps, env_id)
     collected = time.process_time()
-    a_star, se, _, _ = mc_advantages(policy, snaps, args_train.gamma, h, rollouts, seed + 1)
+    a_star, se, _, _ = mc_advantages(policy, snaps, args_train.gamma, h, rollouts, seed + 1,
+                                     MUJOCO_COPIES if snaps and snaps[0].sim.mujoco else None)
     t_idx, i_idx = np.array([p[0] for p in picks]), np.array([p[1] for p in picks])
     out = {name: est[name].numpy()[t_idx, i_idx].astype(np.float64) for name in ("delta", "omega") + ESTIMATORS}
     for name in ESTIMATORS:  # the batch mean Eq. 15 subtracts, over the whole batch

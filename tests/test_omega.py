@@ -122,6 +122,22 @@ def test_mc_advantage_is_zero_when_the_reward_ignores_the_action(kind):
     assert np.all(np.abs(q.mean(1) - expected) <= 4 * q.std(1, ddof=1) / 8)
 
 
+@pytest.mark.parametrize("env_id", ["CartPole-v1", "Hopper-v4"])
+def test_mc_in_chunks_draws_what_one_pass_draws(env_id):
+    # MuJoCo's copies are too big to hold all at once: split into chunks, the same rollouts must come out
+    module = script("capo_discrete" if env_id == "CartPole-v1" else "capo_continuous")
+    policy = fresh_policy(module, env_id)
+    _, snaps = snapshots_of(policy, env_id, num_envs=2, num_steps=3)
+    whole = omega_mc.mc_advantages(policy, snaps, gamma=0.99, h=40, rollouts=4, seed=7)
+    for cap in (8, 20):  # one sample a chunk; two a chunk, the last chunk short (6 samples)
+        split = omega_mc.mc_advantages(policy, snaps, gamma=0.99, h=40, rollouts=4, seed=7, max_copies=cap)
+        for a, b in zip(whole, split):
+            np.testing.assert_allclose(b, a, rtol=1e-6, atol=1e-6)
+    other = omega_mc.mc_advantages(policy, snaps, gamma=0.99, h=40, rollouts=4, seed=8, max_copies=8)
+    assert not np.allclose(other[2], whole[2])  # the returns do depend on the random numbers drawn
+    assert whole[2].shape == (6, 4) and np.ptp(whole[2]) > 0
+
+
 def two_step_truth(pi, gamma, value=None):
     """A*(s0, a) and A*(s1_a, b) of TwoStep under the state-independent policy pi; with `value` the critic V(s1) is
     bootstrapped after the first step instead of playing it (a cut at h = 1, or a time limit of 1)."""
