@@ -160,21 +160,33 @@ class Sim:
 
     def copy(self) -> "Sim":
         twin = copy.copy(self)
-        twin.core = copy.deepcopy(self.core)
-        if self.mujoco:
+        if self.mujoco:  # a released core if there is one: building a MuJoCo env leaks about 1 MiB (its constructor)
+            spares = SPARE_CORES.setdefault(self.env_id, [])
+            twin.core = spares.pop() if spares else copy.deepcopy(self.core)
             copy_mujoco_state(self.core, twin.core)
+        else:
+            twin.core = copy.deepcopy(self.core)
         return twin
+
+    def release(self) -> None:
+        """A copy no longer needed hands its MuJoCo core to the next copy (classic control's are left to the GC)."""
+        if self.mujoco and self.core is not None:
+            SPARE_CORES.setdefault(self.env_id, []).append(self.core)
+        self.core = None
+
+
+SPARE_CORES: dict[str, list] = {}  # MuJoCo cores released by Sim.release, by env id, for Sim.copy to reuse
 
 
 def copy_mujoco_state(src, dst) -> None:
-    """A deep copy of a MuJoCo env is a new env built from its constructor's arguments (gymnasium's EzPickle), at the
-    model's initial state; so the copy's MjData is overwritten with the source's whole MjData (mj_copyData): time,
-    positions, velocities, activations, controls, the solver's warm start and every derived quantity, which is all
-    that mj_step and the env's reward read. The env's generator is deep-copied with it (the v4 and v5 locomotion tasks
-    draw from it at reset only)."""
+    """dst, a released core or a deep copy (a new env built from its constructor's arguments by gymnasium's EzPickle, at
+    the model's initial state), takes the source's whole MjData (mj_copyData): time, positions, velocities,
+    activations, controls, the solver's warm start and every derived quantity, which is all that mj_step and the env's
+    reward read; and a copy of its random generator (the v4 and v5 locomotion tasks draw from it at reset only)."""
     import mujoco
 
     mujoco.mj_copyData(dst.data, dst.model, src.data)
+    dst.np_random = copy.deepcopy(src.np_random)
 
 
 def make_sim(env_id: str) -> Sim:
@@ -467,7 +479,10 @@ def estimators(module, batch: dict, gamma: float, lambda_s: float, lambda_l: flo
 def verify(snapshots: list[Snapshot], env_id: str) -> None:
     """Each copy, stepped with the batch's action, must repeat the batch's step bit for bit."""
     for snap in snapshots:
-        if not same_step(snap.sim.copy().step(snap.action), snap.step):
+        twin = snap.sim.copy()
+        repeated = same_step(twin.step(snap.action), snap.step)
+        twin.release()
+        if not repeated:
             refuse(NOT_RESTORABLE.format(env_id=env_id, why="a copy of a batch state did not repeat the batch's step"))
 
 
@@ -533,6 +548,8 @@ def mc_returns(policy: Policy, snapshots: list[Snapshot], chunk: range, gamma: f
     rest = np.flatnonzero(alive)
     if len(rest):  # the cut at h: the critic's value of where the rollout got to
         returns[rest] += discount[rest] * policy.value(raw[rest], group[rest])
+    for sim in sims:
+        sim.release()
     return returns[0::2].reshape(len(snaps), R), returns[1::2].reshape(len(snaps), R)
 
 
@@ -556,6 +573,8 @@ def measure_point(module, env_id: str, state: dict, args_train, samples: int, ro
     collected = time.process_time()
     a_star, se, _, _ = mc_advantages(policy, snaps, args_train.gamma, h, rollouts, seed + 1,
                                      MUJOCO_COPIES if snaps and snaps[0].sim.mujoco else None)
+    for snap in snaps:
+        snap.sim.release()
     t_idx, i_idx = np.array([p[0] for p in picks]), np.array([p[1] for p in picks])
     out = {name: est[name].numpy()[t_idx, i_idx].astype(np.float64) for name in ("delta", "omega") + ESTIMATORS}
     for name in ESTIMATORS:  # the batch mean Eq. 15 subtracts, over the whole batch
@@ -968,6 +987,13 @@ def point_seed(seed: int, env_id: str, k: int) -> int:
     return int(np.random.SeedSequence([seed, stream, k]).generate_state(1)[0]) % 2**31
 
 
+def save_point(path: Path, r: dict) -> None:
+    """Write a point's results whole or not at all: a killed run leaves no half-written file to resume from."""
+    part = path.with_name(path.name + ".part.npz")
+    np.savez(part, **r)
+    os.replace(part, path)
+
+
 def mc_path(work_dir: Path, env_id: str, seed: int, point: float) -> Path:
     return work_dir / "mc" / f"{env_id}__{seed}__{round(point * 1000):04d}.npz"
 
@@ -1016,7 +1042,7 @@ def main(args: Args) -> None:
                     r = measure_point(module, env_id, states[p], train_args, samples, rollouts, h, point_seed(seed, env_id, k))
                     r.update(cpu_train=np.float64(train_cpu / len(args.points)), budget=np.int64(budget), rollouts=np.int64(rollouts), h=np.int64(h))
                     paths[p].parent.mkdir(parents=True, exist_ok=True)
-                    np.savez(paths[p], **r)
+                    save_point(paths[p], r)
                     print(f"{env_id} seed {seed} {p:.0%} (step {int(r['global_step'])}): {len(r['omega'])} samples, "
                           f"collect {float(r['cpu_collect']):.0f} s, MC {float(r['cpu_mc']):.0f} s CPU", flush=True)
             for p in args.points:

@@ -337,6 +337,46 @@ def test_mujoco_locomotion_is_restorable_and_a_batch_state_repeats_its_step(env_
     omega_mc.verify(list(snaps.values()), env_id)  # refuses (SystemExit) if any copy parts from the batch
 
 
+def test_a_released_mujoco_core_is_reused_and_keeps_nothing_of_its_last_state():
+    # building MuJoCo envs leaks native memory, so copies reuse released cores: a reused one must be the new state only
+    omega_mc.SPARE_CORES.clear()
+    sim = omega_mc.make_sim("Hopper-v4")
+    sim.reset(seed=4)
+    push = np.full(sim.core.action_space.shape, 0.4, np.float32)
+    for _ in range(10):
+        sim.step(push)
+    first = sim.copy()
+    for _ in range(30):  # the copy wanders off with other actions
+        first.step(-push)
+    core = first.core
+    first.release()
+    assert first.core is None and omega_mc.SPARE_CORES["Hopper-v4"] == [core]
+    sim.step(push)
+    second = sim.copy()
+    assert second.core is core and omega_mc.SPARE_CORES["Hopper-v4"] == [] and second.elapsed == sim.elapsed == 11
+    rng = np.random.default_rng(0)
+    for action in rng.uniform(-1, 1, size=(60,) + push.shape).astype(np.float32):
+        assert omega_mc.same_step(sim.step(action), second.step(action))
+    omega_mc.SPARE_CORES.clear()
+
+
+def test_a_point_is_written_whole_or_not_at_all(tmp_path, monkeypatch):
+    path = tmp_path / "mc" / "CartPole-v1__1__0100.npz"
+    path.parent.mkdir()
+    omega_mc.save_point(path, {"omega": np.arange(3.0)})
+    assert np.array_equal(np.load(path)["omega"], np.arange(3.0)) and sorted(p.name for p in path.parent.iterdir()) == [path.name]
+
+    def killed(file, **arrays):  # the process dies half way through the write
+        Path(file).write_bytes(b"PK half")
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(omega_mc.np, "savez", killed)
+    other = path.with_name("CartPole-v1__1__0300.npz")
+    with pytest.raises(KeyboardInterrupt):
+        omega_mc.save_point(other, {"omega": np.arange(3.0)})
+    assert not other.exists()  # a rerun recomputes the point instead of loading a broken file
+
+
 # --- the report, end to end at toy size ---------------------------------------------------------------------------
 @pytest.mark.parametrize("env_id,seeds,budget,h", [("CartPole-v1", (1, 2), 2048, "| 299 | 500 |"),
                                                    ("MountainCarContinuous-v0", (1,), 4096, "(> the time limit: to the episode's end) | 999 |")])
