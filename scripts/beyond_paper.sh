@@ -18,8 +18,8 @@ python scripts/benchmark.py --envs CartPole-v1 Acrobot-v1 LunarLander-v3 Mountai
     --algos ppo+lam85 ppo+lam97 ppo+lam85+ref ppo+lam97+ref --seeds "${seeds10[@]}" "$@"
 python scripts/report.py
 # omega against Monte Carlo truth, classic control and locomotion at reduced counts (165 core-minutes in all by OMEGA.md,
-# measured on a machine ~0.55x as fast as the one that made the grid). omega_mc.py runs on one core: two processes share the environments (each resumes from runs/omega/mc/ like a
-# single one; each point's random seed follows the environment's name, not its place in --envs), then one report of all
+# measured on a machine ~0.55x as fast as the one that made the grid). omega_mc.py runs on one core: two processes
+# share the environments (each resumes from runs/omega/mc/ like a single one; each point's random seed follows the environment's name, not its place in --envs), then one report of all
 # five from their stored samples, the same as one process of all five would write. Stopping the script stops both.
 omega=(CartPole-v1 Acrobot-v1 MountainCarContinuous-v0 Hopper-v4 HalfCheetah-v4)
 parts=runs/omega/parts

@@ -57,7 +57,7 @@ BUDGETS = {"CartPole-v1": 200_000, "Acrobot-v1": 200_000, "MountainCarContinuous
            "Hopper-v4": 300_000, "HalfCheetah-v4": 300_000}  # MuJoCo: 30% of the sweep's 1M, to keep the study near 3 core-hours
 # Samples per point and Monte Carlo rollouts per sample by default; on MuJoCo (Sim.mujoco) fewer, since its steps are
 # 10-50x classic control's and its rollouts run the full horizon h = 299 while the policy stays up. At 128 x 32
-# Hopper-v4 and HalfCheetah-v4 cost about 2.3 core-hours here (estimated from the measured step and copy times); their
+# Hopper-v4 and HalfCheetah-v4 cost 113 core-minutes in OMEGA.md (2026-12-18, a resumed seed's training uncounted); their
 # standard errors are sqrt(48/32) = 1.22x the classic ones and their deciles hold half the samples.
 COUNTS, MUJOCO_COUNTS = (256, 48), (128, 32)
 # A MuJoCo copy holds about 1 MiB (its own model and data): all 2 x 128 x 32 rollouts' copies at once took 10-14 GB per
