@@ -61,7 +61,7 @@ from code_hash import CODE_HASH_SCHEME, code_sha256, normalised_code  # noqa: E4
 
 ROOT = Path(__file__).resolve().parent.parent
 PAPER_ENVS = ("CartPole-v1", "Acrobot-v1", "LunarLander-v3", "MountainCarContinuous-v0", "LunarLanderContinuous-v3", "BipedalWalker-v3")
-MUJOCO_ENVS = ("Hopper-v4", "Walker2d-v4", "HalfCheetah-v4")  # beyond the paper (the mujoco extra): never in its tables or IQM
+MUJOCO_ENVS = ("Hopper-v4", "Walker2d-v4", "HalfCheetah-v4", "InvertedPendulum-v4", "Humanoid-v4", "Pusher-v5")  # beyond the paper (the mujoco extra): never in its tables or IQM
 CONTINUOUS = {"MountainCarContinuous-v0", "LunarLanderContinuous-v3", "BipedalWalker-v3", *MUJOCO_ENVS}
 ALGOS = ("capo", "ppo", "a2c")
 # Ablation arms (scripts/ablations.sh): CAPO with one switch thrown; each uses CAPO's presets.

@@ -16,6 +16,12 @@ python scripts/benchmark.py --envs Acrobot-v1 --algos capo-adv-only capo-clip-on
     --seeds "${seeds10[@]}" --rerun-stale "$@"   # seeds 1-3 were made by an earlier capo_discrete.py
 python scripts/benchmark.py --envs CartPole-v1 Acrobot-v1 LunarLander-v3 MountainCarContinuous-v0 LunarLanderContinuous-v3 \
     --algos ppo+lam85 ppo+lam97 ppo+lam85+ref ppo+lam97+ref --seeds "${seeds10[@]}" "$@"
+# issue 33: the rest of CleanRL's v4 MuJoCo table (Pusher-v5: see presets.toml), HalfCheetah-v4 at n = 20 and which half
+# carries its difference; Humanoid-v4, the slowest, last
+python scripts/benchmark.py --envs InvertedPendulum-v4 Pusher-v5 --algos ppo+ref capo+ref --seeds "${seeds10[@]}" "$@"
+python scripts/benchmark.py --envs HalfCheetah-v4 --algos ppo+ref capo+ref capo-batch-mean+ref --seeds 11 12 13 14 15 16 17 18 19 20 "$@"
+python scripts/benchmark.py --envs HalfCheetah-v4 --algos capo-adv-only+ref capo-clip-only+ref capo-shuffled+ref --seeds "${seeds10[@]}" "$@"
+python scripts/benchmark.py --envs Humanoid-v4 --algos ppo+ref capo+ref --seeds "${seeds10[@]}" "$@"
 python scripts/report.py
 # omega against Monte Carlo truth, classic control and locomotion at reduced counts (165 core-minutes in all by OMEGA.md,
 # measured on a machine ~0.55x as fast as the one that made the grid). omega_mc.py runs on one core: two processes

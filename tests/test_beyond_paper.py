@@ -11,7 +11,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "scripts"))
 import benchmark  # noqa: E402
 
-MUJOCO = ("Hopper-v4", "Walker2d-v4", "HalfCheetah-v4")
+MUJOCO = ("Hopper-v4", "Walker2d-v4", "HalfCheetah-v4", "InvertedPendulum-v4", "Humanoid-v4", "Pusher-v5")
 
 
 def python(*argv, cwd=None, timeout=600):
@@ -46,7 +46,8 @@ def test_the_mujoco_presets_are_cleanrls_continuous_ppo():
     for run in grid:
         args = benchmark.full_args(run)
         assert {k: args[k] for k in cleanrl} == cleanrl, run.name
-        assert benchmark.checkpoint_every(run.env_id, benchmark.Args()) == 200_000
+        assert benchmark.checkpoint_every(run.env_id, benchmark.Args()) == (100_000 if run.env_id == "Humanoid-v4" else 200_000)
+    assert benchmark.MUJOCO_ENVS == MUJOCO
     capo = benchmark.full_args(grid[1])
     assert (capo["lambda_s"], capo["lambda_l"], capo["eps_min"], capo["eps_max"]) == (0.85, 0.97, 0.08, 0.25)
 
