@@ -364,12 +364,9 @@ ARGS_CLASSES: dict[str, type] = {}
 def load_args_class(script: str) -> type:
     """The script's Args dataclass (the module is loaded once per process)."""
     if script not in ARGS_CLASSES:
-        import importlib.util
+        import evaluate  # scripts/evaluate.py, beside this file: the one loader of the training scripts
 
-        spec = importlib.util.spec_from_file_location(script[:-3], ROOT / script)
-        module = importlib.util.module_from_spec(spec)
-        spec.loader.exec_module(module)
-        ARGS_CLASSES[script] = module.Args
+        ARGS_CLASSES[script] = evaluate.load_script(script).Args
     return ARGS_CLASSES[script]
 
 

@@ -40,8 +40,16 @@ class Args:
     """evaluate on another environment than the one recorded in the model (it must have the same spaces)"""
 
 
-def load_script(name: str):
-    spec = importlib.util.spec_from_file_location(name[:-3], ROOT / name)
+def load_script(script: str | Path):
+    """A training script as a module: one of SCRIPTS by name, or any version's by path. The script's own folder goes
+    first on sys.path, so that it imports the machinery.py beside it (one version of the scripts per process)."""
+    path = Path(script) if Path(script).is_absolute() else ROOT / script
+    machinery = sys.modules.get("machinery")
+    if machinery is not None and Path(machinery.__file__).parent != path.parent:
+        raise RuntimeError(f"{path} needs the machinery.py beside it; this process has imported {machinery.__file__}.")
+    if str(path.parent) not in sys.path:
+        sys.path.insert(0, str(path.parent))
+    spec = importlib.util.spec_from_file_location(path.stem, path)
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     return module

@@ -33,7 +33,6 @@ directly, on environments whose state can be copied exactly:
 """
 import contextlib
 import copy
-import importlib.util
 import io
 import math
 import os
@@ -50,6 +49,9 @@ import gymnasium as gym
 import numpy as np
 import torch
 import tyro
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from evaluate import load_script  # noqa: E402 (the one loader of the training scripts)
 
 ROOT = Path(__file__).resolve().parent.parent
 ENVS = ("CartPole-v1", "Acrobot-v1", "MountainCarContinuous-v0")
@@ -99,14 +101,6 @@ class Args:
 
 def refuse(message: str):
     sys.exit(f"error: {message}")
-
-
-def load_script(name: str):
-    """A training script as a module (as scripts/evaluate.py loads them); it is never edited."""
-    spec = importlib.util.spec_from_file_location(name[:-3], ROOT / name)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
 
 
 def script_for(env_id: str) -> str:

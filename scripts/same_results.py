@@ -27,15 +27,12 @@ PLAN = [("capo_discrete.py", "discrete", []), ("capo_discrete.py", "discrete", [
 
 def run_one(script: str, flags: list[str], out: str) -> None:
     """Train in this process; save the agents' parameters and the scalars of every seed's run."""
-    import importlib.util
-
     import torch
     import tyro
+    from evaluate import load_script
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
-    spec = importlib.util.spec_from_file_location("version", script)
-    m = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(m)
+    m = load_script(os.path.abspath(script))
     if os.environ.get("CLEANRL_SEEDS"):
         m.env_seeds = lambda seed, num_envs, step=0: [seed + step + i for i in range(num_envs)]
     agents = m.main(tyro.cli(m.Args, args=flags + ["--run-dir", out + ".runs", "--run-name", "r__{seed}"]))
