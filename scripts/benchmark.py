@@ -57,7 +57,7 @@ from pathlib import Path
 import tyro
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from code_hash import CODE_HASH_SCHEME, code_sha256, normalised_code  # noqa: E402,F401 (normalised_code: for the tests)
+from code_hash import CODE_HASH_SCHEME, local_modules, normalised_code, script_sha256  # noqa: E402,F401 (normalised_code: for the tests)
 
 ROOT = Path(__file__).resolve().parent.parent
 PAPER_ENVS = ("CartPole-v1", "Acrobot-v1", "LunarLander-v3", "MountainCarContinuous-v0", "LunarLanderContinuous-v3", "BipedalWalker-v3")
@@ -379,16 +379,16 @@ def script_sha256(script: str) -> str:
     return hashlib.sha256((ROOT / script).read_bytes()).hexdigest()
 
 
-CODE_HASHES: dict[str, str] = {}  # the bytes' SHA-256 -> the code's: a script is parsed once per version
+CODE_HASHES: dict[str, str] = {}  # the bytes' SHA-256 (the script's and its local modules') -> the code's: parsed once per version
 
 
 def script_code_sha256(script: str) -> str:
-    """SHA-256 of the script's normalised code (scripts/code_hash.py): the same for a script that differs only in
-    comments, docstrings or the order of its functions, and the same under every Python 3.11+."""
-    source = (ROOT / script).read_bytes()
-    key = hashlib.sha256(source).hexdigest()
+    """SHA-256 of the script's normalised code and that of the local modules it imports (scripts/code_hash.py, scheme
+    3): the same for code that differs only in comments, docstrings or the order of its functions, under every Python 3.11+."""
+    files = [ROOT / script, *local_modules(ROOT / script).values()]
+    key = hashlib.sha256(b"".join(f.read_bytes() for f in files)).hexdigest()
     if key not in CODE_HASHES:
-        CODE_HASHES[key] = code_sha256(source.decode())
+        CODE_HASHES[key] = script_sha256(ROOT / script)
     return CODE_HASHES[key]
 
 
@@ -418,11 +418,12 @@ def staleness(run: Run, path: Path) -> str | None:
         reasons.append(f"made by {meta.get('script')}, not {run.script}")
     elif "script_code_sha256" not in meta:
         reasons.append("records no code hash")
-    elif meta.get("code_hash_scheme") != CODE_HASH_SCHEME:
+    elif meta.get("code_hash_scheme") not in (2, CODE_HASH_SCHEME):  # scheme 3 of a script alone is its scheme-2 hash
         reasons.append("records the code hash of an older kind, which depends on the Python version "
                        "(python scripts/migrate_code_hash.py converts a store without rerunning it)")
     elif meta["script_code_sha256"] != now["script_code_sha256"]:
-        reasons.append(f"made by another version of {run.script} (its code differs)")
+        reasons.append(f"made by another version of {run.script} (its code differs; scripts/rekey.py re-keys the runs "
+                       "of a version proven to train alike)")
     return "; ".join(reasons) or None
 
 
@@ -503,10 +504,11 @@ def seed_failure(path: Path) -> str:
         return f"failed; its {path} cannot be read ({type(e).__name__}: {e})"
 
 
-def evaluate_model(path: Path, env_seed: int, episodes: int = EVAL_EPISODES) -> dict:
+def evaluate_model(path: Path, env_seed: int, episodes: int = EVAL_EPISODES, module=None) -> dict:
     """scripts/evaluate.py's evaluation of a saved model: the environment it was trained on, the saved
     observation-normalisation statistics frozen, deterministic actions (argmax / Gaussian mean), one env reset once
-    with env_seed; the returns of its first `episodes` episodes."""
+    with env_seed; the returns of its first `episodes` episodes. `module`: the script that saved it, if not this
+    repository's (scripts/rekey.py evaluates another version's models with that version's script)."""
     import evaluate  # scripts/evaluate.py, beside this file
     import gymnasium as gym
     import numpy as np
@@ -514,7 +516,7 @@ def evaluate_model(path: Path, env_seed: int, episodes: int = EVAL_EPISODES) -> 
 
     torch.set_num_threads(1)  # the runner's own torch: the training processes have the cores
     saved = evaluate.read_header(path)
-    module = evaluate.load_script(saved["script"])
+    module = module or evaluate.load_script(saved["script"])
     envs = module.make_envs(saved["env_id"], 1)
     agent, rms = evaluate.load_agent(path, saved, envs, module)
     space = envs.single_action_space  # Discrete(n, start=s): the policy's action i is the env's s + i

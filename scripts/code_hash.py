@@ -2,6 +2,11 @@
 
     python scripts/code_hash.py capo_discrete.py ppo_discrete.py     # prints "<sha256>  <file>" per file
 
+Scheme 3 (`script_sha256`) covers the script and every local module it imports (a module file beside it, such as
+machinery.py, and in turn the local modules that one imports): the script's normalised code, then for each such
+module in the order of its name a line `import NAME` and that module's normalised code. A script that imports no
+local module keeps its scheme-2 hash, `code_sha256` of its source alone.
+
 The fingerprint is taken from the script's syntax tree, so comments never reach it; docstrings and other bare strings
 (the Args fields' help) are dropped, and the top-level functions and classes are sorted by name after the other
 top-level statements, which keep their order. Any other change of the code, one token of an expression included,
@@ -21,7 +26,7 @@ import sys
 from pathlib import Path
 
 DEFINITIONS = (ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef)
-CODE_HASH_SCHEME = 2  # recorded beside each hash; 1 (unrecorded) was sha256(ast.dump(...)), whose text follows the Python version
+CODE_HASH_SCHEME = 3  # recorded beside each hash; 2: the script alone; 1 (unrecorded): sha256(ast.dump(...)), whose text follows the Python version
 
 
 def canonical(node) -> str:
@@ -56,9 +61,30 @@ def code_sha256(source: str) -> str:
     return hashlib.sha256(normalised_code(source).encode()).hexdigest()
 
 
+def local_modules(path: Path) -> dict[str, Path]:
+    """The modules beside `path` that its code imports (anywhere in it), and theirs in turn, by name."""
+    found, todo = {}, [path]
+    while todo:
+        for node in ast.walk(ast.parse(todo.pop().read_text())):
+            names = [a.name for a in node.names] if isinstance(node, ast.Import) else [node.module] if isinstance(node, ast.ImportFrom) and node.level == 0 and node.module else []
+            for name in names:
+                file = path.parent / f"{name.split('.')[0]}.py"
+                if file.is_file() and file.resolve() != path.resolve() and name.split(".")[0] not in found:
+                    found[name.split(".")[0]] = file
+                    todo.append(file)
+    return dict(sorted(found.items()))
+
+
+def script_sha256(path: Path) -> str:
+    """Scheme 3: the script's code with that of every local module it imports (the module docstring says how)."""
+    text = normalised_code(path.read_text()) + "".join(f"\nimport {name}\n{normalised_code(file.read_text())}"
+                                                       for name, file in local_modules(path).items())
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
 if __name__ == "__main__":
     for name in sys.argv[1:]:
         try:
-            print(f"{code_sha256(Path(name).read_text())}  {name}")
+            print(f"{script_sha256(Path(name))}  {name}")
         except (OSError, SyntaxError, UnicodeDecodeError) as e:
             sys.exit(f"{name}: cannot be read as Python source ({e.__class__.__name__}: {e}).")

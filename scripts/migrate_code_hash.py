@@ -62,7 +62,7 @@ def plan(results_dir: Path) -> tuple[list[tuple[Path, dict]], list[str], list[st
         except (OSError, ValueError, KeyError, TypeError):
             refused.append(f"{name}: cannot be read as a result file.")
             continue
-        if meta.get("code_hash_scheme") == CODE_HASH_SCHEME:
+        if meta.get("code_hash_scheme") in (2, CODE_HASH_SCHEME):  # version-stable already
             continue
         if "script_code_sha256" not in meta:
             left.append(f"{name}: records no code hash ({'imported from other code' if not meta.get('script') else 'stale already'}); left as it is.")
@@ -84,7 +84,7 @@ def plan(results_dir: Path) -> tuple[list[tuple[Path, dict]], list[str], list[st
                            f"{meta['script_code_sha256'][:12]}, so the run was not made by that file.")
             continue
         meta["code_hash_migrated"] = {"old_script_code_sha256": old, "by": shlex.join(["python", *sys.argv])}
-        meta["script_code_sha256"], meta["code_hash_scheme"] = new, CODE_HASH_SCHEME
+        meta["script_code_sha256"], meta["code_hash_scheme"] = new, 2  # the script alone, as a scheme-1 run's file was
         todo.append((path, data))
     return todo, refused, left
 
@@ -102,7 +102,7 @@ def main(args: Args) -> None:
         tmp = path.with_suffix(".json.tmp")
         tmp.write_text(json.dumps(data, separators=(",", ":")))
         os.replace(tmp, path)
-    print(f"{len(todo)} run(s) {'would be' if args.dry_run else ''} converted to code hash scheme {CODE_HASH_SCHEME}, "
+    print(f"{len(todo)} run(s) {'would be' if args.dry_run else ''} converted to code hash scheme 2, "
           f"{len(left)} left as they are, in {args.results_dir}.".replace("  ", " "))
 
 
