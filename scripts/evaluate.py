@@ -69,7 +69,8 @@ def load_agent(path: Path, saved: dict, envs, module):
         sys.exit(f"error: --model {path} does not match the environment's spaces (observations {obs_dim}, actions {n}).")
     rms = None
     if saved["obs_rms"] is not None:
-        rms = module.RunningMeanStd(envs.single_observation_space.shape)
+        stats = getattr(module, "RunningMeanStd", None) or importlib.import_module("machinery").RunningMeanStd  # the one beside the script
+        rms = stats(envs.single_observation_space.shape)
         rms.mean, rms.var, rms.count = saved["obs_rms"]["mean"].numpy(), saved["obs_rms"]["var"].numpy(), saved["obs_rms"]["count"]
         if rms.mean.shape != envs.single_observation_space.shape:
             sys.exit(f"error: --model {path} has observation statistics of shape {rms.mean.shape}, the environment {envs.single_observation_space.shape}.")

@@ -39,7 +39,7 @@ from code_hash import canonical, local_modules, normalised_tree, script_sha256  
 
 ROOT = benchmark.ROOT
 SCRIPTS = ("capo_discrete.py", "capo_continuous.py", "ppo_discrete.py", "ppo_continuous.py", "a2c.py")
-NOT_SETTINGS = benchmark.SET_BY_RUNNER  # the seed, the budget, folders, threads, checkpoints: not what trains
+NOT_SETTINGS = benchmark.SET_BY_RUNNER - {"env_id"}  # the seed, the budget, folders, threads, checkpoints: not what trains
 EVAL_EPISODES = 3
 
 
