@@ -57,7 +57,7 @@ from pathlib import Path
 import tyro
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from code_hash import CODE_HASH_SCHEME, local_modules, normalised_code, script_sha256  # noqa: E402,F401 (normalised_code: for the tests)
+from code_hash import CODE_HASH_SCHEME, local_modules, normalised_code, tree_sha256  # noqa: E402,F401 (normalised_code: for the tests)
 
 ROOT = Path(__file__).resolve().parent.parent
 PAPER_ENVS = ("CartPole-v1", "Acrobot-v1", "LunarLander-v3", "MountainCarContinuous-v0", "LunarLanderContinuous-v3", "BipedalWalker-v3")
@@ -388,7 +388,7 @@ def script_code_sha256(script: str) -> str:
     files = [ROOT / script, *local_modules(ROOT / script).values()]
     key = hashlib.sha256(b"".join(f.read_bytes() for f in files)).hexdigest()
     if key not in CODE_HASHES:
-        CODE_HASHES[key] = script_sha256(ROOT / script)
+        CODE_HASHES[key] = tree_sha256(ROOT / script)
     return CODE_HASHES[key]
 
 

@@ -2,7 +2,7 @@
 
     python scripts/code_hash.py capo_discrete.py ppo_discrete.py     # prints "<sha256>  <file>" per file
 
-Scheme 3 (`script_sha256`) covers the script and every local module it imports (a module file beside it, such as
+Scheme 3 (`tree_sha256`) covers the script and every local module it imports (a module file beside it, such as
 machinery.py, and in turn the local modules that one imports): the script's normalised code, then for each such
 module in the order of its name a line `import NAME` and that module's normalised code. A script that imports no
 local module keeps its scheme-2 hash, `code_sha256` of its source alone.
@@ -75,7 +75,7 @@ def local_modules(path: Path) -> dict[str, Path]:
     return dict(sorted(found.items()))
 
 
-def script_sha256(path: Path) -> str:
+def tree_sha256(path: Path) -> str:
     """Scheme 3: the script's code with that of every local module it imports (the module docstring says how)."""
     text = normalised_code(path.read_text()) + "".join(f"\nimport {name}\n{normalised_code(file.read_text())}"
                                                        for name, file in local_modules(path).items())
@@ -85,6 +85,6 @@ def script_sha256(path: Path) -> str:
 if __name__ == "__main__":
     for name in sys.argv[1:]:
         try:
-            print(f"{script_sha256(Path(name))}  {name}")
+            print(f"{tree_sha256(Path(name))}  {name}")
         except (OSError, SyntaxError, UnicodeDecodeError) as e:
             sys.exit(f"{name}: cannot be read as Python source ({e.__class__.__name__}: {e}).")

@@ -35,7 +35,7 @@ import tyro
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import benchmark  # noqa: E402
-from code_hash import canonical, local_modules, normalised_tree, script_sha256  # noqa: E402
+from code_hash import canonical, local_modules, normalised_tree, tree_sha256  # noqa: E402
 
 ROOT = benchmark.ROOT
 SCRIPTS = ("capo_discrete.py", "capo_continuous.py", "ppo_discrete.py", "ppo_continuous.py", "a2c.py")
@@ -252,7 +252,7 @@ def prove(args: Prove) -> None:
         old_dir.mkdir()
         subprocess.run(f"git archive {old} | tar -x -C {shlex.quote(str(old_dir))}", shell=True, cwd=ROOT, check=True)
         trees = compare_definitions(old_dir)
-        old_hashes = {s: script_sha256(old_dir / s) for s in SCRIPTS}
+        old_hashes = {s: tree_sha256(old_dir / s) for s in SCRIPTS}
         jobs = [("config", f"c{i:03d}", c) for i, c in enumerate(configs.values())]
         jobs += [("full", cell.replace(":", "_"), [s["script"], *flags]) for cell, (s, flags) in fulls.items()]
         jobs.sort(key=lambda j: j[0] != "full")  # the long ones first: the pool ends together
@@ -268,7 +268,7 @@ def prove(args: Prove) -> None:
     proof = {"command": shlex.join(["python", "scripts/rekey.py", "prove", *sys.argv[2:]]), "old_commit": old, "new_commit": new,
              "made": time.strftime("%Y-%m-%d %H:%M:%S"), "python": sys.version.split()[0],
              "old_hashes": old_hashes,
-             "new_hashes": {s: script_sha256(ROOT / s) for s in SCRIPTS}, "definitions": trees,
+             "new_hashes": {s: tree_sha256(ROOT / s) for s in SCRIPTS}, "definitions": trees,
              "configurations": listed, "full_runs": full, "all_same": not differ}
     out = args.out or ROOT / "benchmark" / "proofs" / f"{old[:12]}-{new[:12]}.json"
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -287,7 +287,7 @@ def apply(args: Apply) -> None:
         sys.exit(f"error: --proof {args.proof} cannot be read ({type(e).__name__}: {e}).")
     if not proof.get("all_same"):
         sys.exit(f"error: --proof {args.proof} records configurations that differ; nothing is re-keyed.")
-    now = {s: script_sha256(ROOT / s) for s in SCRIPTS}
+    now = {s: tree_sha256(ROOT / s) for s in SCRIPTS}
     if now != proof["new_hashes"]:
         sys.exit(f"error: --proof {args.proof} proves other code than the scripts now here ({', '.join(s for s in SCRIPTS if now[s] != proof['new_hashes'][s])}).")
     proven = {key({"script": c["script"], "args": c["args"]}) for c in proof["configurations"]}
