@@ -71,6 +71,8 @@ PAPER_IDS = {"LunarLander-v2": "LunarLander-v3", "LunarLanderContinuous-v2": "Lu
 
 
 def resolve_env_id(env_id: str) -> str:
+    """--env-id as gymnasium 1.x registers it (the paper's -v2 ids run their -v3 successors; `module:Env-v0` imports
+    module first), or one sentence on why it is not an environment."""
     if env_id in PAPER_IDS:
         print(f"note: {env_id} is not in gymnasium 1.x; running its successor {PAPER_IDS[env_id]}.")
         env_id = PAPER_IDS[env_id]
@@ -95,6 +97,7 @@ def env_seeds(seed: int, num_envs: int, step: int = 0) -> list[int]:
 
 
 def make_env(env_id: str, video_dir: str | None = None):
+    """A thunk making one env: its actions clipped to a Box's bounds, episodes filmed to video_dir (--capture-video)."""
     def thunk():
         if video_dir is None:
             env = gym.make(env_id)
@@ -188,6 +191,7 @@ def make_envs(env_id: str, num_envs: int, video_dir: str | None = None, backend:
 
 # --- normalisation and the rollout's state ---------------------------------------------------------------------
 def clip10(x: np.ndarray) -> np.ndarray:
+    """x clipped to [-10, 10], as the normalisation wrappers clip (--norm-obs, --norm-reward)."""
     return np.minimum(np.maximum(x, -10.0), 10.0)  # np.clip's wrapper is slow on small arrays
 
 
@@ -231,7 +235,8 @@ class RunningMeanStd:
 
 
 class Rollout:
-    """Steps the vector env and fills the (num_steps, num_envs) batch.
+    """The rollout's state between batches: the envs, their normalisation statistics (--norm-obs, --norm-reward,
+    --norm-stats), the episodes in progress; each script's `collect` steps the envs with it and fills the batch.
 
     Normalisation follows CleanRL's wrappers (NormalizeObservation, NormalizeReward, both clipped to 10), with one set
     of statistics shared by all envs of a run so it can be saved with the model, or with --norm-stats env one set per
@@ -304,7 +309,7 @@ class Rollout:
 
 # --- many seeds in one process (--num-seeds) ---------------------------------------------------------------------
 def traced(fn):
-    """fn, a function of tensors, run as the graph of the operations it makes, recorded once per input shapes (see
+    """With --num-seeds > 1: fn, a function of tensors, run as the graph of the operations it makes, recorded once per input shapes (see
     record): the same arithmetic without the Python overhead that vmap and functional_call add to every call, which
     is most of the cost for networks this small. Where recording fails, fn runs as it is."""
     graphs = {}
@@ -497,6 +502,7 @@ def rng_state() -> dict:
 
 
 def set_rng_state(state: dict) -> None:
+    """Put back what rng_state took (--resume)."""
     version, mt, gauss = state["python"]
     random.setstate((version, tuple(mt), gauss))
     name, keys, pos, has_gauss, cached = state["numpy"]
@@ -506,6 +512,7 @@ def set_rng_state(state: dict) -> None:
 
 
 def save_checkpoint(path: str, state: dict) -> None:
+    """Write a checkpoint (--checkpoint-every) whole or not at all."""
     torch.save(state, path + ".tmp")
     os.replace(path + ".tmp", path)  # the previous checkpoint is replaced only once this one is complete
 

@@ -20,6 +20,8 @@ import tyro
 
 ROOT = Path(__file__).resolve().parent.parent
 SCRIPTS = ("capo_discrete.py", "capo_continuous.py", "ppo_discrete.py", "ppo_continuous.py", "a2c.py")
+ACTIONS = {"capo_discrete.py": (gym.spaces.Discrete,), "ppo_discrete.py": (gym.spaces.Discrete,), "capo_continuous.py": (gym.spaces.Box,),
+           "ppo_continuous.py": (gym.spaces.Box,), "a2c.py": (gym.spaces.Discrete, gym.spaces.Box)}  # the action spaces each script takes
 
 
 @dataclass
@@ -104,7 +106,7 @@ def main(args: Args) -> dict:
     module = load_script(saved["script"])
     env_id = module.resolve_env_id(args.env_id) if args.env_id else saved["env_id"]
     video_dir = args.video_dir or Path("videos") / f"eval__{args.model.stem}"
-    envs = module.make_envs(env_id, 1, str(video_dir) if args.capture_video else None)
+    envs = module.make_envs(env_id, 1, str(video_dir) if args.capture_video else None, actions=ACTIONS[saved["script"]])
     agent, rms = load_agent(args.model, saved, envs, module)
     torch.manual_seed(args.seed)
 

@@ -53,6 +53,9 @@ import tyro
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from evaluate import load_script  # noqa: E402 (the one loader of the training scripts)
 
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+from machinery import ETA, RunningMeanStd, clip10  # noqa: E402 (the training scripts' normalisation)
+
 ROOT = Path(__file__).resolve().parent.parent
 ENVS = ("CartPole-v1", "Acrobot-v1", "MountainCarContinuous-v0")
 BUDGETS = {"CartPole-v1": 200_000, "Acrobot-v1": 200_000, "MountainCarContinuous-v0": 100_000,
@@ -68,7 +71,6 @@ MUJOCO_COPIES = 1024
 ESTIMATORS = ("A_s", "A_l", "A", "GAE(0.95)")
 # gym.make's wrappers that keep no state of the episode but the TimeLimit's count, which a Sim keeps itself
 STATELESS_WRAPPERS = ("TimeLimit", "OrderEnforcing", "PassiveEnvChecker")
-ETA = 1e-8
 
 
 @dataclass
@@ -238,38 +240,34 @@ class Policy:
     def __init__(self, agent, obs_rms: dict | None, return_rms: dict | None, obs_shape: tuple):
         self.agent = agent  # no dropout or batch norm: eval() would change nothing
         self.discrete = hasattr(agent, "actor")
-        self.obs_mean = self.obs_var = self.return_var = None
-        if obs_rms is not None:
-            self.obs_mean = np.asarray(obs_rms["mean"], dtype=np.float64).reshape((-1,) + tuple(obs_shape))
-            self.obs_var = np.asarray(obs_rms["var"], dtype=np.float64).reshape((-1,) + tuple(obs_shape))
-        if return_rms is not None:
-            self.return_var = np.asarray(return_rms["var"], dtype=np.float64).reshape(-1)
+        self.obs_rms, self.return_rms = (frozen(rms, shape) for rms, shape in ((obs_rms, tuple(obs_shape)), (return_rms, ())))
 
     @property
     def sets(self) -> int:
         """How many sets of statistics (1 without normalisation)."""
-        return max(len(x) for x in (self.obs_mean, self.return_var, [0]) if x is not None)
+        return max([rms.groups for rms in (self.obs_rms, self.return_rms) if rms is not None] + [1])
 
     @staticmethod
-    def rows(stat: np.ndarray, groups) -> np.ndarray:
-        if len(stat) == 1:
-            return stat[0]
+    def group(rms: RunningMeanStd, groups):
+        """Each row's set of statistics: None (one set, which broadcasts) or its env column."""
+        if rms.groups == 1:
+            return None
         if groups is None:
             raise ValueError("per-env statistics need each row's env column")
-        return stat[np.asarray(groups)]
+        return np.asarray(groups)
 
     def obs(self, raw: np.ndarray, groups=None) -> torch.Tensor:
-        """Observations as training feeds them to the networks (normalised and clipped to 10 with --norm-obs)."""
-        if self.obs_mean is None:
+        """Observations as training feeds them to the networks (machinery's normalisation, with --norm-obs)."""
+        if self.obs_rms is None:
             return torch.from_numpy(np.asarray(raw).astype(np.float32))
-        x = (raw - self.rows(self.obs_mean, groups)) / np.sqrt(self.rows(self.obs_var, groups) + ETA)
-        return torch.from_numpy(np.minimum(np.maximum(x, -10.0), 10.0).astype(np.float32))
+        return torch.from_numpy(self.obs_rms.normalize(raw, self.group(self.obs_rms, groups)))
 
     def reward(self, reward, groups=None):
         """Rewards as training trains on them (scaled by the return std, clipped to 10, with --norm-reward)."""
-        if self.return_var is None:
+        if self.return_rms is None:
             return reward
-        return np.minimum(np.maximum(reward / np.sqrt(self.rows(self.return_var, groups) + ETA), -10.0), 10.0)
+        group = self.group(self.return_rms, groups)
+        return clip10(reward / np.sqrt((self.return_rms.var[0] if group is None else self.return_rms.var[group]) + ETA))
 
     def value(self, raw: np.ndarray, groups=None) -> np.ndarray:
         with torch.no_grad():
@@ -290,6 +288,16 @@ class Policy:
             if self.discrete:
                 return torch.argmax(self.agent.actor(x) + noise, dim=-1).numpy()
             return (self.agent.actor_mean(x) + torch.exp(self.agent.actor_logstd) * noise).numpy()
+
+
+def frozen(stats: dict | None, shape: tuple) -> RunningMeanStd | None:
+    """A checkpoint's normalisation statistics (one set, or one per env column) as machinery's RunningMeanStd."""
+    if stats is None:
+        return None
+    mean = np.asarray(stats["mean"], dtype=np.float64).reshape((-1,) + shape)
+    rms = RunningMeanStd(shape, len(mean))
+    rms.mean, rms.var = mean, np.asarray(stats["var"], dtype=np.float64).reshape((-1,) + shape)
+    return rms
 
 
 def load_policy(module, env_id: str, state: dict) -> Policy:

@@ -10,6 +10,7 @@ import time
 
 import pytest
 import torch
+import machinery
 from conftest import read_scalars, script
 
 ENV = {"discrete": "CartPole-v1", "continuous": "Pendulum-v1"}
@@ -44,7 +45,7 @@ def test_sigkill_after_a_checkpoint_then_resume(name, tmp_path, monkeypatch):
     for opt_name in ("Adam", "RMSprop"):
         base = getattr(torch.optim, opt_name)
         monkeypatch.setattr(torch.optim, opt_name, type(opt_name, (base,), {"__init__": lambda self, *a, _b=base, **k: (_b.__init__(self, *a, **k), optimizers.append(self))[0]}))
-    collect = m.Rollout.collect
+    collect = m.collect
 
     def first_collect(self, agent):  # the state right after the resume, before anything trains
         if not seen:
@@ -52,7 +53,7 @@ def test_sigkill_after_a_checkpoint_then_resume(name, tmp_path, monkeypatch):
                         optimizer=copy.deepcopy(optimizers[0].state_dict()))
         return collect(self, agent)
 
-    monkeypatch.setattr(m.Rollout, "collect", first_collect)
+    monkeypatch.setattr(m, "collect", first_collect)
     args = dataclasses.replace(m.Args(), **{**settings, "run_dir": str(tmp_path), "resume": True})
     m.main(args)
     for key, value in saved["params"].items():
@@ -86,7 +87,7 @@ def test_resume_at_a_rollout_boundary_is_bit_identical(name, num_seeds, extra, t
     if name != "a2c":
         settings.update(num_minibatches=2, update_epochs=2)
     [uninterrupted] = [m.main(dataclasses.replace(m.Args(run_dir=str(tmp_path / "straight")), **settings))]
-    save = m.save_checkpoint
+    save = machinery.save_checkpoint
 
     def save_then_die(path, state):
         save(path, state)
@@ -94,7 +95,7 @@ def test_resume_at_a_rollout_boundary_is_bit_identical(name, num_seeds, extra, t
 
     args = dataclasses.replace(m.Args(run_dir=str(tmp_path / "stopped")), **settings, checkpoint_every=3 * 16)
     with monkeypatch.context() as mp:
-        mp.setattr(m, "save_checkpoint", save_then_die)
+        mp.setattr(machinery, "save_checkpoint", save_then_die)
         with pytest.raises(KeyboardInterrupt):
             m.main(args)
     assert torch.load(tmp_path / "stopped" / "r1" / "checkpoint.pt", weights_only=True)["global_step"] == 3 * 16

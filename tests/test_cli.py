@@ -34,7 +34,7 @@ CAPO_BAD = [
     (["--window", "0"], "--window must be at least 1"),
     (["--eps-max", "1.0"], "--eps-max must be below 1 (got 1.0)"),
 ]
-WRONG_KIND = {"discrete": ("BipedalWalker-v3", "needs Discrete"), "continuous": ("CartPole-v1", "needs continuous")}
+WRONG_KIND = {"discrete": ("BipedalWalker-v3", "needs Discrete ones"), "continuous": ("CartPole-v1", "needs Box ones")}
 
 
 def cli(name, flags, tmp_path):

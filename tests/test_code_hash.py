@@ -173,3 +173,28 @@ def test_a_run_with_the_old_hash_is_stale_and_says_how_to_convert_it(tmp_path):
     del meta["code_hash_scheme"]
     path.write_text(json.dumps({"meta": meta}))
     assert "python scripts/migrate_code_hash.py" in benchmark.staleness(run, path)
+
+
+def test_scheme_3_covers_the_local_modules_a_script_imports_and_their_own(tmp_path):
+    (tmp_path / "helper.py").write_text("from deeper import g\n" + SNIPPET)
+    (tmp_path / "deeper.py").write_text("def g():\n    return 1\n")
+    (tmp_path / "train.py").write_text("import json\nfrom helper import f\n\nprint(json.dumps(f(1)))\n")
+    (tmp_path / "alone.py").write_text(SNIPPET)
+    train = tmp_path / "train.py"
+    assert code_hash.local_modules(train) == {"deeper": tmp_path / "deeper.py", "helper": tmp_path / "helper.py"}  # json is not local
+    assert code_hash.tree_sha256(tmp_path / "alone.py") == code_hash.code_sha256(SNIPPET)  # a script alone keeps its scheme-2 hash
+    before = code_hash.tree_sha256(train)
+    (tmp_path / "helper.py").write_text("from deeper import g\n" + SNIPPET.replace('"""help"""', "# a comment"))
+    assert code_hash.tree_sha256(train) == before  # docstrings and comments of a module are not code either
+    (tmp_path / "deeper.py").write_text("def g():\n    return 2\n")
+    assert code_hash.tree_sha256(train) != before  # one token two imports away
+    assert code_hash.local_modules(ROOT / "capo_discrete.py") == {"machinery": ROOT / "machinery.py"}
+
+
+def test_a_run_of_other_code_says_that_a_proof_can_rekey_it(tmp_path):
+    run = benchmark.Run("CartPole-v1", "ppo", 1, "ppo_discrete.py", ())
+    meta = {**benchmark.fingerprint(run), "script_code_sha256": "ab" * 32, "code_hash_scheme": 2}
+    path = tmp_path / "seed1.json"
+    path.write_text(json.dumps({"meta": meta}))
+    assert benchmark.staleness(run, path) == ("made by another version of ppo_discrete.py (its code differs; scripts/rekey.py "
+                                              "re-keys the runs of a version proven to train alike)")

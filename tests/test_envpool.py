@@ -34,7 +34,7 @@ def test_same_rollout_checks_on_both_backends(name, backend, short_envpool):
         return out
 
     envs.step = recording_step
-    batch, episodes = m.Rollout(envs, 8, 0.9, norm_obs=False, norm_reward=False, seed=0).collect(StubAgent(False))
+    batch, episodes = m.collect(m.Rollout(envs, 8, 0.9, norm_obs=False, norm_reward=False, seed=0), StubAgent(False))
     assert batch["rewards"].eq(1).all()  # no ignored-action (reward 0) step
     assert batch["episode_ends"][:, 0].tolist() == [0, 0, 1, 0, 0, 1, 0, 0] and batch["terminated"].eq(0).all()
     inside = batch["episode_ends"] == 0

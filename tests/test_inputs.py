@@ -31,7 +31,7 @@ def test_custom_module_env_trains_and_evaluates(name, env_id, tmp_path):
         assert r.returncode == 0 and "over 2 episodes" in r.stdout, r.stderr[-2000:]
 
 
-@pytest.mark.parametrize("name", SCRIPTS)
+@pytest.mark.parametrize("name", ["capo_discrete", "a2c"])  # make_envs and resolve_env_id are machinery.py's
 def test_unsupported_observation_spaces_and_missing_module_are_one_sentence(name, tmp_path):
     m = script(name)
     import custom_envs  # noqa: F401  registers DictObs-v0 and DiscreteObs-v0 in this process

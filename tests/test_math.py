@@ -1,4 +1,5 @@
 """Every script's copy of the advantage and loss math against hand-computed values (SPEC, Eq. 9-19)."""
+import numpy as np
 import pytest
 import torch
 from conftest import script, CAPO, SCRIPTS
@@ -189,12 +190,13 @@ def test_normalize_advantages_by_hand(module):
 
 
 def test_shared_code_is_the_same_source_in_every_copy():
-    """The copies of the shared math and plumbing are meant to be identical: any drift fails here, not in a result."""
+    """What each script still holds a copy of (the algorithm's shared math, the rollout loop, its constants) is the
+    same source in every copy, and what it imports from machinery.py is machinery's own object, not a copy."""
     import inspect
 
-    shared = ["td_residuals", "gae", "clipped_surrogate_loss", "normalize_advantages", "value_loss", "layer_init", "clip10",
-              "RunningMeanStd", "Rollout", "EnvpoolVecEnv", "make_env", "resolve_env_id", "env_seeds", "Seeds", "traced", "record",
-              "seeded", "Stats", "explained_variance", "Experiment", "load_checkpoint", "save_checkpoint", "rng_state", "set_rng_state"]
+    import machinery
+
+    shared = ["td_residuals", "gae", "clipped_surrogate_loss", "normalize_advantages", "value_loss", "layer_init", "collect"]
     capo_only = ["temporal_coherence", "dual_gae", "fuse_advantages", "ablate_omega", "clip_range"]
     modules = {name: script(name) for name in SCRIPTS}
     checked = 0
@@ -205,3 +207,9 @@ def test_shared_code_is_the_same_source_in_every_copy():
         assert all(s == reference for s in sources.values()), (fn, [n for n, s in sources.items() if s != reference])
         checked += len(sources)
     assert checked == 4 * len(shared) + (len(shared) - 3) + 2 * len(capo_only)  # a2c: no clipped loss, normalisation, value clip
+    for constant in ("ETA", "LOG_SQRT_2PI"):
+        assert {getattr(m, constant) for m in modules.values() if hasattr(m, constant)} == {getattr(machinery, constant, 0.5 * np.log(2 * np.pi))}
+    for name, m in modules.items():
+        imported = [n for n in vars(machinery) if not n.startswith("_") and n in vars(m) and n not in ("ETA", "np", "torch", "nn", "gym", "os", "random")]
+        assert {"Experiment", "Rollout", "Seeds", "Stats", "make_envs", "common_rules"} <= set(imported), name
+        assert all(getattr(m, n) is getattr(machinery, n) for n in imported), name

@@ -408,3 +408,31 @@ def test_report_compares_locomotion_with_classic_control_and_says_which_counts_w
     assert "| classic control | CartPole-v1 |" in part and "| locomotion (MuJoCo) | Hopper-v4 |" in part
     # one point: ten deciles of CartPole's 256 samples; Hopper's 6 samples make 6 groups of one
     assert part.count(" of 10 | ") == 2 and part.count(" of 6 | ") == 2
+
+
+LAYOUT_COMMIT = "db956d5"  # the last commit whose scripts and omega_mc.py were self-contained (before machinery.py)
+
+
+def test_the_study_reruns_bit_for_bit_at_toy_size_on_the_scripts_before_the_shared_module(tmp_path):
+    """omega_mc.py and the training script as they were before machinery.py, against today's: the same samples."""
+    import subprocess
+
+    root = Path(__file__).resolve().parent.parent
+    if subprocess.run(["git", "-C", str(root), "cat-file", "-e", LAYOUT_COMMIT], capture_output=True).returncode:
+        pytest.skip(f"commit {LAYOUT_COMMIT} is not in this clone")
+    old = tmp_path / "old"
+    old.mkdir()
+    subprocess.run(f"git -C {root} archive {LAYOUT_COMMIT} | tar -x -C {old}", shell=True, check=True)
+    stored = {}
+    for name, tree in (("old", old), ("new", root)):
+        work = tmp_path / f"work-{name}"
+        r = subprocess.run([sys.executable, str(tree / "scripts" / "omega_mc.py"), "--envs", "CartPole-v1", "--seeds", "1", "--budget", "2048",
+                            "--points", "1.0", "--samples", "8", "--rollouts", "2", "--work-dir", str(work), "--report", str(tmp_path / f"{name}.md"),
+                            "--figure", str(tmp_path / f"{name}.png")], capture_output=True, text=True, timeout=600, cwd=tmp_path)
+        assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
+        (sample,) = sorted((work / "mc").glob("*.npz"))
+        with np.load(sample) as f:
+            stored[name] = {k: f[k] for k in f.files}
+    assert stored["old"].keys() == stored["new"].keys() and len(stored["old"]) > 5
+    for k in stored["old"]:
+        assert np.array_equal(stored["old"][k], stored["new"][k], equal_nan=True), k

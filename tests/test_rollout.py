@@ -4,7 +4,10 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch
-from conftest import StubAgent, KINDS, script
+from conftest import StubAgent, script
+
+# collect is the same source in every script (tests/test_math.py) and Rollout is machinery.py's: one script per action kind
+KINDS = [("capo_discrete", "Discrete"), ("a2c", "Continuous")]
 from gymnasium.wrappers.utils import RunningMeanStd
 
 
@@ -12,7 +15,7 @@ def collect(name, env_id, num_steps=8, num_envs=2):
     m = script(name)
     envs = m.make_envs(env_id, num_envs)
     rollout = m.Rollout(envs, num_steps, 0.9, norm_obs=False, norm_reward=False, seed=0)
-    batch, episodes = rollout.collect(StubAgent(env_id.endswith("Continuous-v0")))
+    batch, episodes = m.collect(rollout, StubAgent(env_id.endswith("Continuous-v0")))
     return m, batch, episodes
 
 
@@ -46,7 +49,7 @@ def test_termination_does_not_bootstrap(name, kind):
     assert len(episodes) == 4 and all(r == 3.0 and n == 3 for _, _, r, n in episodes)
 
 
-@pytest.mark.parametrize("name,kind", KINDS[:2])
+@pytest.mark.parametrize("name,kind", [("capo_discrete", "Discrete"), ("capo_continuous", "Continuous")])
 def test_truncation_cuts_the_coherence_window(name, kind):
     m, batch, _ = collect(name, f"CountTrunc{kind}-v0")
     deltas = torch.tensor([1.0, 1.0, 1.0, -5.0, 1.0, 1.0, 1.0, 1.0])[:, None]
@@ -61,7 +64,7 @@ def test_truncation_as_terminal_does_not_bootstrap(name, kind):
     m = script(name)
     rollout = m.Rollout(m.make_envs(f"CountTrunc{kind}-v0", 2), 8, 0.9, norm_obs=False, norm_reward=False, seed=0,
                         bootstrap_truncation=False)
-    batch, episodes = rollout.collect(StubAgent(kind == "Continuous"))
+    batch, episodes = m.collect(rollout, StubAgent(kind == "Continuous"))
     assert batch["terminated"][:, 0].tolist() == [0, 0, 1, 0, 0, 1, 0, 0]
     assert torch.equal(batch["episode_ends"], batch["terminated"])
     deltas = m.td_residuals(batch["rewards"], batch["values"], batch["next_values"], batch["terminated"], 0.9)
@@ -91,7 +94,7 @@ def test_normalisation_equals_gymnasiums_wrappers(name, kind):
     and gymnasium's vector wrappers (one set of statistics for all envs, as ours) must give the same numbers."""
     m = script(name)
     rollout = m.Rollout(m.make_envs(f"CountLong{kind}-v0", 2), 8, 0.9, norm_obs=True, norm_reward=True, seed=0)
-    batch, episodes = rollout.collect(StubAgent(kind == "Continuous"))
+    batch, episodes = m.collect(rollout, StubAgent(kind == "Continuous"))
     obs, rewards = gymnasium_normalized_stream(f"CountLong{kind}-v0", 2, 8, 0.9, kind == "Continuous")
     np.testing.assert_allclose(batch["obs"].numpy(), obs, rtol=1e-5, atol=1e-6)
     np.testing.assert_allclose(batch["rewards"].numpy(), rewards, rtol=1e-5, atol=1e-6)
@@ -105,7 +108,7 @@ def test_reward_scaling_across_terminations_equals_gymnasiums_wrapper(name, kind
     env) sees exactly our stream; the logged returns stay raw."""
     m = script(name)
     rollout = m.Rollout(m.make_envs(f"CountTerm{kind}-v0", 1), 8, 0.9, norm_obs=False, norm_reward=True, seed=0)
-    batch, episodes = rollout.collect(StubAgent(kind == "Continuous"))
+    batch, episodes = m.collect(rollout, StubAgent(kind == "Continuous"))
     env = gym.wrappers.NormalizeReward(gym.make(f"CountTerm{kind}-v0"), gamma=0.9)
     env.reset(seed=0)
     expected = []
@@ -124,7 +127,7 @@ def test_truncation_bootstraps_from_the_normalised_final_observation(name, kind)
     updated with it): at the time limit, next value = V(normalise(3)) with the statistics of [0, 0], [1, 1], [2, 2]."""
     m = script(name)
     rollout = m.Rollout(m.make_envs(f"CountTrunc{kind}-v0", 2), 8, 0.9, norm_obs=True, norm_reward=False, seed=0)
-    batch, _ = rollout.collect(StubAgent(kind == "Continuous"))
+    batch, _ = m.collect(rollout, StubAgent(kind == "Continuous"))
     rms = RunningMeanStd(shape=(1,))
     for x in ([0.0, 0.0], [1.0, 1.0], [2.0, 2.0]):
         rms.update(np.array(x)[:, None])

@@ -30,7 +30,7 @@ def recording(m, monkeypatch):
             rec["initial"].append({k: v.clone() for k, v in self.state_dict().items()})
 
         monkeypatch.setattr(m, cls_name, type(cls_name, (base,), {"__init__": init}))
-    collect, randperm = m.Rollout.collect, torch.randperm
+    collect, randperm = m.collect, torch.randperm
 
     def recording_collect(self, agent):
         batch, episodes = collect(self, agent)
@@ -43,7 +43,7 @@ def recording(m, monkeypatch):
             rec["perms"].append(perm)
         return perm
 
-    monkeypatch.setattr(m.Rollout, "collect", recording_collect)
+    monkeypatch.setattr(m, "collect", recording_collect)
     monkeypatch.setattr(torch, "randperm", recording_randperm)
     return rec
 
@@ -51,8 +51,8 @@ def recording(m, monkeypatch):
 def replaying(m, monkeypatch, batches, perms):
     """Every collect returns the next given batch (the envs still step, but their data is not used) and every
     permutation is the next given one."""
-    batches, perms, collect, randperm = iter(batches), iter(perms), m.Rollout.collect, torch.randperm
-    monkeypatch.setattr(m.Rollout, "collect", lambda self, agent: (next(batches), collect(self, agent)[1][:0]))
+    batches, perms, collect, randperm = iter(batches), iter(perms), m.collect, torch.randperm
+    monkeypatch.setattr(m, "collect", lambda self, agent: (next(batches), collect(self, agent)[1][:0]))
     monkeypatch.setattr(torch, "randperm", lambda *a, **k: randperm(*a, **k) if "generator" in k else next(perms))
 
 

@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+import machinery
 from conftest import SCRIPTS, read_scalars, script
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -25,16 +26,16 @@ def args_for(name, tmp_path, **overrides):
 
 @pytest.mark.parametrize("name", SCRIPTS)
 def test_reading_order(name):
-    """Args, the Agent, the algorithm's functions before line 220, a main of at most 110 lines, then the machinery."""
-    tree = ast.parse((ROOT / f"{name}.py").read_text())
-    top = {n.name: n for n in tree.body if isinstance(n, (ast.FunctionDef, ast.ClassDef))}
-    assert top["td_residuals"].lineno < 220
-    main = top["main"]
-    assert main.end_lineno - main.lineno + 1 <= 110
-    order = [n.name for n in tree.body if isinstance(n, (ast.FunctionDef, ast.ClassDef))]
-    assert order.index("Args") < order.index("td_residuals") < order.index("main") < order.index("check_args") < order.index("Seeds")
+    """Args (the environment, the budget and the seed first), the Agent, the algorithm's functions, the rollout loop, a
+    main of at most 110 lines, then the script's own argument checks: at most 560 lines; the machinery is machinery.py's."""
     source = (ROOT / f"{name}.py").read_text()
-    assert source.index("def main(") < source.index("# MACHINERY") < source.index("def check_args")
+    tree = ast.parse(source)
+    top = {n.name: n for n in tree.body if isinstance(n, (ast.FunctionDef, ast.ClassDef))}
+    assert top["main"].end_lineno - top["main"].lineno + 1 <= 110 and len(source.splitlines()) <= 560
+    order = [n.name for n in tree.body if isinstance(n, (ast.FunctionDef, ast.ClassDef))]
+    assert order.index("Args") < order.index("td_residuals") < order.index("collect") < order.index("main") < order.index("check_args")
+    assert not {"Seeds", "Experiment", "Rollout", "RunningMeanStd", "EnvpoolVecEnv"} & set(order)
+    assert [n.target.id for n in top["Args"].body if isinstance(n, ast.AnnAssign)][:3] == ["env_id", "total_timesteps", "seed"]
     names = [t.id for n in tree.body if isinstance(n, ast.Assign) for t in n.targets if isinstance(t, ast.Name)]
     assert len(names) == len(set(names)), "a module constant is defined twice"
 
@@ -66,7 +67,7 @@ def test_eager_fallback_gives_the_parameters_of_the_recorded_run(name, tmp_path,
         raise RuntimeError("tracing is unavailable")
 
     monkeypatch.setattr(torch.jit, "trace", no_trace)
-    monkeypatch.setattr(m, "NOTED_EAGER", [])
+    monkeypatch.setattr(machinery, "NOTED_EAGER", [])
     eager = m.main(dataclasses.replace(args, run_dir=str(tmp_path / "eager")))
     assert capsys.readouterr().out.count("run eagerly") == 1  # one note, however many functions fall back
     for a, b in zip(traced, eager):
@@ -81,7 +82,7 @@ def test_one_seeds_failure_stops_only_that_seed(name, tmp_path, monkeypatch, cap
     env = "Pendulum-v1" if name.endswith("continuous") else "CartPole-v1"
     m, args = args_for(name, tmp_path / "clean", num_seeds=3, env_id=env, save_model=True)
     clean = m.main(args)
-    collect, calls = m.Rollout.collect, []
+    collect, calls = m.collect, []
 
     def poisoned(self, agent):
         batch, episodes = collect(self, agent)
@@ -92,7 +93,7 @@ def test_one_seeds_failure_stops_only_that_seed(name, tmp_path, monkeypatch, cap
             batch = dict(batch, rewards=rewards)
         return batch, episodes
 
-    monkeypatch.setattr(m.Rollout, "collect", poisoned)
+    monkeypatch.setattr(m, "collect", poisoned)
     with pytest.raises(SystemExit) as stop:
         m.main(dataclasses.replace(args, run_dir=str(tmp_path / "faulty")))
     assert stop.value.code == 3
@@ -111,7 +112,7 @@ def test_one_seeds_failure_stops_only_that_seed(name, tmp_path, monkeypatch, cap
 
 def test_a_frozen_seed_keeps_the_parameters_it_had_before_its_failing_iteration(tmp_path, monkeypatch):
     m, args = args_for("ppo_discrete", tmp_path / "a", num_seeds=2, checkpoint_every=64, total_timesteps=192)
-    collect, calls = m.Rollout.collect, []
+    collect, calls = m.collect, []
 
     def poisoned(self, agent):
         batch, episodes = collect(self, agent)
@@ -129,7 +130,7 @@ def test_a_frozen_seed_keeps_the_parameters_it_had_before_its_failing_iteration(
         write(self, iteration, global_step)
         first.setdefault(iteration, torch.load(self.checkpoint, weights_only=True))
 
-    monkeypatch.setattr(m.Rollout, "collect", poisoned)
+    monkeypatch.setattr(m, "collect", poisoned)
     monkeypatch.setattr(m.Experiment, "write_checkpoint", keep_first)
     with pytest.raises(SystemExit):
         m.main(args)
@@ -219,10 +220,10 @@ def test_a_larger_budget_on_resume_anneals_on_from_the_last_rate(name, tmp_path)
 def test_envpool_resume_starts_from_other_states_and_a_seed_gives_back_its_states():
     pytest.importorskip("envpool")
     m = script("capo_discrete")
-    envs = m.EnvpoolVecEnv("CartPole-v1", 2, [1, 2])
-    first = envs.reset(seed=[e for s in (1, 2) for e in m.env_seeds(s, 2)])[0]
-    resumed = envs.reset(seed=[e for s in (1, 2) for e in m.env_seeds(s, 2, 1024)])[0]
-    again = envs.reset(seed=[e for s in (1, 2) for e in m.env_seeds(s, 2)])[0]
+    envs = machinery.EnvpoolVecEnv("CartPole-v1", 2, [1, 2])
+    first = envs.reset(seed=[e for s in (1, 2) for e in machinery.env_seeds(s, 2)])[0]
+    resumed = envs.reset(seed=[e for s in (1, 2) for e in machinery.env_seeds(s, 2, 1024)])[0]
+    again = envs.reset(seed=[e for s in (1, 2) for e in machinery.env_seeds(s, 2)])[0]
     assert not np.array_equal(first, resumed) and np.array_equal(first, again)
     envs.close()
 
@@ -244,9 +245,9 @@ def test_norm_stats_env_keeps_one_set_per_env_that_sees_final_observations(name,
 
     for stats, count, mean in (("env", 11, 15 / 11), ("run", 18, 9 / 9)):
         envs = m.make_envs(f"CountTerm{kind}-v0", 2) if kind == "Discrete" else m.gym.vector.SyncVectorEnv(
-            [m.make_env(f"CountTerm{kind}-v0") for _ in range(2)], autoreset_mode=m.gym.vector.AutoresetMode.SAME_STEP)
+            [machinery.make_env(f"CountTerm{kind}-v0") for _ in range(2)], autoreset_mode=m.gym.vector.AutoresetMode.SAME_STEP)
         rollout = m.Rollout(envs, 8, 0.99, True, False, 1, True, stats)
-        rollout.collect(StubAgent(kind == "Continuous"))
+        m.collect(rollout, StubAgent(kind == "Continuous"))
         assert rollout.obs_rms.count == pytest.approx([1e-4 + count] * (2 if stats == "env" else 1))
         assert rollout.obs_rms.mean[:, 0] == pytest.approx([mean] * (2 if stats == "env" else 1), rel=1e-4)
         saved = rollout.saved_obs_stats(0)  # one set for the saved model: both envs' pooled
@@ -258,16 +259,16 @@ def test_no_two_seeds_share_an_environment_seed():
     """Seeds 1-20 with 16 envs, at the start and at resumes: every environment seed distinct (CleanRL's seed + i
     shares 15 of 16); envpool's base + i ranges of different seeds do not overlap either."""
     m = script("ppo_discrete")
-    assert m.env_seeds(1, 4)[1:] != m.env_seeds(2, 4)[:3]
-    starts = [e for s in range(1, 21) for e in m.env_seeds(s, 16)]
-    resumed = [e for s in range(1, 21) for step in (2048, 4096) for e in m.env_seeds(s, 16, step)]
+    assert machinery.env_seeds(1, 4)[1:] != machinery.env_seeds(2, 4)[:3]
+    starts = [e for s in range(1, 21) for e in machinery.env_seeds(s, 16)]
+    resumed = [e for s in range(1, 21) for step in (2048, 4096) for e in machinery.env_seeds(s, 16, step)]
     assert len(set(starts + resumed)) == len(starts + resumed) == 20 * 16 * 3
-    bases = sorted(m.env_seeds(s, 16)[0] for s in range(1, 21))
+    bases = sorted(machinery.env_seeds(s, 16)[0] for s in range(1, 21))
     assert all(b - a >= 16 for a, b in zip(bases, bases[1:])) and max(bases) + 16 < 2**31
-    assert m.env_seeds(3, 5) == m.env_seeds(3, 5)  # a function of (seed, step) only
+    assert machinery.env_seeds(3, 5) == machinery.env_seeds(3, 5)  # a function of (seed, step) only
 
 
-@pytest.mark.parametrize("name", SCRIPTS)
+@pytest.mark.parametrize("name", ["ppo_discrete", "capo_continuous"])  # Rollout and env_seeds are machinery.py's
 def test_a_seeds_first_observations_follow_its_environment_seeds(name):
     """The rollout resets env i of seed s with env_seeds(s, n)[i]: CartPole's first observation is the one gymnasium
     gives for that seed."""
@@ -278,7 +279,7 @@ def test_a_seeds_first_observations_follow_its_environment_seeds(name):
     if envs is None:
         pytest.skip("a continuous-action script")
     rollout = m.Rollout(envs, 4, 0.99, False, False, [4, 5])
-    expected = [gym.make("CartPole-v1").reset(seed=e)[0] for s in (4, 5) for e in m.env_seeds(s, 3)]
+    expected = [gym.make("CartPole-v1").reset(seed=e)[0] for s in (4, 5) for e in machinery.env_seeds(s, 3)]
     assert np.array_equal(rollout.next_obs, np.stack(expected))
 
 
@@ -320,8 +321,8 @@ def test_a_resume_with_a_smaller_budget_finishes_and_saves(tmp_path, monkeypatch
 def test_envpool_reset_accepts_an_int_and_replays_the_same_seeds():
     pytest.importorskip("envpool")
     m = script("ppo_discrete")
-    envs = m.EnvpoolVecEnv("CartPole-v1", 2, [1])
-    seeds = m.env_seeds(1, 2)
+    envs = machinery.EnvpoolVecEnv("CartPole-v1", 2, [1])
+    seeds = machinery.env_seeds(1, 2)
     a, b = envs.reset(seed=seeds)[0], envs.reset(seed=seeds)[0]
     assert np.array_equal(a, b) and envs.reset(seed=0)[0].shape == (2, 4)
     envs.close()

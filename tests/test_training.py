@@ -68,13 +68,13 @@ def test_save_and_load_round_trip(name, tmp_path):
 
 def test_non_finite_loss_stops_with_iteration(tmp_path, monkeypatch, capsys):
     m = script("capo_discrete")
-    collect = m.Rollout.collect
+    collect = m.collect
 
     def nan_rewards(self, agent):  # a broken environment: every reward NaN
         batch, episodes = collect(self, agent)
         return dict(batch, rewards=torch.full_like(batch["rewards"], float("nan"))), episodes
 
-    monkeypatch.setattr(m.Rollout, "collect", nan_rewards)
+    monkeypatch.setattr(m, "collect", nan_rewards)
     with pytest.raises(SystemExit) as stop:
         run("capo_discrete", tmp_path)
     assert stop.value.code == 3  # a seed failed

@@ -30,14 +30,14 @@ def capture(name, tmp_path, monkeypatch, **overrides):
             rec["initial"] = copy.deepcopy(self)
 
         monkeypatch.setattr(m, cls_name, type(cls_name, (base,), {"__init__": init}))
-    collect = m.Rollout.collect
+    collect = m.collect
 
     def recording_collect(self, agent):
         batch, episodes = collect(self, agent)
         rec["batch"] = {k: v.clone() for k, v in batch.items()}
         return batch, episodes
 
-    monkeypatch.setattr(m.Rollout, "collect", recording_collect)
+    monkeypatch.setattr(m, "collect", recording_collect)
     randperm = torch.randperm
 
     def recording_randperm(*a, **k):
