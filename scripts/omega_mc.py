@@ -294,9 +294,11 @@ def frozen(stats: dict | None, shape: tuple) -> RunningMeanStd | None:
     """A checkpoint's normalisation statistics (one set, or one per env column) as machinery's RunningMeanStd."""
     if stats is None:
         return None
-    mean = np.asarray(stats["mean"], dtype=np.float64).reshape((-1,) + shape)
-    rms = RunningMeanStd(shape, len(mean))
-    rms.mean, rms.var = mean, np.asarray(stats["var"], dtype=np.float64).reshape((-1,) + shape)
+    var = np.asarray(stats["var"], dtype=np.float64).reshape((-1,) + shape)
+    rms = RunningMeanStd(shape, len(var))
+    rms.var = var
+    if "mean" in stats:  # the reward scale reads only the variance
+        rms.mean = np.asarray(stats["mean"], dtype=np.float64).reshape((-1,) + shape)
     return rms
 
 

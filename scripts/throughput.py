@@ -106,7 +106,7 @@ def instrumented(module, timer: Timer):
         patch(cls, "act", "inference")
         patch(cls, "get_value", "inference")
         patch(cls, "evaluate", "update")  # the update's forward passes, critic included, are the update's
-    patch(module.Rollout, "collect", "rollout_other")
+    patch(module, "collect", "rollout_other")  # the script's rollout loop
     for fn in ("td_residuals", "gae", "dual_gae", "temporal_coherence", "ablate_omega", "fuse_advantages"):
         patch(module, fn, "advantages")
     try:

@@ -361,7 +361,8 @@ def test_record_carries_what_made_it_and_a_changed_setting_is_stale(tmp_path):
     data["meta"]["script_code_sha256"] = "0" * 64  # as if made by another version of the script
     path.write_text(json.dumps(data))
     r = sweep(tmp_path, *flags, "--dry-run")
-    assert r.returncode == 1 and "CartPole-v1__ppo__seed1: made by another version of ppo_discrete.py (its code differs)\n" in r.stderr
+    assert r.returncode == 1 and ("CartPole-v1__ppo__seed1: made by another version of ppo_discrete.py (its code differs; "
+                                  "scripts/rekey.py re-keys the runs of a version proven to train alike)\n") in r.stderr
     del data["meta"]["script_code_sha256"]  # made before the code was hashed
     data["meta"]["args"]["num_steps"] = 64
     path.write_text(json.dumps(data))

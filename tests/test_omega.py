@@ -434,5 +434,5 @@ def test_the_study_reruns_bit_for_bit_at_toy_size_on_the_scripts_before_the_shar
         with np.load(sample) as f:
             stored[name] = {k: f[k] for k in f.files}
     assert stored["old"].keys() == stored["new"].keys() and len(stored["old"]) > 5
-    for k in stored["old"]:
+    for k in (k for k in stored["old"] if not k.startswith("cpu_")):  # cpu_*: the point's measured cost, not a result
         assert np.array_equal(stored["old"][k], stored["new"][k], equal_nan=True), k

@@ -34,10 +34,13 @@ def test_each_old_definition_is_found_in_the_script_or_its_module(tmp_path):
     shutil.copy(ROOT / "machinery.py", tmp_path / "machinery.py")
     trees = rekey.compare_definitions(tmp_path)
     assert trees["changed"] == [] and trees["same"] == len(trees["rows"]) > 5 * 10
-    source = (tmp_path / "machinery.py").read_text()
-    (tmp_path / "machinery.py").write_text(source.replace("np.minimum(np.maximum(x, -10.0), 10.0)", "np.clip(x, -10.0, 10.0)"))
-    trees = rekey.compare_definitions(tmp_path)  # the copy is now the "old" side: its clip10 differs from the tree's
-    assert sorted(trees["changed"]) == sorted(f"{s}: clip10 (machinery.py)" for s in rekey.SCRIPTS)
+    # as if the old a2c.py had held its own clip10 (moved to machinery.py since) in another form, and ppo_discrete.py the same one
+    (tmp_path / "a2c.py").write_text((tmp_path / "a2c.py").read_text() + "\n\ndef clip10(x):\n    return np.clip(x, -10.0, 10.0)\n")
+    (tmp_path / "ppo_discrete.py").write_text((tmp_path / "ppo_discrete.py").read_text() + "\n\ndef clip10(x: np.ndarray) -> np.ndarray:\n"
+                                              "    return np.minimum(np.maximum(x, -10.0), 10.0)  # a comment is not code\n")
+    trees = rekey.compare_definitions(tmp_path)
+    assert trees["changed"] == ["a2c.py: clip10 (machinery.py)"]
+    assert {"script": "ppo_discrete.py", "name": "clip10", "now_in": "machinery.py", "same": True} in trees["rows"]
 
 
 def proof_and_store(tmp_path, outcome="same"):

@@ -44,7 +44,7 @@ def code_tree(tmp_path) -> Path:
     """A copy of the scripts, the runner and its presets: the runner's ROOT is the copy."""
     root = tmp_path / "code"
     (root / "scripts").mkdir(parents=True)
-    for name in ("capo_discrete.py", "capo_continuous.py", "ppo_discrete.py", "ppo_continuous.py", "a2c.py"):
+    for name in ("capo_discrete.py", "capo_continuous.py", "ppo_discrete.py", "ppo_continuous.py", "a2c.py", "machinery.py"):
         shutil.copy(ROOT / name, root / name)
     for name in ("benchmark.py", "code_hash.py", "evaluate.py", "presets.toml"):
         shutil.copy(ROOT / "scripts" / name, root / "scripts" / name)
@@ -80,8 +80,13 @@ def test_a_comment_or_a_reordering_keeps_results_current_a_changed_default_makes
     script.write_text(edited.replace(f"ent_coef: float = {old}", f"ent_coef: float = {new}", 1))
     r = sweep(runner, tmp_path, *flags, "--dry-run")
     assert r.returncode == 1 and (f"CartPole-v1__ppo__seed1: settings differ: ent_coef {float(old)!r} -> {float(new)!r}; "
-                                  "made by another version of ppo_discrete.py (its code differs)\n") in r.stderr, r.stderr
+                                  "made by another version of ppo_discrete.py (its code differs; scripts/rekey.py") in r.stderr, r.stderr
     assert json.loads((tmp_path / "results/CartPole-v1/ppo/seed1.json").read_text())["meta"] == meta  # refused: nothing touched
+    script.write_text(source)  # the script as it was; one token of the module it imports changes: the run is stale too
+    machinery = (root / "machinery.py").read_text()
+    (root / "machinery.py").write_text(machinery.replace("np.minimum(np.maximum(x, -10.0), 10.0)", "np.minimum(np.maximum(x, -10.0), 10.5)", 1))
+    r = sweep(runner, tmp_path, *flags, "--dry-run")
+    assert r.returncode == 1 and "CartPole-v1__ppo__seed1: made by another version of ppo_discrete.py (its code differs" in r.stderr, r.stderr
 
 
 # --- 3. a checkpoint is removed only when it is not this group's ------------------------------------------------
