@@ -186,7 +186,7 @@ def preset_values(preset: dict, algo: str, total_timesteps: int | None) -> dict:
     arm's own (an ablation's switch, the +switches), then for a +ref arm the environment's ref table."""
     base, arm_settings = parse_arm(algo)
     tables = ["all", "a2c"] if base == "a2c" else ["all", "ppo_capo", base]
-    values = {"total_timesteps": total_timesteps or preset["total_timesteps"]}
+    values = {"total_timesteps": preset["total_timesteps"] if total_timesteps is None else total_timesteps}
     for table in tables:
         values.update(preset.get(table, {}))
     ref = preset.get("ref", {}) if "ref" in algo.split("+")[1:] else {}
@@ -752,6 +752,10 @@ def main(args: Args) -> None:
         sys.exit(f"error: --workers must be at least 1 (got {args.workers}).")
     if args.seeds_per_process < 1:
         sys.exit(f"error: --seeds-per-process must be at least 1 (got {args.seeds_per_process}).")
+    if bad := [s for s in args.seeds if not 0 <= s < 2**32]:
+        sys.exit(f"error: --seeds {bad[0]} is outside [0, 2^32 - 1], the seeds numpy takes.")
+    if args.total_timesteps is not None and args.total_timesteps < 1:
+        sys.exit(f"error: --total-timesteps must be a positive number of steps (got {args.total_timesteps}); leave it out for the presets' budgets.")
     args = dataclasses.replace(args, algos=tuple(dict.fromkeys(args.algos)), envs=tuple(dict.fromkeys(args.envs)),
                                seeds=tuple(dict.fromkeys(args.seeds)))  # a repeated seed would be one run twice
     trial = args.total_timesteps is not None  # a trial keeps out of the store and out of the store's runs and checkpoints

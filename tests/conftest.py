@@ -1,5 +1,6 @@
 """Shared helpers: the scripts as modules, a tiny environment with known rewards, TensorBoard readers."""
 import importlib
+import importlib.util
 
 import gymnasium as gym
 import numpy as np
@@ -14,6 +15,10 @@ SCRIPTS = ALL + ["a2c"]
 KINDS = [(n, "Continuous" if n.endswith("continuous") else "Discrete") for n in ALL] + [("a2c", "Discrete"), ("a2c", "Continuous")]
 DISCRETE_ENVS = ["CartPole-v1", "Acrobot-v1", "LunarLander-v3"]
 CONTINUOUS_ENVS = ["MountainCarContinuous-v0", "LunarLanderContinuous-v3", "BipedalWalker-v3"]
+
+
+# MuJoCo's tests run with the mujoco extra (CI installs it) and skip, saying why, without it
+needs_mujoco = pytest.mark.skipif(importlib.util.find_spec("mujoco") is None, reason='needs the mujoco extra: pip install -e ".[mujoco]"')
 
 
 def script(name):

@@ -6,6 +6,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from conftest import needs_mujoco
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "scripts"))
@@ -18,6 +19,7 @@ def python(*argv, cwd=None, timeout=600):
     return subprocess.run([sys.executable, *map(str, argv)], capture_output=True, text=True, timeout=timeout, cwd=cwd)
 
 
+@needs_mujoco
 @pytest.mark.parametrize("script", ["ppo_continuous.py", "capo_continuous.py"])
 def test_a_mujoco_env_trains_two_iterations_and_is_evaluated(script, tmp_path):
     r = python(ROOT / script, "--env-id", "Hopper-v4", "--num-steps", "512", "--total-timesteps", "1024", "--num-minibatches", "4",

@@ -326,6 +326,11 @@ def test_bad_sweep_input(tmp_path):
     assert r.returncode == 1 and "error: --envs Pong-v5 cannot be made by gymnasium (" in r.stderr and "Traceback" not in r.stderr
     r = sweep(tmp_path, "--algos", "sac", "--dry-run")
     assert r.returncode == 1 and "--algos sac is not one of capo, ppo, a2c, capo-adv-only," in r.stderr
+    for flags, says in [(["--seeds", "-1"], "error: --seeds -1 is outside [0, 2^32 - 1], the seeds numpy takes."),
+                        (["--total-timesteps", "0"], "error: --total-timesteps must be a positive number of steps (got 0); leave it "
+                                                     "out for the presets' budgets.")]:
+        r = sweep(tmp_path, "--envs", "CartPole-v1", *flags, "--dry-run")
+        assert r.returncode == 1 and r.stderr.strip() == says, r.stderr
 
 
 # --- the settings-checked store -----------------------------------------------------------------------

@@ -6,7 +6,7 @@ import sys
 from pathlib import Path
 
 import pytest
-from conftest import ALL, SCRIPTS, script
+from conftest import ALL, script
 
 ROOT = Path(__file__).resolve().parent.parent
 TINY = {"ppo": ["--total-timesteps", "64", "--num-envs", "2", "--num-steps", "32", "--num-minibatches", "2", "--update-epochs", "1"],

@@ -10,7 +10,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch
-from conftest import StubAgent, script
+from conftest import StubAgent, needs_mujoco, script
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "scripts"))
@@ -122,7 +122,7 @@ def test_mc_advantage_is_zero_when_the_reward_ignores_the_action(kind):
     assert np.all(np.abs(q.mean(1) - expected) <= 4 * q.std(1, ddof=1) / 8)
 
 
-@pytest.mark.parametrize("env_id", ["CartPole-v1", "Hopper-v4"])
+@pytest.mark.parametrize("env_id", ["CartPole-v1", pytest.param("Hopper-v4", marks=needs_mujoco)])
 def test_mc_in_chunks_draws_what_one_pass_draws(env_id):
     # MuJoCo's copies are too big to hold all at once: split into chunks, the same rollouts must come out
     module = script("capo_discrete" if env_id == "CartPole-v1" else "capo_continuous")
@@ -314,6 +314,7 @@ def test_the_classic_control_environments_are_restorable(env_id):
         assert omega_mc.same_step(sim.step(action), copy.step(action))
 
 
+@needs_mujoco
 @pytest.mark.parametrize("env_id", ["Hopper-v4", "HalfCheetah-v4"])
 def test_mujoco_locomotion_is_restorable_and_a_batch_state_repeats_its_step(env_id):
     import copy as copying
@@ -337,6 +338,7 @@ def test_mujoco_locomotion_is_restorable_and_a_batch_state_repeats_its_step(env_
     omega_mc.verify(list(snaps.values()), env_id)  # refuses (SystemExit) if any copy parts from the batch
 
 
+@needs_mujoco
 def test_a_released_mujoco_core_is_reused_and_keeps_nothing_of_its_last_state():
     # building MuJoCo envs leaks native memory, so copies reuse released cores: a reused one must be the new state only
     omega_mc.SPARE_CORES.clear()
@@ -394,6 +396,7 @@ def test_report_end_to_end(tmp_path, monkeypatch, env_id, seeds, budget, h):
     assert args.report.read_text() == first  # the report comes from the stored samples alone
 
 
+@needs_mujoco
 def test_report_compares_locomotion_with_classic_control_and_says_which_counts_were_reduced(tmp_path, monkeypatch):
     monkeypatch.setattr(sys, "argv", ["omega_mc.py"])
     monkeypatch.setattr(omega_mc, "MUJOCO_COUNTS", (6, 2))  # toy size; CartPole-v1 keeps the default 256 samples

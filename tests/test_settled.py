@@ -219,7 +219,6 @@ def test_a_larger_budget_on_resume_anneals_on_from_the_last_rate(name, tmp_path)
 
 def test_envpool_resume_starts_from_other_states_and_a_seed_gives_back_its_states():
     pytest.importorskip("envpool")
-    m = script("capo_discrete")
     envs = machinery.EnvpoolVecEnv("CartPole-v1", 2, [1, 2])
     first = envs.reset(seed=[e for s in (1, 2) for e in machinery.env_seeds(s, 2)])[0]
     resumed = envs.reset(seed=[e for s in (1, 2) for e in machinery.env_seeds(s, 2, 1024)])[0]
@@ -258,7 +257,6 @@ def test_norm_stats_env_keeps_one_set_per_env_that_sees_final_observations(name,
 def test_no_two_seeds_share_an_environment_seed():
     """Seeds 1-20 with 16 envs, at the start and at resumes: every environment seed distinct (CleanRL's seed + i
     shares 15 of 16); envpool's base + i ranges of different seeds do not overlap either."""
-    m = script("ppo_discrete")
     assert machinery.env_seeds(1, 4)[1:] != machinery.env_seeds(2, 4)[:3]
     starts = [e for s in range(1, 21) for e in machinery.env_seeds(s, 16)]
     resumed = [e for s in range(1, 21) for step in (2048, 4096) for e in machinery.env_seeds(s, 16, step)]
@@ -320,7 +318,6 @@ def test_a_resume_with_a_smaller_budget_finishes_and_saves(tmp_path, monkeypatch
 
 def test_envpool_reset_accepts_an_int_and_replays_the_same_seeds():
     pytest.importorskip("envpool")
-    m = script("ppo_discrete")
     envs = machinery.EnvpoolVecEnv("CartPole-v1", 2, [1])
     seeds = machinery.env_seeds(1, 2)
     a, b = envs.reset(seed=seeds)[0], envs.reset(seed=seeds)[0]
