@@ -114,7 +114,13 @@ def table(results: dict, skipped: list[str]) -> list[str]:
     lines += ["", f"{len(tested)} cell(s) compared, {differ} differ beyond noise at 5% per cell (if none truly differed, "
                   f"about {0.05 * len(tested):.2f} of {len(tested)} would by chance); {identical} of "
                   f"{sum(c['shared_seeds'] for c in results.values())} shared seeds identical bit for bit."]
-    lines += [f"- not compared: {s}" for s in skipped]
+    if skipped:  # one line: how many cells were left out, by why (--json names each)
+        why: dict[str, int] = {}
+        for entry in skipped:
+            reason = entry.split(": ", 1)[1].removesuffix("; not compared")
+            why[reason] = why.get(reason, 0) + 1
+        lines.append(f"Not compared: {len(skipped)} cell(s): " + ", ".join(f"{n} {reason}" for reason, n in why.items())
+                     + " (--json names each).")
     return lines
 
 

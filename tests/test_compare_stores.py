@@ -63,8 +63,12 @@ def test_cells_made_otherwise_or_in_one_store_only_are_named_not_compared(tmp_pa
     write_store(tmp_path / "b", {k: v for k, v in CELLS.items() if k != ("Acrobot-v1", "ppo")}, settings={**SETTINGS, "gamma": 0.9})
     r = run(tmp_path / "a", tmp_path / "b")
     assert "0 cell(s) compared" in r.stdout
-    assert "- not compared: CartPole-v1 / capo: made with other settings or script code in the two stores; not compared" in r.stdout
-    assert "- not compared: Acrobot-v1 / ppo: only in --theirs" in r.stdout
+    assert r.stdout.strip().splitlines()[-1] == ("Not compared: 3 cell(s): 1 only in --theirs, 2 made with other settings or script "
+                                                 "code in the two stores (--json names each).")
+    r = run(tmp_path / "a", tmp_path / "b", "--json", str(tmp_path / "cmp.json"))
+    named = json.loads((tmp_path / "cmp.json").read_text())["not_compared"]
+    assert named[0] == "Acrobot-v1 / ppo: only in --theirs" and len(named) == 3
+    assert "CartPole-v1 / capo: made with other settings or script code in the two stores; not compared" in named
     r = run(tmp_path / "nowhere", tmp_path / "b")
     assert r.returncode == 1 and r.stderr.strip() == f"error: --theirs {tmp_path / 'nowhere'} is not a results store (no such directory)."
 
