@@ -1243,14 +1243,16 @@ def beyond_section(args: Args, s: Scored, stale: dict) -> list[str]:
               "3 seeds, 1M steps) is made by Open RL Benchmark (`openrlbenchmark/rlops.py`), which scores a run by the plain "
               f"mean of its last {CLEANRL_LAST_EPISODES} logged `charts/episodic_return` values (training episodes, sampled "
               "actions; with one env the last 100 episodes) and prints mean ± the population std (ddof 0) over seeds. Ours "
-              "below is `ppo+ref` scored the same way from the stored episodes; Welch's interval uses CleanRL's std made a "
-              "sample std (× √(3/2)) at n = 3.", "",
-              "| environment | CleanRL (n = 3) | ours, same metric | ours − CleanRL | 95% CI (n) | beyond noise? |", "|---|---|---|---|---|---|"]
+              "below is `ppo+ref` scored the same way from the stored episodes and printed the same way, mean ± population "
+              "std; Welch's interval uses both as sample stds (CleanRL's × √(3/2) at n = 3).", "",
+              "| environment | CleanRL, mean ± population std (n = 3) | ours, same metric, mean ± population std | ours − CleanRL | "
+              "95% CI (n) | beyond noise? |", "|---|---|---|---|---|---|"]
     for env_id in args.beyond_envs:
         ours, anchor = beyond_anchor(s, env_id)
         mean, std = CLEANRL_MUJOCO[env_id]
         verdict = "" if anchor is None else {1: "yes, higher", -1: "yes, lower", 0: "no"}[anchor.direction]
-        lines.append(f"| {env_id} | {mean:.2f} ± {std:.2f} | {mean_std(ours) if len(ours) else 'not run'} | "
+        ours_text = f"{ours.mean():.2f} ± {ours.std():.2f} (n={len(ours)})" if len(ours) else "not run"  # np.std: ddof 0, as CleanRL's
+        lines.append(f"| {env_id} | {mean:.2f} ± {std:.2f} | {ours_text} | "
                      f"{'' if anchor is None else f'{anchor.diff:+.2f}'} | {'' if anchor is None else f'{interval(anchor.lo, anchor.hi)} (n={anchor.n_a}, 3)'} | {verdict} |")
     expected = {(e, a): tuple(range(1, 11)) for e in args.beyond_envs for a in BEYOND_ARMS}
     expected |= {(e, "capo-batch-mean+ref"): tuple(range(1, 11)) for e in args.beyond_envs if control_needed(s, e, "+ref")}
