@@ -406,7 +406,7 @@ class Snapshot:
 
 def collect(policy: Policy, sims: list[Sim], num_steps: int, burn_in: list[int], picks: set, seed: int,
             bootstrap_truncation: bool = True):
-    """One (num_steps, len(sims)) batch with the keys and meaning of the training script's Rollout.collect, the
+    """One (num_steps, len(sims)) batch with the keys and meaning of the training script's collect (its rollout loop), the
     snapshots of the samples `picks` ({(t, column)}), and the raw returns of the episodes that ended."""
     torch.manual_seed(seed)
     agent, n = policy.agent, len(sims)
