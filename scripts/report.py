@@ -405,6 +405,41 @@ def chance_line(diffs: list[Difference]) -> str:
             f"exclude 0 by chance{odds}.")
 
 
+def every_cell(args, s: "Scored", beyond: "Scored") -> list[tuple[str, str, Difference]]:
+    """Every CAPO - PPO comparison the store holds: the paper's grid in both settings, then MuJoCo (reference PPO)."""
+    cells = [(e, SETTINGS[c], d) for e in args.envs if e in PAPER_TABLE2 for c in SETTINGS if (d := s.difference(e, f"capo{c}", f"ppo{c}"))]
+    return cells + [(e, SETTINGS["+ref"], d) for e in args.beyond_envs if (d := beyond.difference(e, "capo+ref", "ppo+ref"))]
+
+
+def count_line(cells: list[tuple[str, str, Difference]]) -> str:
+    """The count of every_cell in one sentence, for the README."""
+    n, up, down = len(cells), sum(d.direction == 1 for *_, d in cells), sum(d.direction == -1 for *_, d in cells)
+    return (f"Over every CAPO − PPO cell held ({n}: the paper's grid in both settings and MuJoCo): CAPO above PPO beyond "
+            f"noise in {up}, within noise in {n - up - down}, below in {down}; chance alone would put about {0.05 * n:.1f} "
+            f"outside noise, half each way (RESULTS.md, \"Every CAPO − PPO cell, counted\").")
+
+
+def count_section(cells: list[tuple[str, str, Difference]]) -> list[str]:
+    """Every cell's CAPO - PPO, counted the way a reviewer weighing a change to PPO reads it."""
+    lines = ["", "## Every CAPO − PPO cell, counted", "",
+             "Each cell of the paper's grid in both settings and each MuJoCo cell (reference PPO): final-stage return, "
+             "Welch's 95% interval. A change to PPO earns its place by matching or beating PPO nearly everywhere (CleanRL "
+             "took RPO after it matched or beat PPO on 57 of 61 environments); a cell is counted *above* or *below* only "
+             "where its interval excludes 0.", ""]
+    if not cells:
+        return lines + ["No cell holds both arms yet."]
+    n, up, down = len(cells), sum(d.direction == 1 for *_, d in cells), sum(d.direction == -1 for *_, d in cells)
+    lines += ["| outcome | cells | which |", "|---|---|---|"]
+    for name, direction in (("above PPO beyond noise", 1), ("within noise", 0), ("below PPO beyond noise", -1)):
+        which = [f"{e} ({setting})" for e, setting, d in cells if d.direction == direction]
+        lines.append(f"| {name} | {len(which)} | {', '.join(which) if direction else ''} |")
+    lines += ["", chance_line([d for *_, d in cells]), "",
+              f"Read as a reviewer would: CAPO matches or beats PPO (within noise or above) in {n - down} of {n} cells, is "
+              f"above it beyond noise in {up}, below in {down}; with no difference anywhere about {0.025 * n:.1f} cells would "
+              "land on each side by chance, and the cells' intervals are separate 5% tests, not corrected for their number."]
+    return lines
+
+
 def difference(a, b) -> Difference | None:
     """The Difference of two arms' scores over their finite values; None below 2 each."""
     a, b = finite(a), finite(b)
@@ -570,6 +605,7 @@ def main(args: Args) -> None:
     lines += completeness_section(args, s, expected, stale, presets)
     lines += wall_time_section(args, s, stale)
     lines += beyond_section(args, beyond, beyond_stale)
+    lines += count_section(every_cell(args, s, beyond))
     lines += ["", "## Runs", "", "| environment | algorithm | seed | steps | wall time (s) | SPS | commit |", "|---|---|---|---|---|---|---|"]
     for (env_id, algo, seed), r in sorted({**runs, **beyond.runs}.items()):
         m = r["meta"]
@@ -583,7 +619,8 @@ def main(args: Args) -> None:
     tmp.replace(args.out)
     readme = args.readme or (ROOT / "README.md" if args.out.resolve() == Args.out.resolve() else None)
     if readme is not None:
-        write_readme_verdict(readme, readme_verdict(args, s, stale) + beyond_readme_rows(args, beyond, beyond_stale))
+        write_readme_verdict(readme, readme_verdict(args, s, stale) + beyond_readme_rows(args, beyond, beyond_stale)
+                             + ["", count_line(every_cell(args, s, beyond))])
     missing = sum(len(set(seeds) - set(s.seeds(*cell))) for cell, seeds in expected.items())
     print(f"wrote {args.out} ({len(runs)} runs, {missing} missing, {sum(map(len, stale.values()))} stale) and {len(figures)} figures")
 

@@ -258,7 +258,10 @@ def test_readme_gets_the_short_verdict_between_its_markers(tmp_path, monkeypatch
         "| CartPole-v1 | +22.85 [8.37, 37.33] | +10.00 [3.92, 16.08] (n = 2, 2) | not run | "
         "CAPO higher at the paper's settings, not told from its batch-mean control |\n"
         "| Acrobot-v1 | +13.26 [9.52, 17.00] | +0.00 [-6.08, 6.08] (n = 2, 2) | +0.00 [-6.08, 6.08] (n = 2, 2) | "
-        "no difference in either setting |\n"
+        "no difference in either setting |\n\n"
+        "Over every CAPO − PPO cell held (3: the paper's grid in both settings and MuJoCo): CAPO above PPO beyond noise in 1, "
+        "within noise in 2, below in 0; chance alone would put about 0.2 outside noise, half each way (RESULTS.md, "
+        "\"Every CAPO − PPO cell, counted\").\n"
         f"{report.README_END}\nafter\n")
     project_readme = (ROOT / "README.md").read_bytes()
     run_report(tmp_path, envs=("CartPole-v1", "Acrobot-v1"))  # a report written elsewhere leaves the project's README alone
@@ -416,6 +419,12 @@ def test_mujoco_part_by_hand_apart_from_the_papers_tables(tmp_path):
     assert "| *beyond the paper: MuJoCo, reference PPO only* | | | | |\n| Hopper-v4 | none (not in the paper) | – (the paper sets none) | +1000.00 [" in readme
     assert "CAPO higher under the reference PPO (batch-mean control not run yet) |" in readme
     assert "| Walker2d-v4 | none (not in the paper) | – (the paper sets none) | not run | not measured yet |" in readme
+    # every CAPO - PPO cell counted: CartPole-v1 at the paper's settings (alike: within noise) and Hopper-v4 (above)
+    count = section(text, "## Every CAPO − PPO cell, counted")
+    assert "| above PPO beyond noise | 1 | Hopper-v4 (reference PPO) |" in count and "| within noise | 1 |  |" in count
+    assert "| below PPO beyond noise | 0 |  |" in count and "CAPO matches or beats PPO (within noise or above) in 2 of 2 cells" in count
+    assert ("Over every CAPO − PPO cell held (2: the paper's grid in both settings and MuJoCo): CAPO above PPO beyond noise in 1, "
+            "within noise in 1, below in 0; chance alone would put about 0.1 outside noise") in readme
     # the batch-mean control, as high as CAPO: said in the paragraph and the README row
     for seed, extra in ((1, 0.0), (2, 10.0), (3, 20.0)):
         write_run(res, "Hopper-v4", "capo-batch-mean+ref", seed, [[600 + i, float(i) + 1000.0 + extra] for i in range(150)])
