@@ -231,7 +231,10 @@ def train_full(version: Path, flags: list[str], out: Path) -> None:
 
 def prove(args: Prove) -> None:
     new = git("rev-parse", "HEAD")
-    old = git("rev-parse", args.old)
+    try:
+        old = git("rev-parse", "--verify", f"{args.old}^{{commit}}")
+    except subprocess.CalledProcessError:
+        sys.exit(f"error: --old {args.old} is not a commit of this repository.")
     files = [*SCRIPTS, *{f.name for s in SCRIPTS for f in local_modules(ROOT / s).values()}]
     if git("status", "--porcelain", "--", *files):
         sys.exit(f"error: {', '.join(files)} differ from HEAD: commit them first, so that the proof names the code it proves.")

@@ -91,3 +91,9 @@ def test_apply_refuses_a_proof_that_differs_or_is_of_other_code_and_writes_nothi
     r = rekey_cli("--proof", proof, "--results-dir", store)
     assert r.returncode == 1 and r.stderr.strip() == f"error: --proof {proof} {says}" and "Traceback" not in r.stderr
     assert {p: p.read_bytes() for p in before} == before
+
+
+def test_prove_names_an_unknown_commit_in_one_sentence():
+    r = subprocess.run([sys.executable, str(ROOT / "scripts" / "rekey.py"), "prove", "--old", "nosuchcommit"], capture_output=True,
+                       text=True, timeout=120)
+    assert r.returncode == 1 and r.stderr.strip() == "error: --old nosuchcommit is not a commit of this repository."
