@@ -4,8 +4,8 @@ One script for both action spaces: a Categorical policy for Discrete actions, a 
 Defaults are Stable-Baselines3's A2C (n_steps 5, RMSprop, lr 7e-4, no advantage normalisation) with
 RL Zoo's 8 environments for CartPole-v1; the networks, rollout and logging are those of the PPO and CAPO scripts.
     python a2c.py --env-id CartPole-v1
-Read top to bottom: Args, the Agents, the algorithm, main; what it shares with the other four scripts is in
-machinery.py.
+Read top to bottom: Args, the Agents, the algorithm, the rollout loop (collect), main, then its own
+argument checks. What it shares with the other four scripts is in machinery.py: copy both to take it elsewhere.
 """
 import os
 import random

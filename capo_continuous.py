@@ -3,8 +3,8 @@
 PPO plus one number per sample, the temporal coherence omega_t of the TD residuals, which blends a short and a
 long GAE and sets a per-sample clip range. `diff ppo_continuous.py capo_continuous.py` shows exactly that.
     python capo_continuous.py --env-id BipedalWalker-v3
-Read top to bottom: Args, the Agent, the algorithm (Eq. 9-22), main; what it shares with the other four scripts is in
-machinery.py.
+Read top to bottom: Args, the Agent, the algorithm (Eq. 9-22), the rollout loop (collect), main, then its own
+argument checks. What it shares with the other four scripts is in machinery.py: copy both to take it elsewhere.
 """
 import os
 import random

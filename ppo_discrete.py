@@ -2,8 +2,8 @@
 
 The baseline for capo_discrete.py: `diff ppo_discrete.py capo_discrete.py` shows CAPO and nothing else.
     python ppo_discrete.py --env-id CartPole-v1
-Read top to bottom: Args, the Agent, the algorithm, main; what it shares with the other four scripts is in
-machinery.py.
+Read top to bottom: Args, the Agent, the algorithm, the rollout loop (collect), main, then its own
+argument checks. What it shares with the other four scripts is in machinery.py: copy both to take it elsewhere.
 """
 import os
 import random
