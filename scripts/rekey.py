@@ -19,6 +19,9 @@ write anything if any configuration or full run of the proof differs, or if the 
 proof's new code. Each file is replaced in one atomic rename.
 """
 import ast
+import contextlib
+import dataclasses
+import io
 import json
 import os
 import re
@@ -95,7 +98,7 @@ def store_runs(results_dir: Path) -> dict[Path, dict]:
 
 
 def definitions(source: str) -> dict[str, str]:
-    """Each top-level definition and assignment of a module's normalised tree, by name, as canonical text."""
+    """Each top-level definition and assignment of a module's normalised tree, by name (its node)."""
     out = {}
     for node in normalised_tree(source).body:
         name = getattr(node, "name", None) or (ast.unparse(node.targets[0]) if isinstance(node, ast.Assign) else None)
@@ -110,7 +113,7 @@ def compare_definitions(old_dir: Path) -> dict:
     for script in SCRIPTS:
         old = definitions((old_dir / script).read_text())
         new = {name: (script, node) for name, node in definitions((ROOT / script).read_text()).items()}
-        for module, file in local_modules(ROOT / script).items():
+        for file in local_modules(ROOT / script).values():
             new |= {name: (file.name, node) for name, node in definitions(file.read_text()).items() if name not in new}
         if "Rollout" in old:  # the rollout loop moved from the Rollout class into each script
             rollout = old["Rollout"]
@@ -142,8 +145,6 @@ def cell_settings(cell: str) -> tuple[dict, list[str]]:
 
 def train_both_ways(version: Path, config: dict, out: Path) -> None:
     """In this process: K = 1 and 3 seeds of `config`, one batch with a checkpoint, a resume to two, the evaluations."""
-    import dataclasses
-
     import torch
     from evaluate import load_script
 
@@ -154,20 +155,13 @@ def train_both_ways(version: Path, config: dict, out: Path) -> None:
             batch = config["args"]["num_envs"] * config["args"]["num_steps"]
             args = module.Args(**{**config["args"], "seed": 1, "num_seeds": K, "total_timesteps": batch, "checkpoint_every": batch,
                                   "save_model": True, "run_dir": tmp, "run_name": f"K{K}__{{seed}}", "num_threads": 1})
-            with contextlib_quiet():
+            with contextlib.redirect_stdout(io.StringIO()):
                 module.main(args)
                 agents = module.main(dataclasses.replace(args, total_timesteps=2 * batch, resume=True))
             dump[K] = {"params": [a.state_dict() for a in agents], "scalars": scalars(Path(tmp), f"K{K}__"), "evaluations": [
                 benchmark.evaluate_model(Path(tmp) / f"K{K}__{1 + k}" / f"{args.exp_name}.pt", benchmark.EVAL_SEED_OFFSET + 1 + k,
                                          EVAL_EPISODES, module)["returns"] for k in range(K)]}
     torch.save(dump, out)
-
-
-def contextlib_quiet():
-    import contextlib
-    import io
-
-    return contextlib.redirect_stdout(io.StringIO())
 
 
 def scalars(run_dir: Path, prefix: str) -> dict:
@@ -224,7 +218,7 @@ def train_full(version: Path, flags: list[str], out: Path) -> None:
 
     module = load_script(version / flags[0])
     with tempfile.TemporaryDirectory() as tmp:
-        with contextlib_quiet():
+        with contextlib.redirect_stdout(io.StringIO()):
             agents = module.main(cli.cli(module.Args, args=[*flags[1:], "--run-dir", tmp, "--run-name", "full"]))
         torch.save({"params": [a.state_dict() for a in agents], "scalars": scalars(Path(tmp), "full")}, out)
 
