@@ -19,6 +19,8 @@ python scripts/benchmark.py --envs CartPole-v1 Acrobot-v1 LunarLander-v3 Mountai
 # issue 33: the rest of CleanRL's v4 MuJoCo table (Pusher-v5: see presets.toml), HalfCheetah-v4 at n = 20 and which half
 # carries its difference; Humanoid-v4, the slowest, last
 python scripts/benchmark.py --envs InvertedPendulum-v4 Pusher-v5 --algos ppo+ref capo+ref --seeds "${seeds10[@]}" "$@"
+# InvertedPendulum-v4's batch-mean control: at seeds 1-10 CAPO - PPO was +65.63 [32.35, 98.91], excluding 0
+python scripts/benchmark.py --envs InvertedPendulum-v4 --algos capo-batch-mean+ref --seeds "${seeds10[@]}" "$@"
 python scripts/benchmark.py --envs HalfCheetah-v4 --algos ppo+ref capo+ref capo-batch-mean+ref --seeds 11 12 13 14 15 16 17 18 19 20 "$@"
 python scripts/benchmark.py --envs HalfCheetah-v4 --algos capo-adv-only+ref capo-clip-only+ref capo-shuffled+ref --seeds "${seeds10[@]}" "$@"
 python scripts/benchmark.py --envs Humanoid-v4 --algos ppo+ref capo+ref --seeds "${seeds10[@]}" "$@"
