@@ -7,6 +7,7 @@ RL Zoo's 8 environments for CartPole-v1; the networks, rollout and logging are t
 Read top to bottom: Args, the Agents, the algorithm, the rollout loop (collect), main, then its own
 argument checks. What it shares with the other four scripts is in machinery.py: copy both to take it elsewhere.
 """
+
 import os
 import random
 from dataclasses import dataclass
@@ -18,8 +19,18 @@ import torch
 import torch.nn as nn
 import tyro
 
-from machinery import (Experiment, Rollout, Seeds, Stats, check, common_rules, explained_variance, make_envs,
-    resolve_env_id, seeded)
+from machinery import (
+    Experiment,
+    Rollout,
+    Seeds,
+    Stats,
+    check,
+    common_rules,
+    explained_variance,
+    make_envs,
+    resolve_env_id,
+    seeded,
+)
 
 ETA = 1e-8
 LOG_SQRT_2PI = 0.5 * np.log(2 * np.pi)
@@ -103,13 +114,17 @@ class DiscreteAgent(nn.Module):
     def __init__(self, obs_dim: int, n_actions: int):
         super().__init__()
         self.critic = nn.Sequential(
-            layer_init(nn.Linear(obs_dim, 64)), nn.Tanh(),
-            layer_init(nn.Linear(64, 64)), nn.Tanh(),
+            layer_init(nn.Linear(obs_dim, 64)),
+            nn.Tanh(),
+            layer_init(nn.Linear(64, 64)),
+            nn.Tanh(),
             layer_init(nn.Linear(64, 1), std=1.0),
         )
         self.actor = nn.Sequential(
-            layer_init(nn.Linear(obs_dim, 64)), nn.Tanh(),
-            layer_init(nn.Linear(64, 64)), nn.Tanh(),
+            layer_init(nn.Linear(obs_dim, 64)),
+            nn.Tanh(),
+            layer_init(nn.Linear(64, 64)),
+            nn.Tanh(),
             layer_init(nn.Linear(64, n_actions), std=0.01),
         )
 
@@ -139,13 +154,17 @@ class ContinuousAgent(nn.Module):
     def __init__(self, obs_dim: int, action_dim: int):
         super().__init__()
         self.critic = nn.Sequential(
-            layer_init(nn.Linear(obs_dim, 64)), nn.Tanh(),
-            layer_init(nn.Linear(64, 64)), nn.Tanh(),
+            layer_init(nn.Linear(obs_dim, 64)),
+            nn.Tanh(),
+            layer_init(nn.Linear(64, 64)),
+            nn.Tanh(),
             layer_init(nn.Linear(64, 1), std=1.0),
         )
         self.actor_mean = nn.Sequential(
-            layer_init(nn.Linear(obs_dim, 64)), nn.Tanh(),
-            layer_init(nn.Linear(64, 64)), nn.Tanh(),
+            layer_init(nn.Linear(obs_dim, 64)),
+            nn.Tanh(),
+            layer_init(nn.Linear(64, 64)),
+            nn.Tanh(),
             layer_init(nn.Linear(64, action_dim), std=0.01),
         )
         self.actor_logstd = nn.Parameter(torch.zeros(1, action_dim))
@@ -208,9 +227,12 @@ def collect(rollout: Rollout, agent):
             obs[t] = rollout.next_obs
             action, logprob, value = agent.act(torch.from_numpy(rollout.next_obs))
             actions.append(action), logprobs.append(logprob), values.append(value)
-            next_obs, reward, term, trunc, infos = rollout.envs.step(action.numpy() + rollout.action_start if rollout.action_start else action.numpy())
+            next_obs, reward, term, trunc, infos = rollout.envs.step(
+                action.numpy() + rollout.action_start if rollout.action_start else action.numpy()
+            )
             rewards[t] = rollout.scale_reward(reward, term)
-            if not rollout.bootstrap_truncation:  # --truncation terminal: a time limit ends the episode as a termination does
+            # --truncation terminal: a time limit ends the episode as a termination does
+            if not rollout.bootstrap_truncation:
                 term = term | trunc
             terminated[t], truncated[t] = term, trunc
             rollout.episode_return += reward
@@ -232,9 +254,16 @@ def collect(rollout: Rollout, agent):
     values = torch.stack(values)
     terminated, truncated = torch.from_numpy(terminated), torch.from_numpy(truncated)
     next_values = torch.where(truncated & ~terminated, torch.from_numpy(final_values), values[1:])
-    batch = dict(obs=torch.from_numpy(obs), actions=torch.stack(actions), logprobs=torch.stack(logprobs),
-                 rewards=torch.from_numpy(rewards), values=values[:-1], next_values=next_values,
-                 terminated=terminated.float(), episode_ends=(terminated | truncated).float())
+    batch = dict(
+        obs=torch.from_numpy(obs),
+        actions=torch.stack(actions),
+        logprobs=torch.stack(logprobs),
+        rewards=torch.from_numpy(rewards),
+        values=values[:-1],
+        next_values=next_values,
+        terminated=terminated.float(),
+        episode_ends=(terminated | truncated).float(),
+    )
     return batch, episodes
 
 
@@ -256,10 +285,13 @@ def main(args: Args) -> list[nn.Module]:
     rollout = Rollout(envs, args.num_steps, args.gamma, args.norm_obs, args.norm_reward, exp.seeds)
     obs_dim, space = int(np.prod(envs.single_observation_space.shape)), envs.single_action_space
     if isinstance(space, gym.spaces.Discrete):
-        agents = Seeds([seeded(s, lambda: DiscreteAgent(obs_dim, int(space.n))) for s in exp.seeds])  # each seed starts as its single run
+        # each seed starts as its single run
+        agents = Seeds([seeded(s, lambda: DiscreteAgent(obs_dim, int(space.n))) for s in exp.seeds])
     else:
         agents = Seeds([seeded(s, lambda: ContinuousAgent(obs_dim, int(np.prod(space.shape)))) for s in exp.seeds])
-    optimizer = torch.optim.RMSprop(agents.parameters(), lr=args.learning_rate, alpha=args.rms_prop_alpha, eps=args.rms_prop_eps, foreach=True)
+    optimizer = torch.optim.RMSprop(
+        agents.parameters(), lr=args.learning_rate, alpha=args.rms_prop_alpha, eps=args.rms_prop_eps, foreach=True
+    )
     first_iteration, global_step = exp.start(agents, optimizer, rollout, num_iterations)
 
     def rollout_loss(logprob, entropy, newvalue, advantages, returns):
@@ -271,11 +303,14 @@ def main(args: Args) -> list[nn.Module]:
         v_loss = ((newvalue - returns) ** 2).mean()
         entropy_loss = entropy.mean()
         logged = dict(policy_loss=pg_loss, value_loss=v_loss, entropy=entropy_loss)
-        return pg_loss + args.vf_coef * v_loss - args.ent_coef * entropy_loss, torch.stack([logged[n] for n in LOGGED]).detach()
+        return pg_loss + args.vf_coef * v_loss - args.ent_coef * entropy_loss, torch.stack(
+            [logged[n] for n in LOGGED]
+        ).detach()
 
     loss_per_seed = agents.per_seed(rollout_loss)
     for iteration in range(first_iteration, num_iterations + 1):
-        frac = exp.lr_fraction(iteration, num_iterations)  # 1 - (iteration - 1) / num_iterations, unless resumed with a new budget
+        # 1 - (iteration - 1) / num_iterations, unless resumed with a new budget
+        frac = exp.lr_fraction(iteration, num_iterations)
         optimizer.param_groups[0]["lr"] = lr = frac * args.learning_rate if args.anneal_lr else args.learning_rate
 
         batch, episodes = collect(rollout, agents)
@@ -287,7 +322,9 @@ def main(args: Args) -> list[nn.Module]:
         advantages = gae(deltas, batch["episode_ends"], args.gamma, args.gae_lambda)
         returns = advantages + batch["values"]
         # flatten the batch: (num_steps, num_envs) -> rows, seed by seed
-        b_obs, b_actions, b_advantages, b_returns, b_values = map(agents.seed_major, (batch["obs"], batch["actions"], advantages, returns, batch["values"]))
+        b_obs, b_actions, b_advantages, b_returns, b_values = map(
+            agents.seed_major, (batch["obs"], batch["actions"], advantages, returns, batch["values"])
+        )
 
         # ALGO LOGIC: one gradient step on the whole n-step batch
         stats = Stats(K, LOGGED)
@@ -299,12 +336,19 @@ def main(args: Args) -> list[nn.Module]:
         grad_norm = agents.clip_grad_norm_(args.max_grad_norm)  # per seed, before clipping
         optimizer.step()
         stats.add(logged, grad_norm)
-        exp.after_update(agents, iteration, global_step)  # seeds with non-finite parameters stop; stopped seeds stay frozen
+        # seeds with non-finite parameters stop; stopped seeds stay frozen
+        exp.after_update(agents, iteration, global_step)
 
         sps = exp.sps(global_step)
         for k in range(K):
             exp.log(k, global_step, "charts", learning_rate=lr, SPS=sps)
-            exp.log(k, global_step, "losses", **stats.means(k), explained_variance=explained_variance(agents.by_seed(b_returns)[k], agents.by_seed(b_values)[k]))
+            exp.log(
+                k,
+                global_step,
+                "losses",
+                **stats.means(k),
+                explained_variance=explained_variance(agents.by_seed(b_returns)[k], agents.by_seed(b_values)[k]),
+            )
         exp.progress(iteration, num_iterations, global_step)
         exp.maybe_checkpoint(iteration, global_step)
 
@@ -315,11 +359,14 @@ def main(args: Args) -> list[nn.Module]:
 def check_args(args: Args) -> None:
     """Stop with one sentence naming the flag when settings are inconsistent: the checks every script makes
     (machinery.common_rules), then this script's own."""
-    check(common_rules(args) + [
-        (0 <= args.gae_lambda <= 1, f"--gae-lambda must lie in [0, 1] (got {args.gae_lambda})."),
-        (0 <= args.rms_prop_alpha < 1, f"--rms-prop-alpha must lie in [0, 1) (got {args.rms_prop_alpha})."),
-        (args.rms_prop_eps > 0, f"--rms-prop-eps must be positive (got {args.rms_prop_eps})."),
-    ])
+    check(
+        common_rules(args)
+        + [
+            (0 <= args.gae_lambda <= 1, f"--gae-lambda must lie in [0, 1] (got {args.gae_lambda})."),
+            (0 <= args.rms_prop_alpha < 1, f"--rms-prop-alpha must lie in [0, 1) (got {args.rms_prop_alpha})."),
+            (args.rms_prop_eps > 0, f"--rms-prop-eps must be positive (got {args.rms_prop_eps})."),
+        ]
+    )
 
 
 if __name__ == "__main__":

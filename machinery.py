@@ -7,6 +7,7 @@ seeded per run); normalisation statistics and the rollout's state; many seeds in
 logging, checkpoints (--checkpoint-every, --resume) and failures of a process's runs. To take one algorithm
 elsewhere, copy its script and this file.
 """
+
 import copy
 import functools
 import importlib
@@ -38,19 +39,37 @@ def common_rules(args) -> list[tuple[bool, str]]:
         (args.num_steps >= 1, f"--num-steps must be at least 1 (got {args.num_steps})."),
         (args.num_threads >= 1, f"--num-threads must be at least 1 (got {args.num_threads})."),
         (args.num_seeds >= 1, f"--num-seeds must be at least 1 (got {args.num_seeds})."),
-        (args.num_seeds <= MAX_SEEDS, f"--num-seeds must be at most {MAX_SEEDS} (got {args.num_seeds}): each seed builds its own "
-                                      "environments and agent in this process."),
-        (0 <= args.seed and last_seed < 2**32, f"--seed must lie in [0, 2^32 - 1], as numpy's seeds do (got {args.seed}"
-                                               f"{f', and --num-seeds {args.num_seeds} runs up to seed {last_seed}' if args.num_seeds > 1 else ''})."),
-        (args.checkpoint_every >= 0, f"--checkpoint-every must be 0 (off) or a number of steps (got {args.checkpoint_every})."),
-        (not args.resume or args.run_name is not None, "--resume needs the --run-name of the run to continue (the default name has a time stamp)."),
+        (
+            args.num_seeds <= MAX_SEEDS,
+            f"--num-seeds must be at most {MAX_SEEDS} (got {args.num_seeds}): each seed builds its own "
+            "environments and agent in this process.",
+        ),
+        (
+            0 <= args.seed and last_seed < 2**32,
+            f"--seed must lie in [0, 2^32 - 1], as numpy's seeds do (got {args.seed}"
+            f"{f', and --num-seeds {args.num_seeds} runs up to seed {last_seed}' if args.num_seeds > 1 else ''}).",
+        ),
+        (
+            args.checkpoint_every >= 0,
+            f"--checkpoint-every must be 0 (off) or a number of steps (got {args.checkpoint_every}).",
+        ),
+        (
+            not args.resume or args.run_name is not None,
+            "--resume needs the --run-name of the run to continue (the default name has a time stamp).",
+        ),
         (args.num_seeds == 1 or not args.capture_video, "--capture-video films a single run; it needs --num-seeds 1."),
-        (args.num_seeds == 1 or args.run_name is None or "{seed}" in args.run_name,
-         "--run-name names one run; with --num-seeds it needs a {seed} placeholder, e.g. --run-name 'CartPole__ppo__{seed}'."),
-        (args.total_timesteps >= batch_size,
-         f"--total-timesteps {args.total_timesteps} is smaller than one batch of {batch_size} steps."),
-        (args.learning_rate > 0 and math.isfinite(args.learning_rate),
-         f"--learning-rate must be positive and finite (got {args.learning_rate})."),
+        (
+            args.num_seeds == 1 or args.run_name is None or "{seed}" in args.run_name,
+            "--run-name names one run; with --num-seeds it needs a {seed} placeholder, e.g. --run-name 'CartPole__ppo__{seed}'.",
+        ),
+        (
+            args.total_timesteps >= batch_size,
+            f"--total-timesteps {args.total_timesteps} is smaller than one batch of {batch_size} steps.",
+        ),
+        (
+            args.learning_rate > 0 and math.isfinite(args.learning_rate),
+            f"--learning-rate must be positive and finite (got {args.learning_rate}).",
+        ),
         (args.max_grad_norm > 0, f"--max-grad-norm must be positive (got {args.max_grad_norm})."),
         (0 <= args.vf_coef < math.inf, f"--vf-coef must be non-negative and finite (got {args.vf_coef})."),
         (0 <= args.ent_coef < math.inf, f"--ent-coef must be non-negative and finite (got {args.ent_coef})."),
@@ -67,7 +86,6 @@ def check(rules: list[tuple[bool, str]]) -> None:
 
 # --- environments --------------------------------------------------------------------------------------------------
 PAPER_IDS = {"LunarLander-v2": "LunarLander-v3", "LunarLanderContinuous-v2": "LunarLanderContinuous-v3"}
-
 
 
 def resolve_env_id(env_id: str) -> str:
@@ -87,7 +105,6 @@ def resolve_env_id(env_id: str) -> str:
     return env_id
 
 
-
 def env_seeds(seed: int, num_envs: int, step: int = 0) -> list[int]:
     """The seeds of a run's environments at its start (step 0) or at a resume from `step`: numpy's SeedSequence of
     (seed, step), so that no two seeds share an environment stream. (CleanRL seeds env i with seed + i: seeds 1 and 2
@@ -95,9 +112,9 @@ def env_seeds(seed: int, num_envs: int, step: int = 0) -> list[int]:
     return [int(x) for x in np.random.SeedSequence([seed, step]).generate_state(num_envs) % (2**31 - 2**16)]
 
 
-
 def make_env(env_id: str, video_dir: str | None = None):
     """A thunk making one env: its actions clipped to a Box's bounds, episodes filmed to video_dir (--capture-video)."""
+
     def thunk():
         if video_dir is None:
             env = gym.make(env_id)
@@ -106,7 +123,6 @@ def make_env(env_id: str, video_dir: str | None = None):
         return gym.wrappers.ClipAction(env) if isinstance(env.action_space, gym.spaces.Box) else env
 
     return thunk
-
 
 
 class EnvpoolVecEnv:
@@ -126,7 +142,11 @@ class EnvpoolVecEnv:
         self.make = lambda base: envpool.make(env_id, env_type="gymnasium", num_envs=num_envs, seed=base)
         self.bases = [env_seeds(s, num_envs)[0] for s in seeds]
         self.pools, self.fresh = [self.make(base) for base in self.bases], True
-        self.num_envs, self.single_observation_space, self.single_action_space = num_envs * len(seeds), self.pools[0].observation_space, self.pools[0].action_space
+        self.num_envs, self.single_observation_space, self.single_action_space = (
+            num_envs * len(seeds),
+            self.pools[0].observation_space,
+            self.pools[0].action_space,
+        )
         box = isinstance(self.single_action_space, gym.spaces.Box)
         self.bounds = (self.single_action_space.low, self.single_action_space.high) if box else None
 
@@ -160,9 +180,14 @@ class EnvpoolVecEnv:
             pool.close()
 
 
-
-def make_envs(env_id: str, num_envs: int, video_dir: str | None = None, backend: str = "gymnasium", seeds: list[int] = (0,),
-              actions: tuple = (gym.spaces.Discrete, gym.spaces.Box)):
+def make_envs(
+    env_id: str,
+    num_envs: int,
+    video_dir: str | None = None,
+    backend: str = "gymnasium",
+    seeds: list[int] = (0,),
+    actions: tuple = (gym.spaces.Discrete, gym.spaces.Box),
+):
     """num_envs envs for each seed, side by side (reset seeds them: see Rollout), with `actions` the action spaces the
     script takes (--env-id, --env-backend, --capture-video); one sentence for an environment it cannot use."""
     # SAME_STEP autoreset: a finished env resets inside the step that ended it, so every step's action counts
@@ -179,14 +204,19 @@ def make_envs(env_id: str, num_envs: int, video_dir: str | None = None, backend:
     except (gym.error.Error, ImportError) as e:  # ImportError: gymnasium refuses some ids under the installed mujoco
         sys.exit(f"error: --env-id {env_id} cannot be made{' with --capture-video' if video_dir else ''}: {e}")
     if not isinstance(envs.single_observation_space, gym.spaces.Box):
-        sys.exit(f"error: --env-id {env_id} has {type(envs.single_observation_space).__name__} observations; these scripts need Box (array) ones.")
+        sys.exit(
+            f"error: --env-id {env_id} has {type(envs.single_observation_space).__name__} observations; these scripts need Box (array) ones."
+        )
     if len(envs.single_observation_space.shape) != 1:
-        sys.exit(f"error: --env-id {env_id} has observations of shape {envs.single_observation_space.shape}; these scripts need flat Box ones (one dimension).")
+        sys.exit(
+            f"error: --env-id {env_id} has observations of shape {envs.single_observation_space.shape}; these scripts need flat Box ones (one dimension)."
+        )
     if not isinstance(envs.single_action_space, actions):
-        sys.exit(f"error: --env-id {env_id} has {type(envs.single_action_space).__name__} actions; this script needs "
-                 f"{' or '.join(a.__name__ for a in actions)} ones.")
+        sys.exit(
+            f"error: --env-id {env_id} has {type(envs.single_action_space).__name__} actions; this script needs "
+            f"{' or '.join(a.__name__ for a in actions)} ones."
+        )
     return envs
-
 
 
 # --- normalisation and the rollout's state ---------------------------------------------------------------------
@@ -195,13 +225,17 @@ def clip10(x: np.ndarray) -> np.ndarray:
     return np.minimum(np.maximum(x, -10.0), 10.0)  # np.clip's wrapper is slow on small arrays
 
 
-
 class RunningMeanStd:
     """Running mean and variance over batches (parallel algorithm), as gymnasium's normalisation wrappers keep them.
     With `groups` > 1, one set of statistics per group: per seed with --num-seeds, per env with --norm-stats env."""
 
     def __init__(self, shape: tuple = (), groups: int = 1):
-        self.mean, self.var, self.count, self.groups = np.zeros((groups,) + shape), np.ones((groups,) + shape), np.full(groups, 1e-4), groups
+        self.mean, self.var, self.count, self.groups = (
+            np.zeros((groups,) + shape),
+            np.ones((groups,) + shape),
+            np.full(groups, 1e-4),
+            groups,
+        )
 
     def update(self, x: np.ndarray, groups: np.ndarray | None = None) -> None:
         """Add rows in equal consecutive blocks of the groups, or one row to each group in `groups`."""
@@ -210,7 +244,8 @@ class RunningMeanStd:
         batch_mean, batch_var = x.mean(1), x.var(1) if n > 1 else 0.0  # numpy's var costs more than the env step
         delta, total = batch_mean - self.mean[at], self.count[at] + n
         c, t = (a.reshape(a.shape + (1,) * (delta.ndim - 1)) for a in (self.count[at], total))
-        self.mean[at] = self.mean[at] + delta * n / t  # in place: the same arithmetic as on copies, without copying per step
+        # in place: the same arithmetic as on copies, without copying per step
+        self.mean[at] = self.mean[at] + delta * n / t
         self.var[at] = (self.var[at] * c + batch_var * n + delta**2 * c * n / t) / t  # c is read before count changes
         self.count[at] = total
 
@@ -220,7 +255,11 @@ class RunningMeanStd:
 
     def normalize(self, x: np.ndarray, group: np.ndarray | None = None) -> np.ndarray:
         """(x - mean) / sqrt(var + 1e-8), clipped to [-10, 10], as float32; row i with the statistics of group[i] if given."""
-        mean, var = (self.rows(self.mean, len(x)), self.rows(self.var, len(x))) if group is None else (self.mean[group], self.var[group])
+        mean, var = (
+            (self.rows(self.mean, len(x)), self.rows(self.var, len(x)))
+            if group is None
+            else (self.mean[group], self.var[group])
+        )
         return clip10((x - mean) / np.sqrt(var + ETA)).astype(np.float32)
 
     def merged(self, first: int, size: int) -> dict:
@@ -231,7 +270,6 @@ class RunningMeanStd:
             mean = (w * m).sum(0)
             m, v, c = mean[None], ((w * (v + (m - mean) ** 2)).sum(0))[None], c.sum()[None]
         return {"mean": torch.tensor(m[0]), "var": torch.tensor(v[0]), "count": float(c[0])}
-
 
 
 class Rollout:
@@ -245,8 +283,17 @@ class Rollout:
     seed keeps its own statistics.
     """
 
-    def __init__(self, envs: gym.vector.VectorEnv, num_steps: int, gamma: float, norm_obs: bool, norm_reward: bool,
-                 seed: int | list[int], bootstrap_truncation: bool = True, norm_stats: str = "run"):
+    def __init__(
+        self,
+        envs: gym.vector.VectorEnv,
+        num_steps: int,
+        gamma: float,
+        norm_obs: bool,
+        norm_reward: bool,
+        seed: int | list[int],
+        bootstrap_truncation: bool = True,
+        norm_stats: str = "run",
+    ):
         self.envs, self.num_steps, self.gamma, self.bootstrap_truncation = envs, num_steps, gamma, bootstrap_truncation
         space = envs.single_action_space  # Discrete(n, start=s) takes actions s..s+n-1; the policy indexes 0..n-1
         self.action_start = int(space.start) if isinstance(space, gym.spaces.Discrete) else 0
@@ -257,7 +304,11 @@ class Rollout:
         groups = n if self.per_env else len(seeds)
         self.obs_rms = RunningMeanStd(envs.single_observation_space.shape, groups) if norm_obs else None
         self.return_rms = RunningMeanStd((), groups) if norm_reward else None
-        self.discounted_return, self.episode_return, self.episode_length = np.zeros(n), np.zeros(n), np.zeros(n, dtype=np.int64)
+        self.discounted_return, self.episode_return, self.episode_length = (
+            np.zeros(n),
+            np.zeros(n),
+            np.zeros(n, dtype=np.int64),
+        )
         self.seeds, self.n_per_seed = seeds, n // len(seeds)
         self.next_obs = self.normalize_obs(envs.reset(seed=self.env_seeds(0))[0], update=True)
 
@@ -288,8 +339,11 @@ class Rollout:
 
     def state_dict(self) -> dict:
         """What a checkpoint keeps of the rollout: normalisation statistics and the discounted-return state."""
-        stats = {name: rms and {key: torch.from_numpy(getattr(rms, key).copy()) for key in ("mean", "var", "count")}  # copies: the statistics change in place
-                 for name, rms in (("obs_rms", self.obs_rms), ("return_rms", self.return_rms))}
+        # copies: the statistics change in place
+        stats = {
+            name: rms and {key: torch.from_numpy(getattr(rms, key).copy()) for key in ("mean", "var", "count")}
+            for name, rms in (("obs_rms", self.obs_rms), ("return_rms", self.return_rms))
+        }
         return {**stats, "discounted_return": torch.from_numpy(self.discounted_return)}
 
     def restore(self, state: dict, step: int) -> None:
@@ -305,8 +359,6 @@ class Rollout:
         self.next_obs = self.normalize_obs(self.envs.reset(seed=self.env_seeds(step))[0], update=False)
 
 
-
-
 # --- many seeds in one process (--num-seeds) ---------------------------------------------------------------------
 def traced(fn):
     """With --num-seeds > 1: fn, a function of tensors, run as the graph of the operations it makes, recorded once per input shapes (see
@@ -320,15 +372,15 @@ def traced(fn):
             graphs[key] = record(fn, xs)
         if graphs[key] is None:
             return fn(*xs)
-        with torch.jit.optimized_execution(False):  # replayed as recorded: the JIT's own rewrites after a few calls would
-            return graphs[key](*xs)  # make a resumed run (which records anew) round differently from one never stopped
+        # replayed as recorded: the JIT's own rewrites after a few calls would make a resumed run (which records
+        # anew) round differently from one never stopped
+        with torch.jit.optimized_execution(False):
+            return graphs[key](*xs)
 
     return call
 
 
-
 NOTED_EAGER = []
-
 
 
 def record(fn, xs: tuple):
@@ -339,24 +391,25 @@ def record(fn, xs: tuple):
         from torch.fx.experimental.proxy_tensor import make_fx  # experimental: imported only where it is used
 
         with warnings.catch_warnings():
-            warnings.simplefilter("ignore", DeprecationWarning)  # torch.jit.trace: deprecated for torch.compile, which needs a C++ compiler
+            # torch.jit.trace: deprecated for torch.compile, which needs a C++ compiler
+            warnings.simplefilter("ignore", DeprecationWarning)
             warnings.simplefilter("ignore", torch.jit.TracerWarning)
             return torch.jit.trace(make_fx(fn)(*xs), xs, check_trace=False)
     except Exception as e:
         if not NOTED_EAGER:
             NOTED_EAGER.append(e)
-            print(f"note: the seeds' batched functions run eagerly, more slowly (recording them failed: {type(e).__name__}: {e}).")
+            print(
+                f"note: the seeds' batched functions run eagerly, more slowly (recording them failed: {type(e).__name__}: {e})."
+            )
         return None
     finally:
         torch.set_rng_state(rng)  # recording ran fn: its random draws are not the run's
-
 
 
 def seeded(seed: int, make):
     """make(), with torch seeded by `seed` first: each seed's agent starts as its single run's."""
     torch.manual_seed(seed)
     return make()
-
 
 
 class Seeds:
@@ -372,15 +425,23 @@ class Seeds:
     def __init__(self, agents: list[nn.Module]):
         self.agent, self.num_seeds = agents[0], len(agents)
         if self.num_seeds == 1:  # the Agent's own parameters and methods
-            self.params, self.act, self.evaluate = dict(self.agent.named_parameters()), self.agent.act, self.agent.evaluate
+            self.params, self.act, self.evaluate = (
+                dict(self.agent.named_parameters()),
+                self.agent.act,
+                self.agent.evaluate,
+            )
             return
         self.params = torch.func.stack_module_state(agents)[0]
-        base, names = copy.deepcopy(self.agent).to("meta"), list(self.params)  # the computation only; the parameters are self.params
+        # the computation only; the parameters are self.params
+        base, names = copy.deepcopy(self.agent).to("meta"), list(self.params)
 
         def call(method, *tensors):  # the parameters, then the method's inputs
-            return torch.func.functional_call(base, dict(zip(names, tensors)), (method,) + tensors[len(names):])
+            return torch.func.functional_call(base, dict(zip(names, tensors)), (method,) + tensors[len(names) :])
 
-        self.vmapped = {m: torch.func.vmap(functools.partial(call, m), randomness="different") for m in ("act", "evaluate", "get_value")}
+        self.vmapped = {
+            m: torch.func.vmap(functools.partial(call, m), randomness="different")
+            for m in ("act", "evaluate", "get_value")
+        }
         self.batched = {m: traced(f) for m, f in self.vmapped.items()}
 
     def run(self, method: str, *xs: torch.Tensor):
@@ -413,7 +474,11 @@ class Seeds:
     def seed_major(self, x: torch.Tensor) -> torch.Tensor:
         """A rollout tensor (num_steps, K num_envs, ...) as rows (K num_steps num_envs, ...): seed by seed, each in its
         single run's order (CleanRL's reshape((-1,) + shape) with one seed)."""
-        return x.flatten(0, 1) if self.num_seeds == 1 else x.unflatten(1, (self.num_seeds, -1)).transpose(0, 1).flatten(0, 2)
+        return (
+            x.flatten(0, 1)
+            if self.num_seeds == 1
+            else x.unflatten(1, (self.num_seeds, -1)).transpose(0, 1).flatten(0, 2)
+        )
 
     def by_seed(self, rows: torch.Tensor) -> torch.Tensor:
         """Seed-major rows as (K, rows of each seed, ...)."""
@@ -422,7 +487,10 @@ class Seeds:
     def minibatch_indices(self, batch_size: int, minibatch_size: int) -> list[torch.Tensor]:
         """One epoch's minibatches: each seed draws its own permutation of its batch_size rows (CleanRL's b_inds), and
         minibatch j holds slice j of every seed's permutation, as seed-major row indices."""
-        perm = torch.stack([torch.randperm(batch_size) for _ in range(self.num_seeds)]) + torch.arange(self.num_seeds)[:, None] * batch_size
+        perm = (
+            torch.stack([torch.randperm(batch_size) for _ in range(self.num_seeds)])
+            + torch.arange(self.num_seeds)[:, None] * batch_size
+        )
         return [perm[:, start : start + minibatch_size].flatten() for start in range(0, batch_size, minibatch_size)]
 
     def parameters(self) -> list[torch.Tensor]:
@@ -433,7 +501,9 @@ class Seeds:
         grads = [p.grad for p in self.params.values()]
         if self.num_seeds == 1:
             return nn.utils.clip_grad_norm_(self.parameters(), max_norm, foreach=True).view(1)
-        norms = torch.linalg.vector_norm(torch.stack([torch.linalg.vector_norm(g.flatten(1), dim=1) for g in grads]), dim=0)
+        norms = torch.linalg.vector_norm(
+            torch.stack([torch.linalg.vector_norm(g.flatten(1), dim=1) for g in grads]), dim=0
+        )
         scale = torch.clamp(max_norm / (norms + 1e-6), max=1.0)
         for g in grads:
             g.mul_(scale.view((-1,) + (1,) * (g.dim() - 1)))
@@ -443,7 +513,9 @@ class Seeds:
         """The seeds with a parameter that is not finite."""
         bad = torch.zeros(self.num_seeds, dtype=torch.bool)
         for p in self.params.values():
-            bad |= ~torch.isfinite(p.detach().reshape(self.num_seeds, -1) if self.num_seeds > 1 else p.detach().reshape(1, -1)).all(1)
+            bad |= ~torch.isfinite(
+                p.detach().reshape(self.num_seeds, -1) if self.num_seeds > 1 else p.detach().reshape(1, -1)
+            ).all(1)
         return np.flatnonzero(bad.numpy()).tolist()
 
     def set_seed_params(self, k: int, params: dict) -> None:
@@ -461,12 +533,17 @@ class Seeds:
         return agents
 
 
-
 class Stats:
     """Each seed's logged quantities (`names`, the script's LOGGED, and the gradient norm), summed over an iteration's updates."""
 
     def __init__(self, num_seeds: int, names: tuple[str, ...]):
-        self.names, self.sums, self.grad_norms, self.num_updates, self.latest = names, torch.zeros(num_seeds, len(names)), torch.zeros(num_seeds), 0, None
+        self.names, self.sums, self.grad_norms, self.num_updates, self.latest = (
+            names,
+            torch.zeros(num_seeds, len(names)),
+            torch.zeros(num_seeds),
+            0,
+            None,
+        )
 
     def add(self, logged: torch.Tensor, grad_norm: torch.Tensor) -> None:
         self.latest = logged.view(len(self.sums), len(self.names))
@@ -480,8 +557,10 @@ class Stats:
 
     def means(self, k: int) -> dict:
         """Seed k's means over the iteration, by name."""
-        return {**dict(zip(self.names, (self.sums[k] / self.num_updates).tolist())), "grad_norm": (self.grad_norms[k] / self.num_updates).item()}
-
+        return {
+            **dict(zip(self.names, (self.sums[k] / self.num_updates).tolist())),
+            "grad_norm": (self.grad_norms[k] / self.num_updates).item(),
+        }
 
 
 def explained_variance(returns: torch.Tensor, values: torch.Tensor) -> float:
@@ -490,15 +569,16 @@ def explained_variance(returns: torch.Tensor, values: torch.Tensor) -> float:
     return np.nan if var_y == 0 else 1 - (returns - values).var().item() / var_y
 
 
-
 # --- logging, checkpoints (--checkpoint-every, --resume) and failures ----------------------------------------------
 def rng_state() -> dict:
     """The random states a run draws from (python, numpy, torch), in a form torch.load(weights_only=True) reads back."""
     version, mt, gauss = random.getstate()
     name, keys, pos, has_gauss, cached = np.random.get_state()
-    return {"python": [version, list(mt), gauss], "numpy": [name, torch.from_numpy(keys.astype(np.int64)), pos, has_gauss, cached],
-            "torch": torch.get_rng_state()}
-
+    return {
+        "python": [version, list(mt), gauss],
+        "numpy": [name, torch.from_numpy(keys.astype(np.int64)), pos, has_gauss, cached],
+        "torch": torch.get_rng_state(),
+    }
 
 
 def set_rng_state(state: dict) -> None:
@@ -510,16 +590,22 @@ def set_rng_state(state: dict) -> None:
     torch.set_rng_state(state["torch"])
 
 
-
 def save_checkpoint(path: str, state: dict) -> None:
     """Write a checkpoint (--checkpoint-every) whole or not at all."""
     torch.save(state, path + ".tmp")
     os.replace(path + ".tmp", path)  # the previous checkpoint is replaced only once this one is complete
 
 
-
-RESUME_MAY_CHANGE = ("total_timesteps", "resume", "checkpoint_every", "run_dir", "num_threads", "track", "wandb_project_name", "wandb_entity")
-
+RESUME_MAY_CHANGE = (
+    "total_timesteps",
+    "resume",
+    "checkpoint_every",
+    "run_dir",
+    "num_threads",
+    "track",
+    "wandb_project_name",
+    "wandb_entity",
+)
 
 
 def load_checkpoint(path: str, args, script: str) -> dict:
@@ -532,15 +618,20 @@ def load_checkpoint(path: str, args, script: str) -> dict:
         sys.exit(f"error: --resume: {path} cannot be read ({type(e).__name__}); it is damaged or not a checkpoint.")
     if not isinstance(state, dict) or not isinstance(state.get("args"), dict) or state.get("script") != script:
         made_by = state.get("script") if isinstance(state, dict) else None
-        sys.exit(f"error: --resume: {path} is not a checkpoint of {script}{f' (it is of {made_by})' if made_by else ''}.")
+        sys.exit(
+            f"error: --resume: {path} is not a checkpoint of {script}{f' (it is of {made_by})' if made_by else ''}."
+        )
     for key, value in vars(args).items():
         if key not in RESUME_MAY_CHANGE and state["args"].get(key) != value:
-            sys.exit(f"error: --resume: the checkpoint was made with --{key.replace('_', '-')} {state['args'].get(key)}, not {value}; "
-                     "only --total-timesteps may change.")
+            sys.exit(
+                f"error: --resume: the checkpoint was made with --{key.replace('_', '-')} {state['args'].get(key)}, not {value}; "
+                "only --total-timesteps may change."
+            )
     if state["global_step"] > args.total_timesteps:
-        sys.exit(f"error: --resume: --total-timesteps {args.total_timesteps} is below the checkpoint's {state['global_step']} steps.")
+        sys.exit(
+            f"error: --resume: --total-timesteps {args.total_timesteps} is below the checkpoint's {state['global_step']} steps."
+        )
     return state
-
 
 
 class Experiment:
@@ -561,7 +652,13 @@ class Experiment:
 
     def start(self, agents, optimizer, rollout, num_iterations: int, generators=()) -> tuple[int, int]:
         """Open the writers; with --resume, first restore everything from the checkpoint. Returns (first iteration, step)."""
-        self.agents, self.optimizer, self.rollout, self.generators, self.num_iterations = agents, optimizer, rollout, generators, num_iterations
+        self.agents, self.optimizer, self.rollout, self.generators, self.num_iterations = (
+            agents,
+            optimizer,
+            rollout,
+            generators,
+            num_iterations,
+        )
         first_iteration, global_step = 1, 0
         if self.args.resume:
             state = load_checkpoint(self.checkpoint, self.args, self.script)
@@ -573,10 +670,15 @@ class Experiment:
             set_rng_state(state["rng"])
             for g, s in zip(generators, state["generators"]):
                 g.set_state(s)
-            first_iteration, global_step, self.lr_anchor = state["iteration"] + 1, state["global_step"], state["lr_anchor"]
+            first_iteration, global_step, self.lr_anchor = (
+                state["iteration"] + 1,
+                state["global_step"],
+                state["lr_anchor"],
+            )
             self.failed, self.wandb_ids = {int(k): v for k, v in state["failed"].items()}, state["wandb_ids"]
             self.frozen = {k: {name: p[k].clone() for name, p in agents.params.items()} for k in self.failed}
-            for k, folder in enumerate(self.folders):  # a failure after the checkpoint, in the attempt that was killed, is undone
+            # a failure after the checkpoint, in the attempt that was killed, is undone
+            for k, folder in enumerate(self.folders):
                 if k not in self.failed and os.path.exists(os.path.join(folder, "failed.json")):
                     os.remove(os.path.join(folder, "failed.json"))
             if state["num_iterations"] != num_iterations:  # a new budget: anneal from the last rate used, never up
@@ -585,17 +687,37 @@ class Experiment:
                 print(f"{', '.join(self.run_names)}: finished at step {global_step}; nothing to resume.")
                 self.finished_before = True
                 return first_iteration, global_step
-            print(f"resuming {', '.join(self.run_names)} at step {global_step} (iteration {first_iteration} of {num_iterations}); environments restart from a reset.")
-            made = [int(f.split(".")[3]) for d in self.folders if os.path.isdir(d) for f in os.listdir(d) if f.startswith("events.out.tfevents.")]
-            time.sleep(max(0.0, max(made, default=0) + 1 - time.time()))  # TensorBoard reads event files in the order of their names,
+            print(
+                f"resuming {', '.join(self.run_names)} at step {global_step} (iteration {first_iteration} of {num_iterations}); environments restart from a reset."
+            )
+            made = [
+                int(f.split(".")[3])
+                for d in self.folders
+                if os.path.isdir(d)
+                for f in os.listdir(d)
+                if f.startswith("events.out.tfevents.")
+            ]
+            # TensorBoard reads event files in the order of their names,
+            time.sleep(max(0.0, max(made, default=0) + 1 - time.time()))
             # which begin with the second they were made: this run's (with the purge) must come after the killed run's
         if self.args.track:
             self.start_wandb()
-        self.writers = [SummaryWriter(f, purge_step=global_step + 1 if self.args.resume else None) for f in self.folders]
+        self.writers = [
+            SummaryWriter(f, purge_step=global_step + 1 if self.args.resume else None) for f in self.folders
+        ]
         for s, writer in zip(self.seeds, self.writers):
             if not self.args.resume:  # events after the checkpoint are purged (purge_step); those before it stay
-                writer.add_text("hyperparameters", "|param|value|\n|-|-|\n" + "\n".join(f"|{k}|{v}|" for k, v in {**vars(self.args), "seed": s}.items()))
-        self.first_step, self.start_time, self.recent_returns, self.shown = global_step, time.time(), [[] for _ in self.seeds], 0
+                writer.add_text(
+                    "hyperparameters",
+                    "|param|value|\n|-|-|\n"
+                    + "\n".join(f"|{k}|{v}|" for k, v in {**vars(self.args), "seed": s}.items()),
+                )
+        self.first_step, self.start_time, self.recent_returns, self.shown = (
+            global_step,
+            time.time(),
+            [[] for _ in self.seeds],
+            0,
+        )
         self.keep_last_good(agents)
         return first_iteration, global_step
 
@@ -606,8 +728,15 @@ class Experiment:
         except ImportError:
             sys.exit('error: --track needs the wandb package: pip install -e ".[track]".')
         for k, (s, name) in enumerate(zip(self.seeds, self.run_names)):
-            run = wandb.init(project=self.args.wandb_project_name, entity=self.args.wandb_entity, name=name, config={**vars(self.args), "seed": s},
-                             id=self.wandb_ids[k], resume="allow" if self.wandb_ids[k] else None, reinit="create_new")
+            run = wandb.init(
+                project=self.args.wandb_project_name,
+                entity=self.args.wandb_entity,
+                name=name,
+                config={**vars(self.args), "seed": s},
+                id=self.wandb_ids[k],
+                resume="allow" if self.wandb_ids[k] else None,
+                reinit="create_new",
+            )
             run.define_metric("*", step_metric="global_step")
             self.wandb.append(run)
             self.wandb_ids[k] = run.id
@@ -631,12 +760,19 @@ class Experiment:
 
     def histogram(self, k: int, step: int, tag: str, values: torch.Tensor) -> None:
         if k not in self.failed:
-            self.writers[k].add_histogram(tag, values, step, bins=np.linspace(0, 1, 21))  # 20 bins; the default 1500 cost 1 ms
+            # 20 bins; the default 1500 cost 1 ms
+            self.writers[k].add_histogram(tag, values, step, bins=np.linspace(0, 1, 21))
 
     def log_episodes(self, episodes: list, global_step: int) -> None:
         """The episodes that ended in a rollout that began at global_step, each at the step it ended."""
         for k, t, episode_return, episode_length in episodes:
-            self.log(k, global_step + (t + 1) * self.args.num_envs, "charts", episodic_return=episode_return, episodic_length=episode_length)
+            self.log(
+                k,
+                global_step + (t + 1) * self.args.num_envs,
+                "charts",
+                episodic_return=episode_return,
+                episodic_length=episode_length,
+            )
             self.recent_returns[k] = (self.recent_returns[k] + [episode_return])[-20:]
 
     def sps(self, global_step: int) -> int:
@@ -648,8 +784,13 @@ class Experiment:
         if iteration * 20 // num_iterations > self.shown or iteration == num_iterations:
             self.shown = iteration * 20 // num_iterations
             K, batch_size = len(self.seeds), self.args.num_envs * self.args.num_steps
-            mean_return = " ".join("failed" if k in self.failed else f"{np.mean(r):.1f}" if r else "n/a" for k, r in enumerate(self.recent_returns))
-            print(f"{global_step}/{num_iterations * batch_size} steps | SPS {self.sps(global_step)}{f' per seed x {K} seeds' if K > 1 else ''} | mean return (last 20 episodes) {mean_return}")
+            mean_return = " ".join(
+                "failed" if k in self.failed else f"{np.mean(r):.1f}" if r else "n/a"
+                for k, r in enumerate(self.recent_returns)
+            )
+            print(
+                f"{global_step}/{num_iterations * batch_size} steps | SPS {self.sps(global_step)}{f' per seed x {K} seeds' if K > 1 else ''} | mean return (last 20 episodes) {mean_return}"
+            )
 
     def check_finite(self, loss: torch.Tensor, agents, iteration: int, global_step: int) -> None:
         """Stop each seed whose loss is not finite (one loss per seed)."""
@@ -683,8 +824,12 @@ class Experiment:
             json.dump(self.failed[k], f)
         os.replace(os.path.join(self.folders[k], "failed.json.tmp"), os.path.join(self.folders[k], "failed.json"))
         rest = len(self.seeds) - len(self.failed)
-        print(f"error: seed {self.seeds[k]} ({self.run_names[k]}): {reason} at iteration {iteration} (step {global_step}); "
-              f"it stops there{f', the other {rest} seed(s) go on' if rest else ''}.", file=sys.stderr, flush=True)
+        print(
+            f"error: seed {self.seeds[k]} ({self.run_names[k]}): {reason} at iteration {iteration} (step {global_step}); "
+            f"it stops there{f', the other {rest} seed(s) go on' if rest else ''}.",
+            file=sys.stderr,
+            flush=True,
+        )
         if not rest:
             self.close()
             sys.exit(3)
@@ -697,11 +842,25 @@ class Experiment:
     def write_checkpoint(self, iteration: int, global_step: int) -> None:
         for writer in self.writers:
             writer.flush()  # every event up to this step is on disk before the checkpoint says the run got here
-        save_checkpoint(self.checkpoint, {"script": self.script, "args": vars(self.args), "run_names": self.run_names, "iteration": iteration,
-                                          "num_iterations": self.num_iterations, "global_step": global_step, "lr_anchor": self.lr_anchor,
-                                          "params": {k: p.detach() for k, p in self.agents.params.items()}, "optimizer": self.optimizer.state_dict(),
-                                          "rollout": self.rollout.state_dict(), "rng": rng_state(), "generators": [g.get_state() for g in self.generators],
-                                          "failed": self.failed, "wandb_ids": self.wandb_ids})
+        save_checkpoint(
+            self.checkpoint,
+            {
+                "script": self.script,
+                "args": vars(self.args),
+                "run_names": self.run_names,
+                "iteration": iteration,
+                "num_iterations": self.num_iterations,
+                "global_step": global_step,
+                "lr_anchor": self.lr_anchor,
+                "params": {k: p.detach() for k, p in self.agents.params.items()},
+                "optimizer": self.optimizer.state_dict(),
+                "rollout": self.rollout.state_dict(),
+                "rng": rng_state(),
+                "generators": [g.get_state() for g in self.generators],
+                "failed": self.failed,
+                "wandb_ids": self.wandb_ids,
+            },
+        )
 
     def finish(self, agents, global_step: int) -> list:
         """Save each healthy seed's model, write the last checkpoint, close; exit with code 3 if a seed failed."""
@@ -710,16 +869,28 @@ class Experiment:
             for k, (s, folder, agent) in enumerate(zip(self.seeds, self.folders, trained)):
                 if self.args.save_model and k not in self.failed:
                     path = os.path.join(folder, f"{self.args.exp_name}.pt")
-                    torch.save({"model": agent.state_dict(), "args": {**vars(self.args), "seed": s}, "env_id": self.env_id,
-                                "obs_rms": self.rollout.saved_obs_stats(k), "script": self.script}, path + ".tmp")
+                    torch.save(
+                        {
+                            "model": agent.state_dict(),
+                            "args": {**vars(self.args), "seed": s},
+                            "env_id": self.env_id,
+                            "obs_rms": self.rollout.saved_obs_stats(k),
+                            "script": self.script,
+                        },
+                        path + ".tmp",
+                    )
                     os.replace(path + ".tmp", path)  # a killed save leaves no half-written model
                     print(f"model saved to {path}")
-            if self.args.checkpoint_every:  # the last one, after the models: a checkpoint of a finished run means all of it is written
+            # the last one, after the models: a checkpoint of a finished run means all of it is written
+            if self.args.checkpoint_every:
                 self.write_checkpoint(self.num_iterations, global_step)
         self.close()
         if self.failed:
-            print(f"error: seed(s) {', '.join(str(f['seed']) for f in self.failed.values())} failed (failed.json in their folders); "
-                  "the other seeds finished.", file=sys.stderr)
+            print(
+                f"error: seed(s) {', '.join(str(f['seed']) for f in self.failed.values())} failed (failed.json in their folders); "
+                "the other seeds finished.",
+                file=sys.stderr,
+            )
             sys.exit(3)
         return trained
 
@@ -728,6 +899,3 @@ class Experiment:
             writer.close()
         for run in self.wandb:
             run.finish()
-
-
-

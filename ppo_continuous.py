@@ -5,6 +5,7 @@ The baseline for capo_continuous.py: `diff ppo_continuous.py capo_continuous.py`
 Read top to bottom: Args, the Agent, the algorithm, the rollout loop (collect), main, then its own
 argument checks. What it shares with the other four scripts is in machinery.py: copy both to take it elsewhere.
 """
+
 import os
 import random
 from dataclasses import dataclass
@@ -16,8 +17,18 @@ import torch
 import torch.nn as nn
 import tyro
 
-from machinery import (Experiment, Rollout, Seeds, Stats, check, common_rules, explained_variance, make_envs,
-    resolve_env_id, seeded)
+from machinery import (
+    Experiment,
+    Rollout,
+    Seeds,
+    Stats,
+    check,
+    common_rules,
+    explained_variance,
+    make_envs,
+    resolve_env_id,
+    seeded,
+)
 
 ETA = 1e-8
 LOG_SQRT_2PI = 0.5 * np.log(2 * np.pi)
@@ -115,13 +126,17 @@ class Agent(nn.Module):
     def __init__(self, obs_dim: int, action_dim: int):
         super().__init__()
         self.critic = nn.Sequential(
-            layer_init(nn.Linear(obs_dim, 64)), nn.Tanh(),
-            layer_init(nn.Linear(64, 64)), nn.Tanh(),
+            layer_init(nn.Linear(obs_dim, 64)),
+            nn.Tanh(),
+            layer_init(nn.Linear(64, 64)),
+            nn.Tanh(),
             layer_init(nn.Linear(64, 1), std=1.0),
         )
         self.actor_mean = nn.Sequential(
-            layer_init(nn.Linear(obs_dim, 64)), nn.Tanh(),
-            layer_init(nn.Linear(64, 64)), nn.Tanh(),
+            layer_init(nn.Linear(obs_dim, 64)),
+            nn.Tanh(),
+            layer_init(nn.Linear(64, 64)),
+            nn.Tanh(),
             layer_init(nn.Linear(64, action_dim), std=0.01),
         )
         self.actor_logstd = nn.Parameter(torch.zeros(1, action_dim))
@@ -205,9 +220,12 @@ def collect(rollout: Rollout, agent):
             obs[t] = rollout.next_obs
             action, logprob, value = agent.act(torch.from_numpy(rollout.next_obs))
             actions.append(action), logprobs.append(logprob), values.append(value)
-            next_obs, reward, term, trunc, infos = rollout.envs.step(action.numpy() + rollout.action_start if rollout.action_start else action.numpy())
+            next_obs, reward, term, trunc, infos = rollout.envs.step(
+                action.numpy() + rollout.action_start if rollout.action_start else action.numpy()
+            )
             rewards[t] = rollout.scale_reward(reward, term)
-            if not rollout.bootstrap_truncation:  # --truncation terminal: a time limit ends the episode as a termination does
+            # --truncation terminal: a time limit ends the episode as a termination does
+            if not rollout.bootstrap_truncation:
                 term = term | trunc
             terminated[t], truncated[t] = term, trunc
             rollout.episode_return += reward
@@ -229,9 +247,16 @@ def collect(rollout: Rollout, agent):
     values = torch.stack(values)
     terminated, truncated = torch.from_numpy(terminated), torch.from_numpy(truncated)
     next_values = torch.where(truncated & ~terminated, torch.from_numpy(final_values), values[1:])
-    batch = dict(obs=torch.from_numpy(obs), actions=torch.stack(actions), logprobs=torch.stack(logprobs),
-                 rewards=torch.from_numpy(rewards), values=values[:-1], next_values=next_values,
-                 terminated=terminated.float(), episode_ends=(terminated | truncated).float())
+    batch = dict(
+        obs=torch.from_numpy(obs),
+        actions=torch.stack(actions),
+        logprobs=torch.stack(logprobs),
+        rewards=torch.from_numpy(rewards),
+        values=values[:-1],
+        next_values=next_values,
+        terminated=terminated.float(),
+        episode_ends=(terminated | truncated).float(),
+    )
     return batch, episodes
 
 
@@ -251,9 +276,22 @@ def main(args: Args) -> list[Agent]:
     torch.set_num_threads(args.num_threads)
 
     envs = make_envs(env_id, args.num_envs, exp.video_dir, args.env_backend, exp.seeds, (gym.spaces.Box,))
-    rollout = Rollout(envs, args.num_steps, args.gamma, args.norm_obs, args.norm_reward, exp.seeds, args.truncation == "bootstrap", args.norm_stats)
-    obs_dim, action_dim = int(np.prod(envs.single_observation_space.shape)), int(np.prod(envs.single_action_space.shape))
-    agents = Seeds([seeded(s, lambda: Agent(obs_dim, action_dim)) for s in exp.seeds])  # each seed starts as its single run
+    rollout = Rollout(
+        envs,
+        args.num_steps,
+        args.gamma,
+        args.norm_obs,
+        args.norm_reward,
+        exp.seeds,
+        args.truncation == "bootstrap",
+        args.norm_stats,
+    )
+    obs_dim, action_dim = (
+        int(np.prod(envs.single_observation_space.shape)),
+        int(np.prod(envs.single_action_space.shape)),
+    )
+    # each seed starts as its single run
+    agents = Seeds([seeded(s, lambda: Agent(obs_dim, action_dim)) for s in exp.seeds])
     optimizer = torch.optim.Adam(agents.parameters(), lr=args.learning_rate, eps=1e-5, foreach=True)
     first_iteration, global_step = exp.start(agents, optimizer, rollout, num_iterations)
 
@@ -270,12 +308,20 @@ def main(args: Args) -> list[Agent]:
         with torch.no_grad():
             approx_kl = ((ratio - 1) - logratio).mean()
             clipfrac = ((ratio - 1.0).abs() > args.clip_coef).float().mean()
-            logged = dict(policy_loss=pg_loss, value_loss=v_loss, entropy=entropy_loss, approx_kl=approx_kl, clipfrac=clipfrac)
-        return pg_loss + args.vf_coef * v_loss - args.ent_coef * entropy_loss, torch.stack([logged[n] for n in LOGGED]).detach()
+            logged = dict(
+                policy_loss=pg_loss, value_loss=v_loss, entropy=entropy_loss, approx_kl=approx_kl, clipfrac=clipfrac
+            )
+        return pg_loss + args.vf_coef * v_loss - args.ent_coef * entropy_loss, torch.stack(
+            [logged[n] for n in LOGGED]
+        ).detach()
 
-    normalize_batch, loss_per_seed = agents.per_seed(lambda a: normalize_advantages(a, args.adv_clip)), agents.per_seed(minibatch_loss)
+    normalize_batch, loss_per_seed = (
+        agents.per_seed(lambda a: normalize_advantages(a, args.adv_clip)),
+        agents.per_seed(minibatch_loss),
+    )
     for iteration in range(first_iteration, num_iterations + 1):
-        frac = exp.lr_fraction(iteration, num_iterations)  # 1 - (iteration - 1) / num_iterations, unless resumed with a new budget
+        # 1 - (iteration - 1) / num_iterations, unless resumed with a new budget
+        frac = exp.lr_fraction(iteration, num_iterations)
         optimizer.param_groups[0]["lr"] = lr = frac * args.learning_rate if args.anneal_lr else args.learning_rate
 
         batch, episodes = collect(rollout, agents)
@@ -289,7 +335,8 @@ def main(args: Args) -> list[Agent]:
 
         # flatten the batch: (num_steps, num_envs) -> rows, seed by seed
         b_obs, b_actions, b_logprobs, b_advantages, b_returns, b_values = map(
-            agents.seed_major, (batch["obs"], batch["actions"], batch["logprobs"], advantages, returns, batch["values"]))
+            agents.seed_major, (batch["obs"], batch["actions"], batch["logprobs"], advantages, returns, batch["values"])
+        )
         if args.norm_adv and args.norm_adv_scope == "batch":  # Eq. 15, over the whole batch
             b_advantages = normalize_batch(b_advantages).flatten()
 
@@ -298,7 +345,9 @@ def main(args: Args) -> list[Agent]:
         for epoch in range(args.update_epochs):
             for mb in agents.minibatch_indices(batch_size, minibatch_size):  # each seed its own permutation
                 newlogprob, entropy, newvalue = agents.evaluate(b_obs[mb], b_actions[mb])
-                loss, logged = loss_per_seed(newlogprob, entropy, newvalue, b_logprobs[mb], b_advantages[mb], b_returns[mb], b_values[mb])
+                loss, logged = loss_per_seed(
+                    newlogprob, entropy, newvalue, b_logprobs[mb], b_advantages[mb], b_returns[mb], b_values[mb]
+                )
                 exp.check_finite(loss, agents, iteration, global_step)  # a seed whose loss is not finite stops here
                 optimizer.zero_grad()
                 loss.sum().backward()  # each seed's parameters get its own loss's gradient
@@ -307,12 +356,19 @@ def main(args: Args) -> list[Agent]:
                 stats.add(logged, grad_norm)
             if args.target_kl is not None and stats.last("approx_kl") > args.target_kl:  # one seed: see check_args
                 break
-        exp.after_update(agents, iteration, global_step)  # seeds with non-finite parameters stop; stopped seeds stay frozen
+        # seeds with non-finite parameters stop; stopped seeds stay frozen
+        exp.after_update(agents, iteration, global_step)
 
         sps = exp.sps(global_step)
         for k in range(K):
             exp.log(k, global_step, "charts", learning_rate=lr, SPS=sps)
-            exp.log(k, global_step, "losses", **stats.means(k), explained_variance=explained_variance(agents.by_seed(b_returns)[k], agents.by_seed(b_values)[k]))
+            exp.log(
+                k,
+                global_step,
+                "losses",
+                **stats.means(k),
+                explained_variance=explained_variance(agents.by_seed(b_returns)[k], agents.by_seed(b_values)[k]),
+            )
         exp.progress(iteration, num_iterations, global_step)
         exp.maybe_checkpoint(iteration, global_step)
 
@@ -324,21 +380,31 @@ def check_args(args: Args) -> None:
     """Stop with one sentence naming the flag when settings are inconsistent: the checks every script makes
     (machinery.common_rules), then this script's own."""
     batch_size = args.num_envs * args.num_steps
-    check(common_rules(args) + [
-        (args.num_minibatches >= 1, f"--num-minibatches must be at least 1 (got {args.num_minibatches})."),
-        (args.update_epochs >= 1, f"--update-epochs must be at least 1 (got {args.update_epochs})."),
-        (batch_size % max(args.num_minibatches, 1) == 0,
-         f"--num-minibatches {args.num_minibatches} does not divide the batch of {batch_size} (num_envs x num_steps)."),
-        (args.target_kl is None or args.target_kl > 0, f"--target-kl must be positive (got {args.target_kl})."),
-        (args.num_seeds == 1 or args.target_kl is None, "--target-kl ends each run's epochs at its own point; it needs --num-seeds 1."),
-        (args.adv_clip is None or args.adv_clip > 0, f"--adv-clip must be positive (got {args.adv_clip})."),
-        (args.adv_clip is None or args.norm_adv, "--adv-clip clips normalised advantages; it needs --norm-adv."),
-        (args.norm_adv_scope == "batch" or batch_size // max(args.num_minibatches, 1) > 1,
-         "--norm-adv-scope minibatch needs minibatches of at least 2 samples."),
-        (args.norm_stats in ("run", "env"), f"--norm-stats must be run or env (got {args.norm_stats})."),
-        (0 <= args.gae_lambda <= 1, f"--gae-lambda must lie in [0, 1] (got {args.gae_lambda})."),
-        (0 < args.clip_coef < 1, f"--clip-coef must lie in (0, 1) (got {args.clip_coef})."),
-    ])
+    check(
+        common_rules(args)
+        + [
+            (args.num_minibatches >= 1, f"--num-minibatches must be at least 1 (got {args.num_minibatches})."),
+            (args.update_epochs >= 1, f"--update-epochs must be at least 1 (got {args.update_epochs})."),
+            (
+                batch_size % max(args.num_minibatches, 1) == 0,
+                f"--num-minibatches {args.num_minibatches} does not divide the batch of {batch_size} (num_envs x num_steps).",
+            ),
+            (args.target_kl is None or args.target_kl > 0, f"--target-kl must be positive (got {args.target_kl})."),
+            (
+                args.num_seeds == 1 or args.target_kl is None,
+                "--target-kl ends each run's epochs at its own point; it needs --num-seeds 1.",
+            ),
+            (args.adv_clip is None or args.adv_clip > 0, f"--adv-clip must be positive (got {args.adv_clip})."),
+            (args.adv_clip is None or args.norm_adv, "--adv-clip clips normalised advantages; it needs --norm-adv."),
+            (
+                args.norm_adv_scope == "batch" or batch_size // max(args.num_minibatches, 1) > 1,
+                "--norm-adv-scope minibatch needs minibatches of at least 2 samples.",
+            ),
+            (args.norm_stats in ("run", "env"), f"--norm-stats must be run or env (got {args.norm_stats})."),
+            (0 <= args.gae_lambda <= 1, f"--gae-lambda must lie in [0, 1] (got {args.gae_lambda})."),
+            (0 < args.clip_coef < 1, f"--clip-coef must lie in (0, 1) (got {args.clip_coef})."),
+        ]
+    )
 
 
 if __name__ == "__main__":

@@ -31,6 +31,7 @@ clipped, halved value loss), +mbnorm (advantages normalised per minibatch), +ref
 +lam85 / +lam97 (PPO's GAE lambda at either of CAPO's two; refused on CAPO arms that fuse two GAEs).
 An environment without a presets entry runs at the scripts' defaults, into a --results-dir of the user's only.
 """
+
 import dataclasses
 import fcntl
 import hashlib
@@ -39,16 +40,16 @@ import importlib.util
 import json
 import logging
 import os
-import threading
-import types
-import typing
 import shlex
 import signal
 import statistics
 import subprocess
 import sys
+import threading
 import time
 import tomllib
+import types
+import typing
 from concurrent.futures import ThreadPoolExecutor, as_completed
 from dataclasses import dataclass
 from importlib import metadata
@@ -57,29 +58,66 @@ from pathlib import Path
 import tyro
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from code_hash import CODE_HASH_SCHEME, local_modules, normalised_code, tree_sha256  # noqa: E402,F401 (normalised_code: for the tests)
+from code_hash import CODE_HASH_SCHEME, local_modules, tree_sha256  # noqa: E402 (after the path)
 
 ROOT = Path(__file__).resolve().parent.parent
-PAPER_ENVS = ("CartPole-v1", "Acrobot-v1", "LunarLander-v3", "MountainCarContinuous-v0", "LunarLanderContinuous-v3", "BipedalWalker-v3")
-MUJOCO_ENVS = ("Hopper-v4", "Walker2d-v4", "HalfCheetah-v4", "InvertedPendulum-v4", "Humanoid-v4", "Pusher-v5")  # beyond the paper (the mujoco extra): never in its tables or IQM
+PAPER_ENVS = (
+    "CartPole-v1",
+    "Acrobot-v1",
+    "LunarLander-v3",
+    "MountainCarContinuous-v0",
+    "LunarLanderContinuous-v3",
+    "BipedalWalker-v3",
+)
+# beyond the paper (the mujoco extra): never in its tables or IQM
+MUJOCO_ENVS = ("Hopper-v4", "Walker2d-v4", "HalfCheetah-v4", "InvertedPendulum-v4", "Humanoid-v4", "Pusher-v5")
 CONTINUOUS = {"MountainCarContinuous-v0", "LunarLanderContinuous-v3", "BipedalWalker-v3", *MUJOCO_ENVS}
 ALGOS = ("capo", "ppo", "a2c")
 # Ablation arms (scripts/ablations.sh): CAPO with one switch thrown; each uses CAPO's presets.
-ABLATIONS = {"capo-adv-only": {"adaptive_clip": False}, "capo-clip-only": {"adaptive_advantage": False},
-             "capo-batch-mean": {"omega_source": "batch-mean"}, "capo-shuffled": {"omega_source": "shuffled"}}
+ABLATIONS = {
+    "capo-adv-only": {"adaptive_clip": False},
+    "capo-clip-only": {"adaptive_advantage": False},
+    "capo-batch-mean": {"omega_source": "batch-mean"},
+    "capo-shuffled": {"omega_source": "shuffled"},
+}
 # Switches of what PPO and CAPO share (issue 10's sensitivity study), appended to an arm as "+name".
-SWITCHES = {"term": {"truncation": "terminal"},                   # CleanRL (and the paper's d_t): time limits end episodes
-            "vclip": {"clip_vloss": True, "vf_coef": 0.25},      # CleanRL's value loss: clipped, and 0.5 x its vf_coef 0.5
-            "mbnorm": {"norm_adv_scope": "minibatch"}}           # CleanRL's advantage normalisation scope
-SWITCHES["ref"] = {**SWITCHES["term"], **SWITCHES["vclip"], **SWITCHES["mbnorm"]}  # CleanRL's ppo.py; with [env.ref] of the presets:
+# CleanRL (and the paper's d_t): time limits end episodes
+# CleanRL's value loss: clipped, and 0.5 x its vf_coef 0.5
+SWITCHES = {
+    "term": {"truncation": "terminal"},
+    "vclip": {"clip_vloss": True, "vf_coef": 0.25},
+    "mbnorm": {"norm_adv_scope": "minibatch"},
+}  # CleanRL's advantage normalisation scope
+# CleanRL's ppo.py; with [env.ref] of the presets:
+SWITCHES["ref"] = {**SWITCHES["term"], **SWITCHES["vclip"], **SWITCHES["mbnorm"]}
 # CleanRL's ppo_continuous_action.py (ent_coef 0, normalisation statistics per env that see the final observations)
 # PPO at each of the two lambda CAPO mixes (issue 26); not on CAPO arms that fuse two GAEs, where --gae-lambda is unused
 SWITCHES |= {"lam85": {"gae_lambda": 0.85}, "lam97": {"gae_lambda": 0.97}}
-PRESET_TABLES = {"all": ("capo", "ppo", "a2c"), "ppo_capo": ("capo", "ppo"), "ppo": ("ppo",), "capo": ("capo",), "a2c": ("a2c",),
-                 "ref": ("capo", "ppo")}  # [env.ref]: what +ref adds on that environment (CleanRL's continuous PPO differs from ppo.py)
-SET_BY_RUNNER = {"env_id", "seed", "run_dir", "run_name", "num_threads", "total_timesteps", "exp_name", "save_model", "capture_video",
-                 "num_seeds", "checkpoint_every", "resume"}
-SEED_FAILED = 3  # a training process's exit code when one or more of its seeds failed (failed.json) and the others finished
+# [env.ref]: what +ref adds on that environment (CleanRL's continuous PPO differs from ppo.py)
+PRESET_TABLES = {
+    "all": ("capo", "ppo", "a2c"),
+    "ppo_capo": ("capo", "ppo"),
+    "ppo": ("ppo",),
+    "capo": ("capo",),
+    "a2c": ("a2c",),
+    "ref": ("capo", "ppo"),
+}
+SET_BY_RUNNER = {
+    "env_id",
+    "seed",
+    "run_dir",
+    "run_name",
+    "num_threads",
+    "total_timesteps",
+    "exp_name",
+    "save_model",
+    "capture_video",
+    "num_seeds",
+    "checkpoint_every",
+    "resume",
+}
+# a training process's exit code when one or more of its seeds failed (failed.json) and the others finished
+SEED_FAILED = 3
 EVAL_EPISODES = 10  # episodes of each run's final, deterministic evaluation
 # A run's evaluation env (gymnasium's, one env) is seeded EVAL_SEED_OFFSET + its seed. The scripts' training envs are
 # seeded below 2^31 - 2^16 (their env_seeds), so an evaluation episode never starts where a training episode did.
@@ -137,15 +175,23 @@ def parse_arm(arm: str) -> tuple[str, dict]:
     """An arm's base algorithm and the settings its name adds: 'capo-batch-mean+ref' -> ('capo', {...})."""
     head, *switches = arm.split("+")
     if head not in ALGOS and head not in ABLATIONS:
-        sys.exit(f"error: --algos {arm}{'' if head == arm else ': ' + head} is not one of {', '.join((*ALGOS, *ABLATIONS))}.")
+        sys.exit(
+            f"error: --algos {arm}{'' if head == arm else ': ' + head} is not one of {', '.join((*ALGOS, *ABLATIONS))}."
+        )
     for s in switches:
         if s not in SWITCHES:
             sys.exit(f"error: --algos {arm}: +{s} is not one of {', '.join('+' + k for k in SWITCHES)}.")
     if head == "a2c" and switches:
         sys.exit(f"error: --algos {arm}: the +switches change PPO and CAPO only.")
-    if (lam := next((s for s in switches if "gae_lambda" in SWITCHES[s]), None)) and head in ("capo", *ABLATIONS) and head != "capo-clip-only":
-        sys.exit(f"error: --algos {arm}: +{lam} sets the single GAE lambda, which {head} does not use (it fuses lambda_s and "
-                 "lambda_l); it applies to ppo and capo-clip-only.")
+    if (
+        (lam := next((s for s in switches if "gae_lambda" in SWITCHES[s]), None))
+        and head in ("capo", *ABLATIONS)
+        and head != "capo-clip-only"
+    ):
+        sys.exit(
+            f"error: --algos {arm}: +{lam} sets the single GAE lambda, which {head} does not use (it fuses lambda_s and "
+            "lambda_l); it applies to ppo and capo-clip-only."
+        )
     settings = dict(ABLATIONS.get(head, {}))
     for s in switches:
         settings.update(SWITCHES[s])
@@ -156,7 +202,8 @@ def base_algo(algo: str) -> str:
     return parse_arm(algo)[0]
 
 
-ACTION_KINDS: dict[str, bool] = {}  # environment -> whether its actions are continuous, for environments not listed above
+# environment -> whether its actions are continuous, for environments not listed above
+ACTION_KINDS: dict[str, bool] = {}
 
 
 def continuous(env_id: str) -> bool:
@@ -235,23 +282,32 @@ def validate_presets(presets: dict, envs: tuple[str, ...], path: Path) -> None:
             if key in ("total_timesteps", "budget", "checkpoint_every"):
                 if key == "budget" and not isinstance(value, str):
                     sys.exit(f"error: {where} budget must be a string (got {value!r}).")
-                if key == "checkpoint_every" and not (isinstance(value, int) and not isinstance(value, bool) and value >= 0):
+                if key == "checkpoint_every" and not (
+                    isinstance(value, int) and not isinstance(value, bool) and value >= 0
+                ):
                     sys.exit(f"error: {where} checkpoint_every must be a number of steps, 0 or more (got {value!r}).")
                 continue
             if key not in PRESET_TABLES:
-                sys.exit(f"error: {where} has an unknown key {key}; expected total_timesteps, budget, checkpoint_every or the tables {', '.join(PRESET_TABLES)}.")
+                sys.exit(
+                    f"error: {where} has an unknown key {key}; expected total_timesteps, budget, checkpoint_every or the tables {', '.join(PRESET_TABLES)}."
+                )
             if not isinstance(value, dict):
                 sys.exit(f"error: {where} {key} must be a table ([{env_id}.{key}]), not {type(value).__name__}.")
             for field, v in value.items():
                 if field in SET_BY_RUNNER:
                     sys.exit(f"error: {path} [{env_id}.{key}] {field} is set by the runner, not by a presets table.")
-                for script in dict.fromkeys(script_for(algo, env_id) for algo in PRESET_TABLES[key]):  # ordered: the same message every run
+                # ordered: the same message every run
+                for script in dict.fromkeys(script_for(algo, env_id) for algo in PRESET_TABLES[key]):
                     hints = typing.get_type_hints(load_args_class(script))
                     if field not in hints:
-                        sys.exit(f"error: {path} [{env_id}.{key}] {field} is not a setting of {script} (see python {script} --help).")
+                        sys.exit(
+                            f"error: {path} [{env_id}.{key}] {field} is not a setting of {script} (see python {script} --help)."
+                        )
                     if not accepts(hints[field], v):
-                        sys.exit(f"error: {path} [{env_id}.{key}] {field} = {v!r} does not fit {script}'s --{field.replace('_', '-')} "
-                                 f"({getattr(hints[field], '__name__', hints[field])}).")
+                        sys.exit(
+                            f"error: {path} [{env_id}.{key}] {field} = {v!r} does not fit {script}'s --{field.replace('_', '-')} "
+                            f"({getattr(hints[field], '__name__', hints[field])})."
+                        )
 
 
 def read_presets(path: Path) -> dict:
@@ -272,7 +328,8 @@ def build_grid(args: Args) -> list[Run]:
     for env_id in args.envs:
         for algo in args.algos:
             script = script_for(algo, env_id)
-            preset = presets.get(env_id) or {"total_timesteps": load_args_class(script)().total_timesteps}  # the script's budget
+            # the script's budget
+            preset = presets.get(env_id) or {"total_timesteps": load_args_class(script)().total_timesteps}
             flags = tuple(preset_flags(preset, algo, args.total_timesteps))
             runs += [Run(env_id, algo, seed, script, flags) for seed in args.seeds]
     return runs
@@ -310,9 +367,25 @@ def command(group: tuple[Run, ...], args: Args, resume: bool = False) -> list[st
     several = [] if len(group) == 1 else ["--num-seeds", str(len(group))]
     name = run.name if len(group) == 1 else f"{run.env_id}__{run.algo}__seed{{seed}}"
     every = checkpoint_every(run.env_id, args)
-    return [sys.executable, str(ROOT / run.script), "--env-id", run.env_id, "--seed", str(run.seed), *run.flags, *several,
-            "--num-threads", "1", "--run-dir", str(args.run_dir), "--run-name", name, "--save-model",
-            *(["--checkpoint-every", str(every)] if every else []), *(["--resume"] if resume else [])]
+    return [
+        sys.executable,
+        str(ROOT / run.script),
+        "--env-id",
+        run.env_id,
+        "--seed",
+        str(run.seed),
+        *run.flags,
+        *several,
+        "--num-threads",
+        "1",
+        "--run-dir",
+        str(args.run_dir),
+        "--run-name",
+        name,
+        "--save-model",
+        *(["--checkpoint-every", str(every)] if every else []),
+        *(["--resume"] if resume else []),
+    ]
 
 
 def checkpoint_step(group: tuple[Run, ...], made: list[dict], args: Args) -> int | None:
@@ -331,8 +404,10 @@ def checkpoint_step(group: tuple[Run, ...], made: list[dict], args: Args) -> int
         try:
             return torch.load(path, weights_only=True)["global_step"]
         except Exception as e:  # this group's checkpoint, unreadable now: kept, for a person to look at
-            raise RuntimeError(f"{path} was written by this group's process but cannot be read ({type(e).__name__}: {e}); "
-                               "it is kept: delete it to train the group from the start.") from e
+            raise RuntimeError(
+                f"{path} was written by this group's process but cannot be read ({type(e).__name__}: {e}); "
+                "it is kept: delete it to train the group from the start."
+            ) from e
     print(f"note: {path} was not written by this group's process (other seeds, settings or script); it starts over.")
     path.unlink()
     return None
@@ -345,16 +420,24 @@ def result_path(run: Run, results_dir: Path) -> Path:
 def read_events(event_dir: Path) -> dict:
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
-    logging.getLogger("tensorboard").setLevel(logging.ERROR)  # after a resume it reports the purge_step as a "TensorFlow restart"
+    # after a resume it reports the purge_step as a "TensorFlow restart"
+    logging.getLogger("tensorboard").setLevel(logging.ERROR)
     acc = EventAccumulator(str(event_dir), size_guidance={"scalars": 0})
     acc.Reload()
     scalars = {tag: acc.Scalars(tag) for tag in acc.Tags()["scalars"]}
     sps = scalars.get("charts/SPS")
-    out = {"sps": sps[-1].value if sps else None, "returns": [[e.step, round(e.value, 3)] for e in scalars.get("charts/episodic_return", [])]}
+    out = {
+        "sps": sps[-1].value if sps else None,
+        "returns": [[e.step, round(e.value, 3)] for e in scalars.get("charts/episodic_return", [])],
+    }
     if "capo/omega_mean" in scalars:
-        out["mechanism"] = {"columns": ["step", "omega_mean", "omega_std", "eps_mean"],
-                            "rows": [[a.step, round(a.value, 5), round(b.value, 5), round(c.value, 5)] for a, b, c in
-                                     zip(scalars["capo/omega_mean"], scalars["capo/omega_std"], scalars["capo/eps_mean"])]}
+        out["mechanism"] = {
+            "columns": ["step", "omega_mean", "omega_std", "eps_mean"],
+            "rows": [
+                [a.step, round(a.value, 5), round(b.value, 5), round(c.value, 5)]
+                for a, b, c in zip(scalars["capo/omega_mean"], scalars["capo/omega_std"], scalars["capo/eps_mean"])
+            ],
+        }
     return out
 
 
@@ -372,14 +455,17 @@ def load_args_class(script: str) -> type:
 
 def full_args(run: Run) -> dict:
     """Every argument the script runs with: its defaults overridden by the run's flags."""
-    return vars(tyro.cli(load_args_class(run.script), args=["--env-id", run.env_id, "--seed", str(run.seed), *run.flags]))
+    return vars(
+        tyro.cli(load_args_class(run.script), args=["--env-id", run.env_id, "--seed", str(run.seed), *run.flags])
+    )
 
 
 def script_sha256(script: str) -> str:
     return hashlib.sha256((ROOT / script).read_bytes()).hexdigest()
 
 
-CODE_HASHES: dict[str, str] = {}  # the bytes' SHA-256 (the script's and its local modules') -> the code's: parsed once per version
+# the bytes' SHA-256 (the script's and its local modules') -> the code's: parsed once per version
+CODE_HASHES: dict[str, str] = {}
 
 
 def script_code_sha256(script: str) -> str:
@@ -395,8 +481,13 @@ def script_code_sha256(script: str) -> str:
 def fingerprint(run: Run) -> dict:
     """What determines a run's result: its script (name and code) and every argument it runs with. The bytes' hash
     is recorded too, for information (scripts/report.py reads it); whether a result is current is the code's."""
-    return {"script": run.script, "script_code_sha256": script_code_sha256(run.script), "code_hash_scheme": CODE_HASH_SCHEME,
-            "script_sha256": script_sha256(run.script), "args": full_args(run)}
+    return {
+        "script": run.script,
+        "script_code_sha256": script_code_sha256(run.script),
+        "code_hash_scheme": CODE_HASH_SCHEME,
+        "script_sha256": script_sha256(run.script),
+        "args": full_args(run),
+    }
 
 
 def staleness(run: Run, path: Path) -> str | None:
@@ -419,17 +510,23 @@ def staleness(run: Run, path: Path) -> str | None:
     elif "script_code_sha256" not in meta:
         reasons.append("records no code hash")
     elif meta.get("code_hash_scheme") not in (2, CODE_HASH_SCHEME):  # scheme 3 of a script alone is its scheme-2 hash
-        reasons.append("records the code hash of an older kind, which depends on the Python version "
-                       "(python scripts/migrate_code_hash.py converts a store without rerunning it)")
+        reasons.append(
+            "records the code hash of an older kind, which depends on the Python version "
+            "(python scripts/migrate_code_hash.py converts a store without rerunning it)"
+        )
     elif meta["script_code_sha256"] != now["script_code_sha256"]:
-        reasons.append(f"made by another version of {run.script} (its code differs; scripts/rekey.py re-keys the runs "
-                       "of a version proven to train alike)")
+        reasons.append(
+            f"made by another version of {run.script} (its code differs; scripts/rekey.py re-keys the runs "
+            "of a version proven to train alike)"
+        )
     return "; ".join(reasons) or None
 
 
 def git_commit() -> str:
     try:
-        return subprocess.run(["git", "rev-parse", "HEAD"], cwd=ROOT, capture_output=True, text=True, check=True).stdout.strip()
+        return subprocess.run(
+            ["git", "rev-parse", "HEAD"], cwd=ROOT, capture_output=True, text=True, check=True
+        ).stdout.strip()
     except (OSError, subprocess.CalledProcessError):
         return "unknown"
 
@@ -440,20 +537,31 @@ def execute(group: tuple[Run, ...], args: Args) -> tuple[tuple[Run, ...], dict[R
     SEED_FAILED loses only the seeds that wrote failed.json; any other non-zero exit, all of them."""
     log_path = args.run_dir / f"{group_name(group)}.log"
     args.run_dir.mkdir(parents=True, exist_ok=True)
-    made = [fingerprint(run) for run in group]  # before the run: the script and presets that are started are the ones recorded
+    # before the run: the script and presets that are started are the ones recorded
+    made = [fingerprint(run) for run in group]
     resumed_from = checkpoint_step(group, made, args)
     if resumed_from is None:
-        for run, fp in zip(group, made):  # a killed attempt's events, failure or model, or a checkpoint left by another packing, would mix with this one's
+        # a killed attempt's events, failure or model, or a checkpoint left by another packing, would mix with this one's
+        for run, fp in zip(group, made):
             folder = args.run_dir / run.name
-            for old in [*folder.glob("events.*"), *(folder / name for name in ("checkpoint.pt", "process.json", "failed.json", f"{fp['args']['exp_name']}.pt"))]:
+            for old in [
+                *folder.glob("events.*"),
+                *(
+                    folder / name
+                    for name in ("checkpoint.pt", "process.json", "failed.json", f"{fp['args']['exp_name']}.pt")
+                ),
+            ]:
                 old.unlink(missing_ok=True)
         (args.run_dir / group[0].name).mkdir(exist_ok=True)
-        (args.run_dir / group[0].name / "process.json").write_text(json.dumps({"seeds": [r.seed for r in group], "made": made}))
+        (args.run_dir / group[0].name / "process.json").write_text(
+            json.dumps({"seeds": [r.seed for r in group], "made": made})
+        )
     start = time.time()
     env = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
     preset = read_presets(args.presets).get(group[0].env_id)
     cmd = command(group, args, resume=resumed_from is not None)
-    with open(log_path, "w" if resumed_from is None else "a") as log:  # a resumed process's log follows its first attempt's
+    # a resumed process's log follows its first attempt's
+    with open(log_path, "w" if resumed_from is None else "a") as log:
         with START_LOCK:
             if STOPPING.is_set():
                 return group, {run: "not started" for run in group}, log_path
@@ -462,8 +570,11 @@ def execute(group: tuple[Run, ...], args: Args) -> tuple[tuple[Run, ...], dict[R
         code = proc.wait()
         RUNNING.discard(proc)
     wall = time.time() - start
-    failed = {run: seed_failure(args.run_dir / run.name / "failed.json") for run in group
-              if code == SEED_FAILED and (args.run_dir / run.name / "failed.json").exists()}
+    failed = {
+        run: seed_failure(args.run_dir / run.name / "failed.json")
+        for run in group
+        if code == SEED_FAILED and (args.run_dir / run.name / "failed.json").exists()
+    }
     if code == SEED_FAILED and not failed:
         return group, {run: f"exit {code}, but no seed wrote its failed.json" for run in group}, log_path
     if code not in (0, SEED_FAILED):
@@ -472,25 +583,42 @@ def execute(group: tuple[Run, ...], args: Args) -> tuple[tuple[Run, ...], dict[R
         if run in failed:
             continue
         try:
-            evaluation = evaluate_model(args.run_dir / run.name / f"{fp['args']['exp_name']}.pt", EVAL_SEED_OFFSET + run.seed)
-        except (Exception, SystemExit) as e:  # evaluate.py's checks end in sys.exit: here they are this seed's failure, not the sweep's
+            evaluation = evaluate_model(
+                args.run_dir / run.name / f"{fp['args']['exp_name']}.pt", EVAL_SEED_OFFSET + run.seed
+            )
+        # evaluate.py's checks end in sys.exit: here they are this seed's failure, not the sweep's
+        except (Exception, SystemExit) as e:
             failed[run] = f"evaluation failed: {e.code if isinstance(e, SystemExit) else f'{type(e).__name__}: {e}'}"
             continue
         result = read_events(args.run_dir / run.name)
         result["evaluation"] = evaluation
-        result["meta"] = {"env_id": run.env_id, "algo": run.algo, "seed": run.seed, **fp, "preset": preset,
-                          "arm_settings": parse_arm(run.algo)[1], "command": shlex.join(["python", run.script, *cmd[2:]]),
-                          "process": {"seeds": [r.seed for r in group], "wall_time_s": round(wall, 1), "resumed_from_step": resumed_from,
-                                      "failed_seeds": sorted(r.seed for r in failed)},
-                          "wall_time_s": round(wall, 1), "sps": result.pop("sps"), "git_commit": git_commit(),
-                          "versions": {p: metadata.version(p) for p in ("torch", "gymnasium", "numpy")},
-                          "python": sys.version.split()[0]}
+        result["meta"] = {
+            "env_id": run.env_id,
+            "algo": run.algo,
+            "seed": run.seed,
+            **fp,
+            "preset": preset,
+            "arm_settings": parse_arm(run.algo)[1],
+            "command": shlex.join(["python", run.script, *cmd[2:]]),
+            "process": {
+                "seeds": [r.seed for r in group],
+                "wall_time_s": round(wall, 1),
+                "resumed_from_step": resumed_from,
+                "failed_seeds": sorted(r.seed for r in failed),
+            },
+            "wall_time_s": round(wall, 1),
+            "sps": result.pop("sps"),
+            "git_commit": git_commit(),
+            "versions": {p: metadata.version(p) for p in ("torch", "gymnasium", "numpy")},
+            "python": sys.version.split()[0],
+        }
         path = result_path(run, args.results_dir)
         path.parent.mkdir(parents=True, exist_ok=True)
         tmp = path.with_suffix(".json.tmp")
         tmp.write_text(json.dumps(result, separators=(",", ":")))
         os.replace(tmp, path)
-    for name in ("checkpoint.pt", "process.json"):  # recorded as far as it got: a rerun of the failed seeds is another packing, started afresh
+    # recorded as far as it got: a rerun of the failed seeds is another packing, started afresh
+    for name in ("checkpoint.pt", "process.json"):
         (args.run_dir / group[0].name / name).unlink(missing_ok=True)
     return group, failed, log_path
 
@@ -531,28 +659,60 @@ def evaluate_model(path: Path, env_seed: int, episodes: int = EVAL_EPISODES, mod
             returns.append(episode_return)
             episode_return = 0.0
     envs.close()
-    return {"episodes": episodes, "mean": float(np.mean(returns)), "std": float(np.std(returns)), "returns": returns,
-            "deterministic": True, "env_seed": env_seed}
+    return {
+        "episodes": episodes,
+        "mean": float(np.mean(returns)),
+        "std": float(np.std(returns)),
+        "returns": returns,
+        "deterministic": True,
+        "env_seed": env_seed,
+    }
 
 
 def write_slurm(path: Path, groups: list[tuple[Run, ...]], args: Args) -> None:
-    passthrough = ["--algos", *args.algos, "--envs", *args.envs, "--seeds", *map(str, args.seeds), "--seeds-per-process", str(args.seeds_per_process),
-                   *(["--checkpoint-every", str(args.checkpoint_every)] if args.checkpoint_every is not None else []),
-                   "--presets", str(args.presets), "--results-dir", str(args.results_dir), "--run-dir", str(args.run_dir)]
+    passthrough = [
+        "--algos",
+        *args.algos,
+        "--envs",
+        *args.envs,
+        "--seeds",
+        *map(str, args.seeds),
+        "--seeds-per-process",
+        str(args.seeds_per_process),
+        *(["--checkpoint-every", str(args.checkpoint_every)] if args.checkpoint_every is not None else []),
+        "--presets",
+        str(args.presets),
+        "--results-dir",
+        str(args.results_dir),
+        "--run-dir",
+        str(args.run_dir),
+    ]
     if args.total_timesteps is not None:
         passthrough += ["--total-timesteps", str(args.total_timesteps)]
     if args.rerun_stale:
         passthrough.append("--rerun-stale")
     out_dir = args.run_dir.resolve()
     out_dir.mkdir(parents=True, exist_ok=True)  # sbatch opens --output before the script runs and creates no folder
-    lines = ["#!/bin/bash", "#SBATCH --job-name=capo-sweep", f"#SBATCH --array=0-{len(groups) - 1}", "#SBATCH --cpus-per-task=1",
-             f'#SBATCH --output="{out_dir}/slurm-%A_%a.out"', "#SBATCH --open-mode=append", "#SBATCH --requeue",
-             "# one array task per group of seeds (one process); a task trains only its seeds whose results are not current,",
-             "# and a requeued (preempted) task resumes its process from the checkpoint it left",
-             "# groups by index:"]
+    lines = [
+        "#!/bin/bash",
+        "#SBATCH --job-name=capo-sweep",
+        f"#SBATCH --array=0-{len(groups) - 1}",
+        "#SBATCH --cpus-per-task=1",
+        f'#SBATCH --output="{out_dir}/slurm-%A_%a.out"',
+        "#SBATCH --open-mode=append",
+        "#SBATCH --requeue",
+        "# one array task per group of seeds (one process); a task trains only its seeds whose results are not current,",
+        "# and a requeued (preempted) task resumes its process from the checkpoint it left",
+        "# groups by index:",
+    ]
     lines += [f"#   {i}: {group_name(group)}" for i, group in enumerate(groups)]
-    lines += ["set -euo pipefail", f"mkdir -p {shlex.quote(str(out_dir))}", f"cd {shlex.quote(str(ROOT))}",
-              shlex.join([sys.executable, str(Path(__file__).resolve()), *passthrough, "--workers", "1"]) + ' --only-index "$SLURM_ARRAY_TASK_ID"']
+    lines += [
+        "set -euo pipefail",
+        f"mkdir -p {shlex.quote(str(out_dir))}",
+        f"cd {shlex.quote(str(ROOT))}",
+        shlex.join([sys.executable, str(Path(__file__).resolve()), *passthrough, "--workers", "1"])
+        + ' --only-index "$SLURM_ARRAY_TASK_ID"',
+    ]
     path.write_text("\n".join(lines) + "\n")
     print(f"wrote {path}: {len(groups)} array tasks; submit with: sbatch {shlex.quote(str(path))}")
 
@@ -575,7 +735,8 @@ def lock(directory: Path) -> tuple[int, Path]:
                 break
         except FileNotFoundError:
             pass
-        os.close(fd)  # a finishing sweep removed this file between our open and our lock: the lock is the file now there
+        # a finishing sweep removed this file between our open and our lock: the lock is the file now there
+        os.close(fd)
     os.ftruncate(fd, 0)  # for the message of a sweep refused while this one holds it
     os.pwrite(fd, str(os.getpid()).encode(), 0)
     return fd, path
@@ -603,7 +764,11 @@ def run_safely(group: tuple[Run, ...], args: Args) -> tuple[tuple[Run, ...], dic
     try:
         return execute(group, args)
     except Exception as e:
-        return group, {run: f"runner error: {type(e).__name__}: {e}" for run in group}, args.run_dir / f"{group_name(group)}.log"
+        return (
+            group,
+            {run: f"runner error: {type(e).__name__}: {e}" for run in group},
+            args.run_dir / f"{group_name(group)}.log",
+        )
 
 
 # --- wall-time estimates --------------------------------------------------------------------------------
@@ -626,7 +791,9 @@ def store_speeds(cell: Path) -> dict[int, float]:
     return {k: sum(v) / len(v) for k, v in store.items()}
 
 
-def measured_speeds(env_id: str, algo: str, results_dir: Path, throughput_dir: Path) -> list[tuple[str, dict[int, float]]]:
+def measured_speeds(
+    env_id: str, algo: str, results_dir: Path, throughput_dir: Path
+) -> list[tuple[str, dict[int, float]]]:
     """Per-seed steps per second of (env_id, algo) by the number of seeds that shared a process, from each source in
     the order they are trusted: the store's own results; for an arm with a GAE-lambda switch, which changes a number
     and not the work, the store's results of the arm without it (ppo+lam85+ref runs as fast as ppo+ref); then
@@ -639,11 +806,20 @@ def measured_speeds(env_id: str, algo: str, results_dir: Path, throughput_dir: P
     script = script_for(algo, env_id)
     for name in ("throughput_seeds.json", "throughput_mujoco.json", "throughput.json"):
         try:
-            rows = [r for r in json.loads((throughput_dir / name).read_text())
-                    if (r.get("env"), r.get("script"), r.get("backend")) == (env_id, script, "gymnasium") and r.get("train_sps", 0) > 0]
+            rows = [
+                r
+                for r in json.loads((throughput_dir / name).read_text())
+                if (r.get("env"), r.get("script"), r.get("backend")) == (env_id, script, "gymnasium")
+                and r.get("train_sps", 0) > 0
+            ]
         except (OSError, ValueError, AttributeError, TypeError):  # absent or not throughput.py's: no speeds from it
             rows = []
-        sources.append((f"{throughput_dir.name}/{name}", {r.get("num_seeds", 1): r["train_sps"] / r.get("num_seeds", 1) for r in rows}))
+        sources.append(
+            (
+                f"{throughput_dir.name}/{name}",
+                {r.get("num_seeds", 1): r["train_sps"] / r.get("num_seeds", 1) for r in rows},
+            )
+        )
     return sources
 
 
@@ -670,7 +846,9 @@ def per_seed_factor(k: int, gains: dict[int, float]) -> float:
     return (gains[below] + (gains[above] - gains[below]) * (k - below) / (above - below)) / k
 
 
-def seed_speed(sources: list[tuple[str, dict[int, float]]], k: int, gains: dict[int, float] | None = None) -> tuple[float | None, str | None]:
+def seed_speed(
+    sources: list[tuple[str, dict[int, float]]], k: int, gains: dict[int, float] | None = None
+) -> tuple[float | None, str | None]:
     """The per-seed speed of a process of k seeds and, unless the store measured it at k, where it comes from: a
     measurement at k from the first source that has one, else the one at the nearest k measured, scaled from its
     size to k by the measured packing gains (per_seed_factor)."""
@@ -686,7 +864,9 @@ def seed_speed(sources: list[tuple[str, dict[int, float]]], k: int, gains: dict[
     return None, "unknown"
 
 
-def group_seconds(groups: list[tuple[Run, ...]], results_dir: Path, throughput_dir: Path = ROOT / "benchmark") -> list[tuple[float | None, str | None]]:
+def group_seconds(
+    groups: list[tuple[Run, ...]], results_dir: Path, throughput_dir: Path = ROOT / "benchmark"
+) -> list[tuple[float | None, str | None]]:
     """Each group's estimated training time (its budget at the per-seed speed of a process of its size) and the
     fallback its speed comes from (None: measured in the store at that size; "unknown": no speed, no estimate)."""
     sources, out, gains = {}, [], packing_gains(throughput_dir)
@@ -708,7 +888,9 @@ def makespan(seconds: list[float], workers: int) -> float:
     return max(slots)
 
 
-def wall_estimate(groups: list[tuple[Run, ...]], results_dir: Path, workers: int, throughput_dir: Path = ROOT / "benchmark") -> dict:
+def wall_estimate(
+    groups: list[tuple[Run, ...]], results_dir: Path, workers: int, throughput_dir: Path = ROOT / "benchmark"
+) -> dict:
     """The groups' estimated wall time at `workers` processes at once, in the sweep's order: {"total": s, "envs":
     {env: s, each environment's groups run alone}, "fallbacks": [(group, source)], "unknown": [groups]}, seconds of
     the groups with a speed only."""
@@ -735,9 +917,14 @@ def duration(seconds: float) -> str:
 
 def print_estimate(groups: list[tuple[Run, ...]], args: Args) -> None:
     est = wall_estimate(groups, args.results_dir, args.workers)
-    parts = [f"{env} {duration(est['envs'][env]) if env in est['envs'] else 'unknown'}" for env in dict.fromkeys(g[0].env_id for g in groups)]
-    print(f"estimated wall time at --workers {args.workers}: {duration(est['total'])}"
-          f"{' for the runs of known speed' if est['unknown'] else ''} ({', '.join(parts)})")
+    parts = [
+        f"{env} {duration(est['envs'][env]) if env in est['envs'] else 'unknown'}"
+        for env in dict.fromkeys(g[0].env_id for g in groups)
+    ]
+    print(
+        f"estimated wall time at --workers {args.workers}: {duration(est['total'])}"
+        f"{' for the runs of known speed' if est['unknown'] else ''} ({', '.join(parts)})"
+    )
     notes: dict[tuple, int] = {}  # one line per (environment, arm, seeds per process, source), not per group
     for group, source in [*est["fallbacks"], *((g, None) for g in est["unknown"])]:
         key = (group[0].env_id, group[0].algo, len(group), source)
@@ -755,33 +942,50 @@ def main(args: Args) -> None:
     if bad := [s for s in args.seeds if not 0 <= s < 2**32]:
         sys.exit(f"error: --seeds {bad[0]} is outside [0, 2^32 - 1], the seeds numpy takes.")
     if args.total_timesteps is not None and args.total_timesteps < 1:
-        sys.exit(f"error: --total-timesteps must be a positive number of steps (got {args.total_timesteps}); leave it out for the presets' budgets.")
-    args = dataclasses.replace(args, algos=tuple(dict.fromkeys(args.algos)), envs=tuple(dict.fromkeys(args.envs)),
-                               seeds=tuple(dict.fromkeys(args.seeds)))  # a repeated seed would be one run twice
-    trial = args.total_timesteps is not None  # a trial keeps out of the store and out of the store's runs and checkpoints
+        sys.exit(
+            f"error: --total-timesteps must be a positive number of steps (got {args.total_timesteps}); leave it out for the presets' budgets."
+        )
+    args = dataclasses.replace(
+        args,
+        algos=tuple(dict.fromkeys(args.algos)),
+        envs=tuple(dict.fromkeys(args.envs)),
+        seeds=tuple(dict.fromkeys(args.seeds)),
+    )  # a repeated seed would be one run twice
+    # a trial keeps out of the store and out of the store's runs and checkpoints
+    trial = args.total_timesteps is not None
     if args.run_dir is None:
         args = dataclasses.replace(args, run_dir=ROOT / "runs" / ("trial-runs" if trial else "benchmark"))
     if args.results_dir is None:
-        args = dataclasses.replace(args, results_dir=ROOT / "runs" / "trial-results" if trial else ROOT / "benchmark" / "results")
+        args = dataclasses.replace(
+            args, results_dir=ROOT / "runs" / "trial-results" if trial else ROOT / "benchmark" / "results"
+        )
         if trial:
-            print(f"note: --total-timesteps overrides the presets' budgets, so results go to {args.results_dir}, "
-                  "not the committed store (give --results-dir to choose).")
+            print(
+                f"note: --total-timesteps overrides the presets' budgets, so results go to {args.results_dir}, "
+                "not the committed store (give --results-dir to choose)."
+            )
     if (need := [e for e in args.envs if e in MUJOCO_ENVS]) and importlib.util.find_spec("mujoco") is None:
-        sys.exit(f"error: --envs {need[0]} needs MuJoCo, which is not installed: pip install -e \".[mujoco]\".")
+        sys.exit(f'error: --envs {need[0]} needs MuJoCo, which is not installed: pip install -e ".[mujoco]".')
     unpreset = [e for e in args.envs if e not in read_presets(args.presets)]
     if unpreset and args.results_dir.resolve() == (ROOT / "benchmark" / "results").resolve():
-        sys.exit(f"error: --envs {unpreset[0]} has no entry in {args.presets}, and the committed store takes only the presets' "
-                 "environments: give --results-dir for its runs (or --presets with an entry for it).")
+        sys.exit(
+            f"error: --envs {unpreset[0]} has no entry in {args.presets}, and the committed store takes only the presets' "
+            "environments: give --results-dir for its runs (or --presets with an entry for it)."
+        )
     grid = build_grid(args)
     for env_id in unpreset:
-        print(f"note: {env_id} has no entry in {args.presets}: its runs use the scripts' defaults "
-              f"({', '.join(dict.fromkeys(script_for(a, env_id) for a in args.algos))}), plus what each arm's name sets.")
+        print(
+            f"note: {env_id} has no entry in {args.presets}: its runs use the scripts' defaults "
+            f"({', '.join(dict.fromkeys(script_for(a, env_id) for a in args.algos))}), plus what each arm's name sets."
+        )
     if args.slurm is not None:
         return write_slurm(args.slurm, pack(grid, args.seeds_per_process), args)
     if args.only_index is not None:
         groups = pack(grid, args.seeds_per_process)
         if not 0 <= args.only_index < len(groups):
-            sys.exit(f"error: --only-index {args.only_index} is outside the {len(groups)} groups of seeds of this grid.")
+            sys.exit(
+                f"error: --only-index {args.only_index} is outside the {len(groups)} groups of seeds of this grid."
+            )
         grid = list(groups[args.only_index])
     existing = [run for run in grid if result_path(run, args.results_dir).exists()]
     stale = {run: why for run in existing if (why := staleness(run, result_path(run, args.results_dir)))}
@@ -791,11 +995,16 @@ def main(args: Args) -> None:
             print(f"  {run.name}: {why}", file=sys.stderr)
         if len(stale) > 20:
             print(f"  ... and {len(stale) - 20} more", file=sys.stderr)
-        sys.exit(f"error: {len(stale)} stale run(s) in {args.results_dir}; rerun them with --rerun-stale, or use another --results-dir.")
+        sys.exit(
+            f"error: {len(stale)} stale run(s) in {args.results_dir}; rerun them with --rerun-stale, or use another --results-dir."
+        )
     todo = [run for run in grid if run not in existing or run in stale]
     groups = pack(todo, args.seeds_per_process)
-    groups.sort(key=lambda g: args.seeds.index(g[0].seed))  # seeds in order: a partial sweep has every arm at the same n
-    print(f"{len(grid)} runs, {len(existing) - len(stale)} already finished, {len(stale)} stale, {len(todo)} to do in {len(groups)} process(es)")
+    # seeds in order: a partial sweep has every arm at the same n
+    groups.sort(key=lambda g: args.seeds.index(g[0].seed))
+    print(
+        f"{len(grid)} runs, {len(existing) - len(stale)} already finished, {len(stale)} stale, {len(todo)} to do in {len(groups)} process(es)"
+    )
     if groups:
         print_estimate(groups, args)
     if args.dry_run:
@@ -809,20 +1018,28 @@ def main(args: Args) -> None:
     failures, start = [], time.time()
     pool = ThreadPoolExecutor(args.workers)
     try:
-        futures = {pool.submit(run_safely, group, args): cost for group, cost in zip(groups, progress_costs(groups, args))}
+        futures = {
+            pool.submit(run_safely, group, args): cost for group, cost in zip(groups, progress_costs(groups, args))
+        }
         done, done_cost, total_cost = 0, 0.0, sum(futures.values())
         for future in as_completed(futures):
             group, failed, log_path = future.result()
             for run in group:
                 done += 1
                 why = failed.get(run)
-                print(f"[{done}/{len(todo)}] {run.name}: {'ok' if why is None else f'FAILED ({why})'}  log {log_path}", flush=True)
+                print(
+                    f"[{done}/{len(todo)}] {run.name}: {'ok' if why is None else f'FAILED ({why})'}  log {log_path}",
+                    flush=True,
+                )
                 if why is not None:
                     failures.append((run, why, log_path))
             done_cost += futures[future]
             elapsed = time.time() - start
             eta = elapsed * (total_cost - done_cost) / done_cost if done_cost else None
-            print(f"progress: {done}/{len(todo)} runs done, {duration(elapsed)} elapsed, ETA {'unknown' if eta is None else duration(eta)}", flush=True)
+            print(
+                f"progress: {done}/{len(todo)} runs done, {duration(elapsed)} elapsed, ETA {'unknown' if eta is None else duration(eta)}",
+                flush=True,
+            )
     except KeyboardInterrupt:
         with START_LOCK:  # no worker is between "may I start?" and Popen now, and none will start after this
             STOPPING.set()

@@ -20,20 +20,25 @@ the Python printing it knows that field or not. Line numbers and other positions
 never written. Standard library only, so any interpreter can run it (tests/test_code_hash.py runs it under each one
 it finds).
 """
+
 import ast
 import hashlib
 import sys
 from pathlib import Path
 
 DEFINITIONS = (ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef)
-CODE_HASH_SCHEME = 3  # recorded beside each hash; 2: the script alone; 1 (unrecorded): sha256(ast.dump(...)), whose text follows the Python version
+# recorded beside each hash; 2: the script alone; 1 (unrecorded): sha256(ast.dump(...)), whose text follows the Python version
+CODE_HASH_SCHEME = 3
 
 
 def canonical(node) -> str:
     """A node (or list of nodes, or constant) as text: `Class(field=value, ...)` without the empty fields."""
     if isinstance(node, ast.AST):
-        parts = [f"{name}={canonical(value)}" for name in node._fields
-                 if (value := getattr(node, name, None)) is not None and not (isinstance(value, list) and not value)]
+        parts = [
+            f"{name}={canonical(value)}"
+            for name in node._fields
+            if (value := getattr(node, name, None)) is not None and not (isinstance(value, list) and not value)
+        ]
         return f"{type(node).__name__}({', '.join(parts)})"
     if isinstance(node, list):
         return f"[{', '.join(map(canonical, node))}]"
@@ -45,10 +50,17 @@ def normalised_tree(source: str) -> ast.Module:
     tree = ast.parse(source)
     for node in ast.walk(tree):
         if isinstance(getattr(node, "body", None), list):
-            node.body = [s for s in node.body if not (isinstance(s, ast.Expr) and isinstance(s.value, ast.Constant)
-                                                      and isinstance(s.value.value, str))] or [ast.Pass()]
-    tree.body = ([s for s in tree.body if not isinstance(s, DEFINITIONS)]
-                 + sorted((s for s in tree.body if isinstance(s, DEFINITIONS)), key=lambda s: s.name))  # stable: a redefinition stays after
+            node.body = [
+                s
+                for s in node.body
+                if not (
+                    isinstance(s, ast.Expr) and isinstance(s.value, ast.Constant) and isinstance(s.value.value, str)
+                )
+            ] or [ast.Pass()]
+    # stable: a redefinition stays after
+    tree.body = [s for s in tree.body if not isinstance(s, DEFINITIONS)] + sorted(
+        (s for s in tree.body if isinstance(s, DEFINITIONS)), key=lambda s: s.name
+    )
     return tree
 
 
@@ -66,7 +78,13 @@ def local_modules(path: Path) -> dict[str, Path]:
     found, todo = {}, [path]
     while todo:
         for node in ast.walk(ast.parse(todo.pop().read_text())):
-            names = [a.name for a in node.names] if isinstance(node, ast.Import) else [node.module] if isinstance(node, ast.ImportFrom) and node.level == 0 and node.module else []
+            names = (
+                [a.name for a in node.names]
+                if isinstance(node, ast.Import)
+                else [node.module]
+                if isinstance(node, ast.ImportFrom) and node.level == 0 and node.module
+                else []
+            )
             for name in names:
                 file = path.parent / f"{name.split('.')[0]}.py"
                 if file.is_file() and file.resolve() != path.resolve() and name.split(".")[0] not in found:
@@ -77,8 +95,9 @@ def local_modules(path: Path) -> dict[str, Path]:
 
 def tree_sha256(path: Path) -> str:
     """Scheme 3: the script's code with that of every local module it imports (the module docstring says how)."""
-    text = normalised_code(path.read_text()) + "".join(f"\nimport {name}\n{normalised_code(file.read_text())}"
-                                                       for name, file in local_modules(path).items())
+    text = normalised_code(path.read_text()) + "".join(
+        f"\nimport {name}\n{normalised_code(file.read_text())}" for name, file in local_modules(path).items()
+    )
     return hashlib.sha256(text.encode()).hexdigest()
 
 

@@ -13,6 +13,7 @@ code and every setting but the seed; any other cell is listed with the reason an
 On one machine with the same library versions a rerun repeats every run bit for bit; on another CPU the floating-point
 rounding differs, training amplifies it, and a rerun agrees in distribution only (README, "What a rerun reproduces").
 """
+
 import json
 import sys
 from dataclasses import dataclass
@@ -57,7 +58,9 @@ def made_by(runs: dict[int, dict]) -> set[str]:
 
 def score(r: dict, final_fraction: float) -> float:
     steps_returns = np.array(r["returns"], dtype=float).reshape(-1, 2)
-    return final_stage_return(steps_returns[:, 0], steps_returns[:, 1], r["meta"]["args"]["total_timesteps"], final_fraction)
+    return final_stage_return(
+        steps_returns[:, 0], steps_returns[:, 1], r["meta"]["args"]["total_timesteps"], final_fraction
+    )
 
 
 def compare_cell(theirs: dict[int, dict], ours: dict[int, dict], final_fraction: float) -> dict:
@@ -66,23 +69,43 @@ def compare_cell(theirs: dict[int, dict], ours: dict[int, dict], final_fraction:
     a, b = a[np.isfinite(a)], b[np.isfinite(b)]
     shared = sorted(theirs.keys() & ours.keys())
     identical = sum(theirs[s]["returns"] == ours[s]["returns"] for s in shared)
-    out = {"n_theirs": len(a), "n_ours": len(b), "mean_theirs": float(a.mean()) if len(a) else None,
-           "mean_ours": float(b.mean()) if len(b) else None, "identical_seeds": identical, "shared_seeds": len(shared)}
+    out = {
+        "n_theirs": len(a),
+        "n_ours": len(b),
+        "mean_theirs": float(a.mean()) if len(a) else None,
+        "mean_ours": float(b.mean()) if len(b) else None,
+        "identical_seeds": identical,
+        "shared_seeds": len(shared),
+    }
     if len(a) < 2 or len(b) < 2:
         return {**out, "difference": None, "interval": None, "beyond_noise": None}
     lo, hi = welch_ci(a, b, LEVEL)
-    return {**out, "difference": float(a.mean() - b.mean()), "interval": [lo, hi], "beyond_noise": bool(lo > 0 or hi < 0)}
+    return {
+        **out,
+        "difference": float(a.mean() - b.mean()),
+        "interval": [lo, hi],
+        "beyond_noise": bool(lo > 0 or hi < 0),
+    }
 
 
 def compare(args: Args) -> tuple[dict, list[str]]:
     for flag, store in (("--theirs", args.theirs), ("--ours", args.ours)):
         if not store.is_dir():
             sys.exit(f"error: {flag} {store} is not a results store (no such directory).")
-    envs = args.envs or tuple(sorted({p.name for store in (args.theirs, args.ours) for p in store.iterdir() if p.is_dir()}))
+    envs = args.envs or tuple(
+        sorted({p.name for store in (args.theirs, args.ours) for p in store.iterdir() if p.is_dir()})
+    )
     theirs, ours = scan_store(args.theirs, envs), scan_store(args.ours, envs)
     cells = [c for c in sorted(theirs.keys() & ours.keys()) if args.algos is None or c[1] in args.algos]
-    results, skipped = {}, [f"{e} / {a}: only in {where}" for where, only in (("--theirs", theirs.keys() - ours.keys()), ("--ours", ours.keys() - theirs.keys()))
-                            for e, a in sorted(only) if args.algos is None or a in args.algos]
+    results, skipped = (
+        {},
+        [
+            f"{e} / {a}: only in {where}"
+            for where, only in (("--theirs", theirs.keys() - ours.keys()), ("--ours", ours.keys() - theirs.keys()))
+            for e, a in sorted(only)
+            if args.algos is None or a in args.algos
+        ],
+    )
     for env_id, arm in cells:
         seeds_t, seeds_o = theirs[env_id, arm], ours[env_id, arm]
         if args.shared_seeds:
@@ -93,7 +116,9 @@ def compare(args: Args) -> tuple[dict, list[str]]:
         t, o = load_cell(args.theirs, env_id, arm, seeds_t), load_cell(args.ours, env_id, arm, seeds_o)
         kt, ko = made_by(t), made_by(o)
         if len(kt) > 1 or len(ko) > 1:
-            skipped.append(f"{env_id} / {arm}: {'--theirs' if len(kt) > 1 else '--ours'} mixes runs made under different settings or code; not compared")
+            skipped.append(
+                f"{env_id} / {arm}: {'--theirs' if len(kt) > 1 else '--ours'} mixes runs made under different settings or code; not compared"
+            )
         elif kt != ko:
             skipped.append(f"{env_id} / {arm}: made with other settings or script code in the two stores; not compared")
         else:
@@ -102,25 +127,40 @@ def compare(args: Args) -> tuple[dict, list[str]]:
 
 
 def table(results: dict, skipped: list[str]) -> list[str]:
-    lines = ["| cell | theirs | ours | theirs − ours, Welch 95% | n (theirs, ours) | identical seeds | beyond noise |", "|---|---|---|---|---|---|---|"]
+    lines = [
+        "| cell | theirs | ours | theirs − ours, Welch 95% | n (theirs, ours) | identical seeds | beyond noise |",
+        "|---|---|---|---|---|---|---|",
+    ]
     for cell, c in results.items():
-        diff = "–" if c["difference"] is None else f"{c['difference']:+.2f} [{c['interval'][0]:.2f}, {c['interval'][1]:.2f}]"
+        diff = (
+            "–"
+            if c["difference"] is None
+            else f"{c['difference']:+.2f} [{c['interval'][0]:.2f}, {c['interval'][1]:.2f}]"
+        )
         verdict = "too few seeds" if c["beyond_noise"] is None else ("**yes**" if c["beyond_noise"] else "no")
-        lines.append(f"| {cell} | {fmt(c['mean_theirs'])} | {fmt(c['mean_ours'])} | {diff} | {c['n_theirs']}, {c['n_ours']} | "
-                     f"{c['identical_seeds']} of {c['shared_seeds']} | {verdict} |")
+        lines.append(
+            f"| {cell} | {fmt(c['mean_theirs'])} | {fmt(c['mean_ours'])} | {diff} | {c['n_theirs']}, {c['n_ours']} | "
+            f"{c['identical_seeds']} of {c['shared_seeds']} | {verdict} |"
+        )
     tested = [c for c in results.values() if c["beyond_noise"] is not None]
     differ = sum(c["beyond_noise"] for c in tested)
     identical = sum(c["identical_seeds"] for c in results.values())
-    lines += ["", f"{len(tested)} cell(s) compared, {differ} differ beyond noise at 5% per cell (if none truly differed, "
-                  f"about {0.05 * len(tested):.2f} of {len(tested)} would by chance); {identical} of "
-                  f"{sum(c['shared_seeds'] for c in results.values())} shared seeds identical bit for bit."]
+    lines += [
+        "",
+        f"{len(tested)} cell(s) compared, {differ} differ beyond noise at 5% per cell (if none truly differed, "
+        f"about {0.05 * len(tested):.2f} of {len(tested)} would by chance); {identical} of "
+        f"{sum(c['shared_seeds'] for c in results.values())} shared seeds identical bit for bit.",
+    ]
     if skipped:  # one line: how many cells were left out, by why (--json names each)
         why: dict[str, int] = {}
         for entry in skipped:
             reason = entry.split(": ", 1)[1].removesuffix("; not compared")
             why[reason] = why.get(reason, 0) + 1
-        lines.append(f"Not compared: {len(skipped)} cell(s): " + ", ".join(f"{n} {reason}" for reason, n in why.items())
-                     + " (--json names each).")
+        lines.append(
+            f"Not compared: {len(skipped)} cell(s): "
+            + ", ".join(f"{n} {reason}" for reason, n in why.items())
+            + " (--json names each)."
+        )
     return lines
 
 

@@ -7,6 +7,7 @@ Rebuilds the environment the model was trained on (recorded in the file) with th
 statistics frozen, runs the episodes (deterministic: argmax / Gaussian mean; --no-deterministic samples), prints
 mean ± std of return and length, and writes them to PATH with the suffix .eval.json.
 """
+
 import importlib.util
 import json
 import sys
@@ -20,8 +21,14 @@ import tyro
 
 ROOT = Path(__file__).resolve().parent.parent
 SCRIPTS = ("capo_discrete.py", "capo_continuous.py", "ppo_discrete.py", "ppo_continuous.py", "a2c.py")
-ACTIONS = {"capo_discrete.py": (gym.spaces.Discrete,), "ppo_discrete.py": (gym.spaces.Discrete,), "capo_continuous.py": (gym.spaces.Box,),
-           "ppo_continuous.py": (gym.spaces.Box,), "a2c.py": (gym.spaces.Discrete, gym.spaces.Box)}  # the action spaces each script takes
+# the action spaces each script takes
+ACTIONS = {
+    "capo_discrete.py": (gym.spaces.Discrete,),
+    "ppo_discrete.py": (gym.spaces.Discrete,),
+    "capo_continuous.py": (gym.spaces.Box,),
+    "ppo_continuous.py": (gym.spaces.Box,),
+    "a2c.py": (gym.spaces.Discrete, gym.spaces.Box),
+}
 
 
 @dataclass
@@ -68,14 +75,23 @@ def load_agent(path: Path, saved: dict, envs, module):
     try:
         agent.load_state_dict(saved["model"])
     except (RuntimeError, KeyError):
-        sys.exit(f"error: --model {path} does not match the environment's spaces (observations {obs_dim}, actions {n}).")
+        sys.exit(
+            f"error: --model {path} does not match the environment's spaces (observations {obs_dim}, actions {n})."
+        )
     rms = None
     if saved["obs_rms"] is not None:
-        stats = getattr(module, "RunningMeanStd", None) or importlib.import_module("machinery").RunningMeanStd  # the one beside the script
+        # the one beside the script
+        stats = getattr(module, "RunningMeanStd", None) or importlib.import_module("machinery").RunningMeanStd
         rms = stats(envs.single_observation_space.shape)
-        rms.mean, rms.var, rms.count = saved["obs_rms"]["mean"].numpy(), saved["obs_rms"]["var"].numpy(), saved["obs_rms"]["count"]
+        rms.mean, rms.var, rms.count = (
+            saved["obs_rms"]["mean"].numpy(),
+            saved["obs_rms"]["var"].numpy(),
+            saved["obs_rms"]["count"],
+        )
         if rms.mean.shape != envs.single_observation_space.shape:
-            sys.exit(f"error: --model {path} has observation statistics of shape {rms.mean.shape}, the environment {envs.single_observation_space.shape}.")
+            sys.exit(
+                f"error: --model {path} has observation statistics of shape {rms.mean.shape}, the environment {envs.single_observation_space.shape}."
+            )
     return agent.eval(), rms
 
 
@@ -94,7 +110,11 @@ def read_header(path: Path) -> dict:
         saved = torch.load(path, weights_only=True)
     except Exception:
         sys.exit(f"error: --model {path} is not a model file (torch.load with weights_only=True cannot read it).")
-    if not isinstance(saved, dict) or not {"model", "args", "env_id", "obs_rms", "script"} <= saved.keys() or saved["script"] not in SCRIPTS:
+    if (
+        not isinstance(saved, dict)
+        or not {"model", "args", "env_id", "obs_rms", "script"} <= saved.keys()
+        or saved["script"] not in SCRIPTS
+    ):
         sys.exit(f"error: --model {path} was not saved by one of {', '.join(SCRIPTS)} (--save-model).")
     return saved
 
@@ -124,13 +144,25 @@ def main(args: Args) -> dict:
             ep_return, ep_length = 0.0, 0
     envs.close()
 
-    result = {"model": str(args.model), "env_id": env_id, "script": saved["script"], "episodes": args.episodes,
-              "deterministic": args.deterministic, "seed": args.seed, "returns": returns, "lengths": lengths,
-              "mean_return": float(np.mean(returns)), "std_return": float(np.std(returns)),
-              "mean_length": float(np.mean(lengths)), "std_length": float(np.std(lengths))}
-    print(f"{env_id}: return {result['mean_return']:.2f} ± {result['std_return']:.2f}, "
-          f"length {result['mean_length']:.1f} ± {result['std_length']:.1f} over {args.episodes} episodes "
-          f"({'deterministic' if args.deterministic else 'stochastic'})")
+    result = {
+        "model": str(args.model),
+        "env_id": env_id,
+        "script": saved["script"],
+        "episodes": args.episodes,
+        "deterministic": args.deterministic,
+        "seed": args.seed,
+        "returns": returns,
+        "lengths": lengths,
+        "mean_return": float(np.mean(returns)),
+        "std_return": float(np.std(returns)),
+        "mean_length": float(np.mean(lengths)),
+        "std_length": float(np.std(lengths)),
+    }
+    print(
+        f"{env_id}: return {result['mean_return']:.2f} ± {result['std_return']:.2f}, "
+        f"length {result['mean_length']:.1f} ± {result['std_length']:.1f} over {args.episodes} episodes "
+        f"({'deterministic' if args.deterministic else 'stochastic'})"
+    )
     out = args.model.with_suffix(".eval.json")
     tmp = out.with_suffix(".tmp")
     tmp.write_text(json.dumps(result, indent=1))

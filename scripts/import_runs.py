@@ -9,6 +9,7 @@ one). Its env_id and seed name the result file, {results_dir}/{env}/{arm}/seed{k
 marked external (the sweep runner's staleness check does not apply to it; the report still refuses to average
 imports with different arguments).
 """
+
 import json
 import os
 import sys
@@ -56,7 +57,8 @@ def hyperparameters(run: Path) -> dict:
     if not tags:
         sys.exit(f"error: {run} has no hyperparameters text; it was not written by CleanRL or these scripts.")
     text = acc.Tensors(tags[0])[0].tensor_proto.string_val[0].decode()
-    rows = [line.split("|")[1:3] for line in text.splitlines()[2:] if line.count("|") >= 3]  # |key|value|, a value may be empty
+    # |key|value|, a value may be empty
+    rows = [line.split("|")[1:3] for line in text.splitlines()[2:] if line.count("|") >= 3]
     return {k: value(v) for k, v in rows}
 
 
@@ -72,9 +74,16 @@ def main(args: Args) -> None:
         if not result["returns"]:
             sys.exit(f"error: {run} logged no finished episode.")
         sps = result.pop("sps")
-        result["meta"] = {"env_id": hp["env_id"], "algo": args.arm, "seed": hp["seed"], "args": hp, "sps": sps,
-                          "external": {"source": args.source, "run": run.name}, "git_commit": args.commit,
-                          "wall_time_s": round(hp["total_timesteps"] / sps, 1)}  # from its last logged SPS
+        result["meta"] = {
+            "env_id": hp["env_id"],
+            "algo": args.arm,
+            "seed": hp["seed"],
+            "args": hp,
+            "sps": sps,
+            "external": {"source": args.source, "run": run.name},
+            "git_commit": args.commit,
+            "wall_time_s": round(hp["total_timesteps"] / sps, 1),
+        }  # from its last logged SPS
         path = args.results_dir / hp["env_id"] / args.arm / f"seed{hp['seed']}.json"
         path.parent.mkdir(parents=True, exist_ok=True)
         tmp = path.with_suffix(".json.tmp")

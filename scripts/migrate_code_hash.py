@@ -12,6 +12,7 @@ another Python minor version than the one running the tool (the old hash can onl
 Runs that record no code hash are stale already and are left as they are, as are imported runs of other code.
 Each file is replaced in one atomic rename.
 """
+
 import ast
 import hashlib
 import json
@@ -65,12 +66,16 @@ def plan(results_dir: Path) -> tuple[list[tuple[Path, dict]], list[str], list[st
         if meta.get("code_hash_scheme") in (2, CODE_HASH_SCHEME):  # version-stable already
             continue
         if "script_code_sha256" not in meta:
-            left.append(f"{name}: records no code hash ({'imported from other code' if not meta.get('script') else 'stale already'}); left as it is.")
+            left.append(
+                f"{name}: records no code hash ({'imported from other code' if not meta.get('script') else 'stale already'}); left as it is."
+            )
             continue
         script, commit, made_under = meta.get("script"), meta.get("git_commit", "unknown"), str(meta.get("python", "?"))
         if ".".join(made_under.split(".")[:2]) != here:
-            refused.append(f"{name}: made under Python {made_under}, and its old hash can only be recomputed under Python "
-                           f"{'.'.join(made_under.split('.')[:2])} (this is {sys.version.split()[0]}).")
+            refused.append(
+                f"{name}: made under Python {made_under}, and its old hash can only be recomputed under Python "
+                f"{'.'.join(made_under.split('.')[:2])} (this is {sys.version.split()[0]})."
+            )
             continue
         source = source_at(commit, script, sources)
         if source is None:
@@ -80,8 +85,10 @@ def plan(results_dir: Path) -> tuple[list[tuple[Path, dict]], list[str], list[st
             hashes[commit, script] = old_code_sha256(source), code_sha256(source)
         old, new = hashes[commit, script]
         if old != meta["script_code_sha256"]:
-            refused.append(f"{name}: {script} at commit {commit[:12]} hashes to {old[:12]}, not the recorded "
-                           f"{meta['script_code_sha256'][:12]}, so the run was not made by that file.")
+            refused.append(
+                f"{name}: {script} at commit {commit[:12]} hashes to {old[:12]}, not the recorded "
+                f"{meta['script_code_sha256'][:12]}, so the run was not made by that file."
+            )
             continue
         meta["code_hash_migrated"] = {"old_script_code_sha256": old, "by": shlex.join(["python", *sys.argv])}
         meta["script_code_sha256"], meta["code_hash_scheme"] = new, 2  # the script alone, as a scheme-1 run's file was
@@ -98,12 +105,14 @@ def main(args: Args) -> None:
     if refused:
         print("\n".join(f"refused: {line}" for line in refused))
         sys.exit(f"error: {len(refused)} run(s) refused; nothing was changed.")
-    for path, data in ([] if args.dry_run else todo):
+    for path, data in [] if args.dry_run else todo:
         tmp = path.with_suffix(".json.tmp")
         tmp.write_text(json.dumps(data, separators=(",", ":")))
         os.replace(tmp, path)
-    print(f"{len(todo)} run(s) {'would be' if args.dry_run else ''} converted to code hash scheme 2, "
-          f"{len(left)} left as they are, in {args.results_dir}.".replace("  ", " "))
+    print(
+        f"{len(todo)} run(s) {'would be' if args.dry_run else ''} converted to code hash scheme 2, "
+        f"{len(left)} left as they are, in {args.results_dir}.".replace("  ", " ")
+    )
 
 
 if __name__ == "__main__":

@@ -31,6 +31,7 @@ directly, on environments whose state can be copied exactly:
    A* sign is resolved, |A*| > 2 SE), both by omega decile; the correlation between omega and
    D = |A_s - A*| - |A_l - A*| (the paper predicts positive) with a 95% t interval over seeds.
 """
+
 import contextlib
 import copy
 import io
@@ -58,8 +59,14 @@ from machinery import ETA, RunningMeanStd, clip10  # noqa: E402 (the training sc
 
 ROOT = Path(__file__).resolve().parent.parent
 ENVS = ("CartPole-v1", "Acrobot-v1", "MountainCarContinuous-v0")
-BUDGETS = {"CartPole-v1": 200_000, "Acrobot-v1": 200_000, "MountainCarContinuous-v0": 100_000,
-           "Hopper-v4": 300_000, "HalfCheetah-v4": 300_000}  # MuJoCo: 30% of the sweep's 1M, to keep the study near 3 core-hours
+# MuJoCo: 30% of the sweep's 1M, to keep the study near 3 core-hours
+BUDGETS = {
+    "CartPole-v1": 200_000,
+    "Acrobot-v1": 200_000,
+    "MountainCarContinuous-v0": 100_000,
+    "Hopper-v4": 300_000,
+    "HalfCheetah-v4": 300_000,
+}
 # Samples per point and Monte Carlo rollouts per sample by default; on MuJoCo (Sim.mujoco) fewer, since its steps are
 # 10-50x classic control's and its rollouts run the full horizon h = 299 while the policy stays up. At 128 x 32
 # Hopper-v4 and HalfCheetah-v4 cost 113 core-minutes in OMEGA.md (2026-12-18, a resumed seed's training uncounted); their
@@ -193,15 +200,19 @@ def make_sim(env_id: str) -> Sim:
     wrapper = env
     while isinstance(wrapper, gym.Wrapper):
         if type(wrapper).__name__ not in STATELESS_WRAPPERS:
-            refuse(f"{env_id}: gym.make wraps it in {type(wrapper).__name__}, whose state this tool cannot copy, "
-                   "so its true advantages cannot be estimated by Monte Carlo.")
+            refuse(
+                f"{env_id}: gym.make wraps it in {type(wrapper).__name__}, whose state this tool cannot copy, "
+                "so its true advantages cannot be estimated by Monte Carlo."
+            )
         wrapper = wrapper.env
     return Sim(env.unwrapped, env.spec.max_episode_steps if env.spec else None, env_id)
 
 
-NOT_RESTORABLE = ("{env_id}: its state cannot be restored exactly ({why}), so its true advantages cannot be "
-                  "estimated by Monte Carlo; use an environment whose state can be copied, such as CartPole-v1, "
-                  "Acrobot-v1 or MountainCarContinuous-v0.")
+NOT_RESTORABLE = (
+    "{env_id}: its state cannot be restored exactly ({why}), so its true advantages cannot be "
+    "estimated by Monte Carlo; use an environment whose state can be copied, such as CartPole-v1, "
+    "Acrobot-v1 or MountainCarContinuous-v0."
+)
 
 
 def same_step(a, b) -> bool:
@@ -240,7 +251,9 @@ class Policy:
     def __init__(self, agent, obs_rms: dict | None, return_rms: dict | None, obs_shape: tuple):
         self.agent = agent  # no dropout or batch norm: eval() would change nothing
         self.discrete = hasattr(agent, "actor")
-        self.obs_rms, self.return_rms = (frozen(rms, shape) for rms, shape in ((obs_rms, tuple(obs_shape)), (return_rms, ())))
+        self.obs_rms, self.return_rms = (
+            frozen(rms, shape) for rms, shape in ((obs_rms, tuple(obs_shape)), (return_rms, ()))
+        )
 
     @property
     def sets(self) -> int:
@@ -313,8 +326,10 @@ def load_policy(module, env_id: str, state: dict) -> Policy:
         rollout = state["rollout"]
         return Policy(agent, rollout.get("obs_rms"), rollout.get("return_rms"), obs_shape)
     except (KeyError, RuntimeError, TypeError, AttributeError, ValueError) as e:
-        refuse(f"a checkpoint of {env_id} does not hold the Agent's parameters and normalisation statistics as this tool "
-               f"reads them ({type(e).__name__}); the checkpoint format of {module.__name__}.py has changed.")
+        refuse(
+            f"a checkpoint of {env_id} does not hold the Agent's parameters and normalisation statistics as this tool "
+            f"reads them ({type(e).__name__}); the checkpoint format of {module.__name__}.py has changed."
+        )
 
 
 # --- training, with the checkpoints of one run kept ---------------------------------------------------------------
@@ -367,7 +382,9 @@ def train(module, env_id: str, seed: int, budget: int, points: tuple[float, ...]
         if all(st.get("budget") == budget for st in states.values()):
             return states
     shutil.rmtree(folder, ignore_errors=True)
-    args = module.Args(env_id=env_id, seed=seed, total_timesteps=budget, run_dir=str(run_dir), run_name=name, num_threads=1, **flags)
+    args = module.Args(
+        env_id=env_id, seed=seed, total_timesteps=budget, run_dir=str(run_dir), run_name=name, num_threads=1, **flags
+    )
     final = budget // (args.num_envs * args.num_steps) * args.num_envs * args.num_steps  # the steps the run takes
     targets = {p: min(math.ceil(p * budget), final) for p in points}
     args.checkpoint_every = math.gcd(*[t for t in targets.values() if t < final] or [final])
@@ -404,8 +421,15 @@ class Snapshot:
     step: tuple = ()  # what the batch's step gave: (next obs, reward, terminated, truncated)
 
 
-def collect(policy: Policy, sims: list[Sim], num_steps: int, burn_in: list[int], picks: set, seed: int,
-            bootstrap_truncation: bool = True):
+def collect(
+    policy: Policy,
+    sims: list[Sim],
+    num_steps: int,
+    burn_in: list[int],
+    picks: set,
+    seed: int,
+    bootstrap_truncation: bool = True,
+):
     """One (num_steps, len(sims)) batch with the keys and meaning of the training script's collect (its rollout loop), the
     snapshots of the samples `picks` ({(t, column)}), and the raw returns of the episodes that ended."""
     torch.manual_seed(seed)
@@ -462,21 +486,36 @@ def collect(policy: Policy, sims: list[Sim], num_steps: int, burn_in: list[int],
     values = torch.stack(values)
     terminated, truncated = torch.from_numpy(terminated), torch.from_numpy(truncated)
     next_values = torch.where(truncated & ~terminated, torch.from_numpy(final_values), values[1:])
-    batch = dict(obs=obs_buf, actions=torch.stack(actions), logprobs=torch.stack(logprobs), rewards=torch.from_numpy(rewards),
-                 values=values[:-1], next_values=next_values, terminated=terminated.float(),
-                 episode_ends=(terminated | truncated).float())
+    batch = dict(
+        obs=obs_buf,
+        actions=torch.stack(actions),
+        logprobs=torch.stack(logprobs),
+        rewards=torch.from_numpy(rewards),
+        values=values[:-1],
+        next_values=next_values,
+        terminated=terminated.float(),
+        episode_ends=(terminated | truncated).float(),
+    )
     return batch, snapshots, returns
 
 
-def estimators(module, batch: dict, gamma: float, lambda_s: float, lambda_l: float, window: int, gae_lambda: float = 0.95) -> dict:
+def estimators(
+    module, batch: dict, gamma: float, lambda_s: float, lambda_l: float, window: int, gae_lambda: float = 0.95
+) -> dict:
     """Per sample, with the training script's own functions, in main()'s order: delta (Eq. 9), omega (Eq. 10-11),
     A_s and A_l (Eq. 12-13), CAPO's fused A (Eq. 14) and GAE(gae_lambda) (PPO's)."""
     ends = batch["episode_ends"]
     deltas = module.td_residuals(batch["rewards"], batch["values"], batch["next_values"], batch["terminated"], gamma)
     adv_s, adv_l = module.dual_gae(deltas, ends, gamma, lambda_s, lambda_l)
     omega = module.temporal_coherence(deltas, ends, window)
-    return {"delta": deltas, "omega": omega, "A_s": adv_s, "A_l": adv_l, "A": module.fuse_advantages(adv_s, adv_l, omega),
-            "GAE(0.95)": module.gae(deltas, ends, gamma, gae_lambda)}
+    return {
+        "delta": deltas,
+        "omega": omega,
+        "A_s": adv_s,
+        "A_l": adv_l,
+        "A": module.fuse_advantages(adv_s, adv_l, omega),
+        "GAE(0.95)": module.gae(deltas, ends, gamma, gae_lambda),
+    }
 
 
 # --- the truth, by Monte Carlo -------------------------------------------------------------------------------------
@@ -490,8 +529,15 @@ def verify(snapshots: list[Snapshot], env_id: str) -> None:
             refuse(NOT_RESTORABLE.format(env_id=env_id, why="a copy of a batch state did not repeat the batch's step"))
 
 
-def mc_advantages(policy: Policy, snapshots: list[Snapshot], gamma: float, h: int, rollouts: int, seed: int,
-                  max_copies: int | None = None):
+def mc_advantages(
+    policy: Policy,
+    snapshots: list[Snapshot],
+    gamma: float,
+    h: int,
+    rollouts: int,
+    seed: int,
+    max_copies: int | None = None,
+):
     """A*(s, a) = Q(s, a) - V(s) for each snapshot, with its standard error: `rollouts` pairs of rollouts from copies
     of the state, one taking the snapshot's action first (Q), one sampling it (V); both to the episode's end or h
     steps, a time limit or the cut bootstrapped with the critic; pair j shares its random numbers after the first
@@ -569,23 +615,32 @@ def measure_point(module, env_id: str, state: dict, args_train, samples: int, ro
     flat = rng.choice(T * N, size=min(samples, T * N), replace=False)
     picks = sorted((int(f // N), int(f % N)) for f in flat)
     started = time.process_time()
-    batch, snapshots, episode_returns = collect(policy, sims, T, burn_in, set(picks), seed,
-                                                getattr(args_train, "truncation", "bootstrap") == "bootstrap")
+    batch, snapshots, episode_returns = collect(
+        policy, sims, T, burn_in, set(picks), seed, getattr(args_train, "truncation", "bootstrap") == "bootstrap"
+    )
     est = estimators(module, batch, args_train.gamma, args_train.lambda_s, args_train.lambda_l, args_train.window)
     snaps = [snapshots[p] for p in picks]
     verify(snaps, env_id)
     collected = time.process_time()
-    a_star, se, _, _ = mc_advantages(policy, snaps, args_train.gamma, h, rollouts, seed + 1,
-                                     MUJOCO_COPIES if snaps and snaps[0].sim.mujoco else None)
+    a_star, se, _, _ = mc_advantages(
+        policy, snaps, args_train.gamma, h, rollouts, seed + 1, MUJOCO_COPIES if snaps and snaps[0].sim.mujoco else None
+    )
     for snap in snaps:
         snap.sim.release()
     t_idx, i_idx = np.array([p[0] for p in picks]), np.array([p[1] for p in picks])
     out = {name: est[name].numpy()[t_idx, i_idx].astype(np.float64) for name in ("delta", "omega") + ESTIMATORS}
     for name in ESTIMATORS:  # the batch mean Eq. 15 subtracts, over the whole batch
         out[f"{name}_batch_mean"] = np.float64(est[name].double().mean())
-    out.update(A_star=a_star, se=se, t=t_idx, column=i_idx, global_step=np.int64(state["global_step"]),
-               episode_returns=np.asarray(episode_returns, dtype=np.float64),
-               cpu_collect=np.float64(collected - started), cpu_mc=np.float64(time.process_time() - collected))
+    out.update(
+        A_star=a_star,
+        se=se,
+        t=t_idx,
+        column=i_idx,
+        global_step=np.int64(state["global_step"]),
+        episode_returns=np.asarray(episode_returns, dtype=np.float64),
+        cpu_collect=np.float64(collected - started),
+        cpu_mc=np.float64(time.process_time() - collected),
+    )
     return out
 
 
@@ -649,11 +704,18 @@ def point_measures(r: dict) -> dict:
     """The measures of one (env, point, seed)."""
     a_star, se = r["A_star"], r["se"]
     resolved = (np.abs(a_star) > 2 * se) & (a_star != 0)
-    m = {"n": len(a_star), "resolved": float(resolved.mean()), "noise": float(np.mean(se**2)), "var_star": float(np.mean(a_star**2))}
+    m = {
+        "n": len(a_star),
+        "resolved": float(resolved.mean()),
+        "noise": float(np.mean(se**2)),
+        "var_star": float(np.mean(a_star**2)),
+    }
     for name in ESTIMATORS:
         m[f"mse {name}"] = float(np.mean((r[name] - a_star) ** 2))
         centred = r[name] - r[f"{name}_batch_mean"]
-        m[f"sign {name}"] = float(np.mean(np.sign(centred[resolved]) == np.sign(a_star[resolved]))) if resolved.any() else math.nan
+        m[f"sign {name}"] = (
+            float(np.mean(np.sign(centred[resolved]) == np.sign(a_star[resolved]))) if resolved.any() else math.nan
+        )
     d = np.abs(r["A_s"] - a_star) - np.abs(r["A_l"] - a_star)
     m["pearson"], m["spearman"] = correlations(r["omega"], d)
     for name in ESTIMATORS:
@@ -669,7 +731,9 @@ def point_measures(r: dict) -> dict:
 def deciles(runs: list[dict]) -> list[dict]:
     """The samples of the seeds of one (env, point), pooled and split into ten equal groups by omega."""
     pooled = {k: np.concatenate([r[k] for r in runs]) for k in ("omega", "A_star", "se") + ESTIMATORS}
-    pooled_mean = {name: np.concatenate([np.full(len(r["omega"]), r[f"{name}_batch_mean"]) for r in runs]) for name in ESTIMATORS}
+    pooled_mean = {
+        name: np.concatenate([np.full(len(r["omega"]), r[f"{name}_batch_mean"]) for r in runs]) for name in ESTIMATORS
+    }
     shuffle = np.random.default_rng(0).permutation(len(pooled["omega"]))  # ties (omega = 1 is common) split at random,
     order = shuffle[np.argsort(pooled["omega"][shuffle], kind="stable")]  # not by their place in the batch
     rows = []
@@ -677,13 +741,21 @@ def deciles(runs: list[dict]) -> list[dict]:
         a_star, se = pooled["A_star"][idx], pooled["se"][idx]
         resolved = (np.abs(a_star) > 2 * se) & (a_star != 0)
         d = np.abs(pooled["A_s"][idx] - a_star) - np.abs(pooled["A_l"][idx] - a_star)
-        row = {"lo": float(pooled["omega"][idx].min()), "hi": float(pooled["omega"][idx].max()), "n": len(idx),
-               "d": float(d.mean()), "l closer": float(np.mean(d > 0)), "resolved": int(resolved.sum()),
-               "scale": float(np.mean(pooled["A_star"] ** 2))}
+        row = {
+            "lo": float(pooled["omega"][idx].min()),
+            "hi": float(pooled["omega"][idx].max()),
+            "n": len(idx),
+            "d": float(d.mean()),
+            "l closer": float(np.mean(d > 0)),
+            "resolved": int(resolved.sum()),
+            "scale": float(np.mean(pooled["A_star"] ** 2)),
+        }
         for name in ESTIMATORS:
             row[f"mse {name}"] = float(np.mean((pooled[name][idx] - a_star) ** 2))
             centred = pooled[name][idx] - pooled_mean[name][idx]
-            row[f"sign {name}"] = float(np.mean(np.sign(centred[resolved]) == np.sign(a_star[resolved]))) if resolved.any() else math.nan
+            row[f"sign {name}"] = (
+                float(np.mean(np.sign(centred[resolved]) == np.sign(a_star[resolved]))) if resolved.any() else math.nan
+            )
         rows.append(row)
     return rows
 
@@ -698,7 +770,7 @@ def nanmean(x) -> float:
 def fmt(x, digits=3) -> str:
     if x is None or (isinstance(x, float) and not math.isfinite(x)):
         return "–"
-    if abs(x) >= 1000 or (0 < abs(x) < 10 ** -digits):
+    if abs(x) >= 1000 or (0 < abs(x) < 10**-digits):
         return f"{x:.{digits - 1}e}"
     return f"{x:.{digits}f}"
 
@@ -709,8 +781,12 @@ def ci(mean, lo, hi, digits=3) -> str:
 
 def rci(mean, lo, hi) -> str:
     """A correlation and its interval, in fixed notation."""
-    return " ".join(["–" if not math.isfinite(x) else f"{x:.3f}" for x in (mean,)]) + " [" + ", ".join(
-        "–" if not math.isfinite(x) else f"{x:.3f}" for x in (lo, hi)) + "]"
+    return (
+        " ".join(["–" if not math.isfinite(x) else f"{x:.3f}" for x in (mean,)])
+        + " ["
+        + ", ".join("–" if not math.isfinite(x) else f"{x:.3f}" for x in (lo, hi))
+        + "]"
+    )
 
 
 SHOWN = {"holds": "> 0, as claimed", "reversed": "< 0, against", "not resolved": "includes 0", "undetermined": "–"}
@@ -744,7 +820,13 @@ def plot(results: dict, envs, points, path: Path) -> None:
             seeds.add(len(runs))
             rows = deciles(runs)
             steps = int(np.mean([r["global_step"] for r in runs]))
-            share.plot(x[: len(rows)], [r["l closer"] for r in rows], "o-", color=colour, label=f"{p:.0%} ({steps / 1000:.0f}k steps)")
+            share.plot(
+                x[: len(rows)],
+                [r["l closer"] for r in rows],
+                "o-",
+                color=colour,
+                label=f"{p:.0%} ({steps / 1000:.0f}k steps)",
+            )
             ratio.plot(x[: len(rows)], [r["mse A_l"] / r["mse A_s"] for r in rows], "o-", color=colour)
             fused.plot(x[: len(rows)], [r["mse A"] / r["mse GAE(0.95)"] for r in rows], "o-", color=colour)
         share.axhline(0.5, color="grey", lw=0.8)
@@ -764,7 +846,9 @@ def plot(results: dict, envs, points, path: Path) -> None:
             ax.grid(alpha=0.3)
         share.legend(title="training point", fontsize=8)
     n = "/".join(str(k) for k in sorted(seeds))
-    fig.suptitle(f"CAPO's estimators against Monte Carlo advantages A*, by ω decile (the samples of {n} seed{'' if n == '1' else 's'} pooled)")
+    fig.suptitle(
+        f"CAPO's estimators against Monte Carlo advantages A*, by ω decile (the samples of {n} seed{'' if n == '1' else 's'} pooled)"
+    )
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
@@ -775,58 +859,81 @@ def write_report(args: Args, results: dict, settings: dict, command: str, cost: 
     envs = [e for e in args.envs if e in results]
     points = list(args.points)
     per = {e: {p: [point_measures(r) for r in results[e].get(p, [])] for p in points} for e in envs}
-    L = ["# Does ω measure what the paper says it measures?", "",
-         "Generated by `scripts/omega_mc.py` (issue 18). Command:", "", f"    {command}", "",
-         "(with `--report-only` added, the page is rebuilt from the stored per-sample results without recomputing).", "",
-         "CAPO's claim (the paper's Section 3): where the TD residuals of a window agree in sign (ω near 1) the long-horizon "
-         "advantage `A_l` is the more reliable estimate, where they cancel (ω near 0) the short-horizon `A_s` is. Here each "
-         "sampled state-action pair's true advantage `A* = Q(s, a) − V(s)` under the policy of the moment is estimated by Monte "
-         "Carlo from a copy of the environment's exact state, and the estimators are compared with it. How: the tool's "
-         "docstring; in short:", "",
-         "- one CAPO run per environment and seed (the training script's own `main`, the presets' flags, one uninterrupted "
-         "run, learning-rate annealing included, its checkpoints at 10%, 30%, 60% and 100% of the budget kept);",
-         "- at each point one rollout batch collected as training does (its `num_envs` × `num_steps`, time limits "
-         "bootstrapped from V(final obs), normalisation statistics frozen at the checkpoint's; each column first runs a "
-         "uniformly random number of steps below the time limit, so the batch meets episodes of all ages); δ, ω, `A_s` "
-         "(λ 0.85), `A_l` (λ 0.97), the fused `A` and GAE(0.95) from the script's own functions on that batch (GAE(0.95) is "
-         "PPO's estimator on CAPO's critic);",
-         "- for random samples of the batch, `A*` from paired rollouts (one takes the batch's action, one samples its own; "
-         "common random numbers after the first action), each to the episode's end or `h` steps, the cut and a time "
-         "limit bootstrapped with the critic, rewards scaled as training scales them; its standard error (SE) from the "
-         "pairs. Every state copy was checked to repeat the batch's step bit for bit.", "",
-         "## Settings", "",
-         "| environment | script | training budget (presets') | flags from presets | batch | γ | h | time limit | samples per point | rollouts (Q + V) |",
-         "|---|---|---|---|---|---|---|---|---|---|"]
+    L = [
+        "# Does ω measure what the paper says it measures?",
+        "",
+        "Generated by `scripts/omega_mc.py` (issue 18). Command:",
+        "",
+        f"    {command}",
+        "",
+        "(with `--report-only` added, the page is rebuilt from the stored per-sample results without recomputing).",
+        "",
+        "CAPO's claim (the paper's Section 3): where the TD residuals of a window agree in sign (ω near 1) the long-horizon "
+        "advantage `A_l` is the more reliable estimate, where they cancel (ω near 0) the short-horizon `A_s` is. Here each "
+        "sampled state-action pair's true advantage `A* = Q(s, a) − V(s)` under the policy of the moment is estimated by Monte "
+        "Carlo from a copy of the environment's exact state, and the estimators are compared with it. How: the tool's "
+        "docstring; in short:",
+        "",
+        "- one CAPO run per environment and seed (the training script's own `main`, the presets' flags, one uninterrupted "
+        "run, learning-rate annealing included, its checkpoints at 10%, 30%, 60% and 100% of the budget kept);",
+        "- at each point one rollout batch collected as training does (its `num_envs` × `num_steps`, time limits "
+        "bootstrapped from V(final obs), normalisation statistics frozen at the checkpoint's; each column first runs a "
+        "uniformly random number of steps below the time limit, so the batch meets episodes of all ages); δ, ω, `A_s` "
+        "(λ 0.85), `A_l` (λ 0.97), the fused `A` and GAE(0.95) from the script's own functions on that batch (GAE(0.95) is "
+        "PPO's estimator on CAPO's critic);",
+        "- for random samples of the batch, `A*` from paired rollouts (one takes the batch's action, one samples its own; "
+        "common random numbers after the first action), each to the episode's end or `h` steps, the cut and a time "
+        "limit bootstrapped with the critic, rewards scaled as training scales them; its standard error (SE) from the "
+        "pairs. Every state copy was checked to repeat the batch's step bit for bit.",
+        "",
+        "## Settings",
+        "",
+        "| environment | script | training budget (presets') | flags from presets | batch | γ | h | time limit | samples per point | rollouts (Q + V) |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
     for e in envs:
         s = settings[e]
-        L.append(f"| {e} | {s['script']} | {s['budget']:,} ({s['preset_budget']:,}) | {s['flags'] or '–'} | {s['batch']} | {s['gamma']} | "
-                 f"{s['h_text']} | {s['limit']} | {s['samples']} | {s['rollouts']} + {s['rollouts']} |")
-    L += ["", f"Seeds {', '.join(map(str, args.seeds))}; training points {', '.join(f'{p:.0%}' for p in points)} of the budget (the "
-          "first checkpoint at or after it). The issue's numbers (≥ 256 samples, ≥ 16 + 16 rollouts, h with γ^h ≤ 0.05, "
-          "≥ 3 environments × 3 seeds × 4 points) are "
-          + ("met" if all(settings[e]["samples"] >= 256 and settings[e]["rollouts"] >= 16 for e in envs) and args.cut <= 0.05
-             else "**not** met everywhere (see the settings: MuJoCo's counts are reduced, omega_mc.MUJOCO_COUNTS)")
-          + "; the budgets are below the presets' (the paper's thresholds are reached at 18k–99k steps, so the points "
-          "span learning and after it).", "",
-          f"Cost: {cost['total'] / 60:.1f} core-minutes in all (training {cost['train'] / 60:.1f}, batches {cost['collect'] / 60:.1f}, "
-          f"Monte Carlo {cost['mc'] / 60:.1f}), one thread, CPU time of the process.", "",
-          "## The answer", "",
-          "Correlation between ω and `D = |A_s − A*| − |A_l − A*|` over the samples of a batch (the paper predicts "
-          "positive: the higher ω, the more `A_l` wins), mean over seeds with its 95% t interval over seeds "
-          f"(n = {len(args.seeds)}; t quantile {t_quantile(len(args.seeds)):.2f}). "
-          "Also: the training run's return at that point (the mean of its last 20 episodes, as its progress line prints it), the share of samples with ω ≥ 0.99 (where the fused `A` is "
-          "`A_l`), the share where `A_l` is the closer, "
-          "and the MC noise floor (mean SE² against mean A*²).", "",
-          "`r, centred`: the same with each estimator first centred by its batch mean (Eq. 15's centring, which takes a "
-          "critic's common offset out of what the policy gradient sees). The two can differ in sign: a critic error shared "
-          "by the batch shifts every δ the same way, which both raises ω and adds more to `A_l` (δ summed over about "
-          "1/(1 − γλ_l) ≈ 25 steps) than to `A_s` (about 6), so on raw estimates high ω can mark where `A_l` is worst.", "",
-          "| environment | point | steps | return | Pearson r(ω, D) | Spearman | r, centred | ω ≥ 0.99 | A_l closer | mean A*² | mean SE² | A* sign resolved | r(ω, D) |",
-          "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+        L.append(
+            f"| {e} | {s['script']} | {s['budget']:,} ({s['preset_budget']:,}) | {s['flags'] or '–'} | {s['batch']} | {s['gamma']} | "
+            f"{s['h_text']} | {s['limit']} | {s['samples']} | {s['rollouts']} + {s['rollouts']} |"
+        )
+    L += [
+        "",
+        f"Seeds {', '.join(map(str, args.seeds))}; training points {', '.join(f'{p:.0%}' for p in points)} of the budget (the "
+        "first checkpoint at or after it). The issue's numbers (≥ 256 samples, ≥ 16 + 16 rollouts, h with γ^h ≤ 0.05, "
+        "≥ 3 environments × 3 seeds × 4 points) are "
+        + (
+            "met"
+            if all(settings[e]["samples"] >= 256 and settings[e]["rollouts"] >= 16 for e in envs) and args.cut <= 0.05
+            else "**not** met everywhere (see the settings: MuJoCo's counts are reduced, omega_mc.MUJOCO_COUNTS)"
+        )
+        + "; the budgets are below the presets' (the paper's thresholds are reached at 18k–99k steps, so the points "
+        "span learning and after it).",
+        "",
+        f"Cost: {cost['total'] / 60:.1f} core-minutes in all (training {cost['train'] / 60:.1f}, batches {cost['collect'] / 60:.1f}, "
+        f"Monte Carlo {cost['mc'] / 60:.1f}), one thread, CPU time of the process.",
+        "",
+        "## The answer",
+        "",
+        "Correlation between ω and `D = |A_s − A*| − |A_l − A*|` over the samples of a batch (the paper predicts "
+        "positive: the higher ω, the more `A_l` wins), mean over seeds with its 95% t interval over seeds "
+        f"(n = {len(args.seeds)}; t quantile {t_quantile(len(args.seeds)):.2f}). "
+        "Also: the training run's return at that point (the mean of its last 20 episodes, as its progress line prints it), the share of samples with ω ≥ 0.99 (where the fused `A` is "
+        "`A_l`), the share where `A_l` is the closer, "
+        "and the MC noise floor (mean SE² against mean A*²).",
+        "",
+        "`r, centred`: the same with each estimator first centred by its batch mean (Eq. 15's centring, which takes a "
+        "critic's common offset out of what the policy gradient sees). The two can differ in sign: a critic error shared "
+        "by the batch shifts every δ the same way, which both raises ω and adds more to `A_l` (δ summed over about "
+        "1/(1 − γλ_l) ≈ 25 steps) than to `A_s` (about 6), so on raw estimates high ω can mark where `A_l` is worst.",
+        "",
+        "| environment | point | steps | return | Pearson r(ω, D) | Spearman | r, centred | ω ≥ 0.99 | A_l closer | mean A*² | mean SE² | A* sign resolved | r(ω, D) |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
     summary, centred = {}, {}
 
     def over_points(key, e, k):  # seed k's mean correlation over the points of environment e (Fisher's z)
-        return fisher_mean([m[key] for p in points for m in per[e][p][k:k + 1]])
+        return fisher_mean([m[key] for p in points for m in per[e][p][k : k + 1]])
 
     for e in envs:
         for p in points:
@@ -834,29 +941,46 @@ def write_report(args: Args, results: dict, settings: dict, command: str, cost: 
             if not ms:
                 continue
             pr, sr, cr = (r_interval([m[k] for m in ms]) for k in ("pearson", "spearman", "pearson centred"))
-            train_return = nanmean([training_return(args.work_dir / "train" / f"{e}__omega__{seed}", int(r["global_step"]))
-                                    for seed, r in zip(args.seeds, results[e][p])])
+            train_return = nanmean(
+                [
+                    training_return(args.work_dir / "train" / f"{e}__omega__{seed}", int(r["global_step"]))
+                    for seed, r in zip(args.seeds, results[e][p])
+                ]
+            )
             steps = int(np.mean([r["global_step"] for r in results[e][p]]))
             summary[(e, p)], centred[(e, p)] = pr, cr
-            L.append(f"| {e} | {p:.0%} | {steps:,} | {fmt(train_return, 1)} | {rci(*pr)} | {rci(*sr)} | {rci(*cr)} | "
-                     f"{fmt(np.mean([m['omega high'] for m in ms]), 2)} | {fmt(np.mean([m['l closer'] for m in ms]), 2)} | {fmt(np.mean([m['var_star'] for m in ms]))} | "
-                     f"{fmt(np.mean([m['noise'] for m in ms]))} | {fmt(np.mean([m['resolved'] for m in ms]), 2)} | {SHOWN[verdict(*pr[1:])]} |")
+            L.append(
+                f"| {e} | {p:.0%} | {steps:,} | {fmt(train_return, 1)} | {rci(*pr)} | {rci(*sr)} | {rci(*cr)} | "
+                f"{fmt(np.mean([m['omega high'] for m in ms]), 2)} | {fmt(np.mean([m['l closer'] for m in ms]), 2)} | {fmt(np.mean([m['var_star'] for m in ms]))} | "
+                f"{fmt(np.mean([m['noise'] for m in ms]))} | {fmt(np.mean([m['resolved'] for m in ms]), 2)} | {SHOWN[verdict(*pr[1:])]} |"
+            )
         summary[(e, "all")] = pooled = r_interval([over_points("pearson", e, k) for k in range(len(args.seeds))])
-        centred[(e, "all")] = pooled_c = r_interval([over_points("pearson centred", e, k) for k in range(len(args.seeds))])
-        L.append(f"| {e} | all points | | | {rci(*pooled)} | | {rci(*pooled_c)} | | | | | | {SHOWN[verdict(*pooled[1:])]} |")
+        centred[(e, "all")] = pooled_c = r_interval(
+            [over_points("pearson centred", e, k) for k in range(len(args.seeds))]
+        )
+        L.append(
+            f"| {e} | all points | | | {rci(*pooled)} | | {rci(*pooled_c)} | | | | | | {SHOWN[verdict(*pooled[1:])]} |"
+        )
     runs_all = [over_points("pearson", e, k) for e in envs for k in range(len(args.seeds))]
     overall = r_interval(runs_all)
     overall_c = r_interval([over_points("pearson centred", e, k) for e in envs for k in range(len(args.seeds))])
-    L += [f"| all | all | | | {rci(*overall)} (over the {len(runs_all)} runs) | | {rci(*overall_c)} | | | | | | {SHOWN[verdict(*overall[1:])]} |", ""]
+    L += [
+        f"| all | all | | | {rci(*overall)} (over the {len(runs_all)} runs) | | {rci(*overall_c)} | | | | | | {SHOWN[verdict(*overall[1:])]} |",
+        "",
+    ]
 
-    L += ["## Does the fused A beat its parts and GAE(0.95)?", "",
-          "Mean squared error against `A*` (mean over seeds; the MC noise adds the same mean SE² to every estimator), and "
-          "the fused `A`'s MSE minus the best of the other three, per seed, mean with its 95% interval over seeds "
-          "(negative: `A` is better than all three). Sign agreement: the estimator centred by its batch mean (as Eq. 15 "
-          "centres it before the policy gradient sees it) against the sign of `A*`, on the samples whose sign is resolved "
-          "(|A*| > 2 SE).", "",
-          "| environment | point | MSE A_s | MSE A_l | MSE A | MSE GAE(0.95) | A − best other, 95% CI | A best in seeds | sign A_s | sign A_l | sign A | sign GAE(0.95) |",
-          "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    L += [
+        "## Does the fused A beat its parts and GAE(0.95)?",
+        "",
+        "Mean squared error against `A*` (mean over seeds; the MC noise adds the same mean SE² to every estimator), and "
+        "the fused `A`'s MSE minus the best of the other three, per seed, mean with its 95% interval over seeds "
+        "(negative: `A` is better than all three). Sign agreement: the estimator centred by its batch mean (as Eq. 15 "
+        "centres it before the policy gradient sees it) against the sign of `A*`, on the samples whose sign is resolved "
+        "(|A*| > 2 SE).",
+        "",
+        "| environment | point | MSE A_s | MSE A_l | MSE A | MSE GAE(0.95) | A − best other, 95% CI | A best in seeds | sign A_s | sign A_l | sign A | sign GAE(0.95) |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
     fused_wins, fused_sig, fused_worse, cells = 0, 0, 0, 0
     for e in envs:
         for p in points:
@@ -871,13 +995,22 @@ def write_report(args: Args, results: dict, settings: dict, command: str, cost: 
             fused_wins += min(mses, key=mses.get) == "A"
             fused_sig += bool(math.isfinite(dci[2]) and dci[2] < 0)
             fused_worse += bool(math.isfinite(dci[1]) and dci[1] > 0)
-            L.append(f"| {e} | {p:.0%} | " + " | ".join(fmt(mses[n]) for n in ESTIMATORS) + f" | {ci(*dci)} | {best}/{len(ms)} | "
-                     + " | ".join(fmt(nanmean([m[f'sign {n}'] for m in ms]), 3) for n in ESTIMATORS) + " |")
+            L.append(
+                f"| {e} | {p:.0%} | "
+                + " | ".join(fmt(mses[n]) for n in ESTIMATORS)
+                + f" | {ci(*dci)} | {best}/{len(ms)} | "
+                + " | ".join(fmt(nanmean([m[f"sign {n}"] for m in ms]), 3) for n in ESTIMATORS)
+                + " |"
+            )
 
-    L += ["", "The same with each estimator centred by its batch mean (what the policy gradient sees, up to the batch's "
-          "std): MSE against `A*`, and the fused `A` minus the best other.", "",
-          "| environment | point | MSE A_s | MSE A_l | MSE A | MSE GAE(0.95) | A − best other, 95% CI | A best in seeds |",
-          "|---|---|---|---|---|---|---|---|"]
+    L += [
+        "",
+        "The same with each estimator centred by its batch mean (what the policy gradient sees, up to the batch's "
+        "std): MSE against `A*`, and the fused `A` minus the best other.",
+        "",
+        "| environment | point | MSE A_s | MSE A_l | MSE A | MSE GAE(0.95) | A − best other, 95% CI | A best in seeds |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
     for e in envs:
         for p in points:
             ms = per[e][p]
@@ -886,50 +1019,79 @@ def write_report(args: Args, results: dict, settings: dict, command: str, cost: 
             mses = {name: np.mean([m[f"cmse {name}"] for m in ms]) for name in ESTIMATORS}
             dci = t_interval([m["cmse A"] - min(m[f"cmse {n}"] for n in ESTIMATORS if n != "A") for m in ms])
             best = sum(m["cmse A"] <= min(m[f"cmse {n}"] for n in ESTIMATORS) for m in ms)
-            L.append(f"| {e} | {p:.0%} | " + " | ".join(fmt(mses[n]) for n in ESTIMATORS) + f" | {ci(*dci)} | {best}/{len(ms)} |")
+            L.append(
+                f"| {e} | {p:.0%} | "
+                + " | ".join(fmt(mses[n]) for n in ESTIMATORS)
+                + f" | {ci(*dci)} | {best}/{len(ms)} |"
+            )
 
-    L += ["", "## By ω decile", "",
-          "The samples of the seeds pooled per environment and point, sorted by ω and split into ten equal groups. D: mean "
-          "of `|A_s − A*| − |A_l − A*|` (positive: `A_l` closer); `A_l` closer: the share of samples where it is; MSE per "
-          "estimator; sign agreement per estimator (resolved samples, their count in `n res.`). "
-          "![estimator error by ω decile](figures/omega_error.png)", ""]
+    L += [
+        "",
+        "## By ω decile",
+        "",
+        "The samples of the seeds pooled per environment and point, sorted by ω and split into ten equal groups. D: mean "
+        "of `|A_s − A*| − |A_l − A*|` (positive: `A_l` closer); `A_l` closer: the share of samples where it is; MSE per "
+        "estimator; sign agreement per estimator (resolved samples, their count in `n res.`). "
+        "![estimator error by ω decile](figures/omega_error.png)",
+        "",
+    ]
     for e in envs:
         for p in points:
             runs = results[e].get(p)
             if not runs:
                 continue
             steps = int(np.mean([r["global_step"] for r in runs]))
-            L += [f"### {e}, {p:.0%} of training ({steps:,} steps)", "",
-                  "| decile | ω range | n | D | A_l closer | MSE A_s | MSE A_l | MSE A | MSE GAE | n res. | sign A_s | sign A_l | sign A | sign GAE |",
-                  "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+            L += [
+                f"### {e}, {p:.0%} of training ({steps:,} steps)",
+                "",
+                "| decile | ω range | n | D | A_l closer | MSE A_s | MSE A_l | MSE A | MSE GAE | n res. | sign A_s | sign A_l | sign A | sign GAE |",
+                "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+            ]
             for k, row in enumerate(deciles(runs), 1):
-                L.append(f"| {k} | {row['lo']:.3f}–{row['hi']:.3f} | {row['n']} | {fmt(row['d'])} | {row['l closer']:.2f} | "
-                         + " | ".join(fmt(row[f"mse {n}"]) for n in ESTIMATORS) + f" | {row['resolved']} | "
-                         + " | ".join(fmt(row[f"sign {n}"], 2) for n in ESTIMATORS) + " |")
+                L.append(
+                    f"| {k} | {row['lo']:.3f}–{row['hi']:.3f} | {row['n']} | {fmt(row['d'])} | {row['l closer']:.2f} | "
+                    + " | ".join(fmt(row[f"mse {n}"]) for n in ESTIMATORS)
+                    + f" | {row['resolved']} | "
+                    + " | ".join(fmt(row[f"sign {n}"], 2) for n in ESTIMATORS)
+                    + " |"
+                )
             L.append("")
 
-    groups = {"classic control": [e for e in envs if not settings[e]["mujoco"]], "locomotion (MuJoCo)": [e for e in envs if settings[e]["mujoco"]]}
+    groups = {
+        "classic control": [e for e in envs if not settings[e]["mujoco"]],
+        "locomotion (MuJoCo)": [e for e in envs if settings[e]["mujoco"]],
+    }
     if all(groups.values()):
-        L += ["## Locomotion against classic control", "",
-              "The paper expects its gains where locomotion's long, smooth credit assignment should favour `A_l`. Per group: "
-              "r(ω, D) over its runs (each the mean over its points), the ω-decile cells (environment × point × decile) where "
-              "`A_l` has the lower MSE or is the closer estimate for most samples, and the mean share of samples where `A_l` "
-              "is closer. MuJoCo's counts are reduced (Settings), so its intervals are wider.", "",
-              "| group | environments | r(ω, D), 95% CI (runs) | cells with MSE(A_l) < MSE(A_s) | cells with A_l closer for most | mean share A_l closer |",
-              "|---|---|---|---|---|---|"]
+        L += [
+            "## Locomotion against classic control",
+            "",
+            "The paper expects its gains where locomotion's long, smooth credit assignment should favour `A_l`. Per group: "
+            "r(ω, D) over its runs (each the mean over its points), the ω-decile cells (environment × point × decile) where "
+            "`A_l` has the lower MSE or is the closer estimate for most samples, and the mean share of samples where `A_l` "
+            "is closer. MuJoCo's counts are reduced (Settings), so its intervals are wider.",
+            "",
+            "| group | environments | r(ω, D), 95% CI (runs) | cells with MSE(A_l) < MSE(A_s) | cells with A_l closer for most | mean share A_l closer |",
+            "|---|---|---|---|---|---|",
+        ]
         for name, members in groups.items():
             r_runs = [over_points("pearson", e, k) for e in members for k in range(len(args.seeds))]
             rows = [row for e in members for p in points if results[e].get(p) for row in deciles(results[e][p])]
-            L.append(f"| {name} | {', '.join(members)} | {rci(*r_interval(r_runs))} ({len(r_runs)}) | "
-                     f"{sum(r['mse A_l'] < r['mse A_s'] for r in rows)} of {len(rows)} | {sum(r['l closer'] > 0.5 for r in rows)} of {len(rows)} | "
-                     f"{fmt(np.mean([r['l closer'] for r in rows]), 2)} |")
+            L.append(
+                f"| {name} | {', '.join(members)} | {rci(*r_interval(r_runs))} ({len(r_runs)}) | "
+                f"{sum(r['mse A_l'] < r['mse A_s'] for r in rows)} of {len(rows)} | {sum(r['l closer'] > 0.5 for r in rows)} of {len(rows)} | "
+                f"{fmt(np.mean([r['l closer'] for r in rows]), 2)} |"
+            )
         L.append("")
 
     # plain words, from the numbers above
     L += ["## In plain words", ""]
     words = []
-    claim = {"holds": "positive as the paper predicts", "reversed": "negative, against the paper (the higher ω, the more `A_s` wins)",
-             "not resolved": "the sign is not resolved", "undetermined": "no interval (one seed)"}
+    claim = {
+        "holds": "positive as the paper predicts",
+        "reversed": "negative, against the paper (the higher ω, the more `A_s` wins)",
+        "not resolved": "the sign is not resolved",
+        "undetermined": "no interval (one seed)",
+    }
 
     def by_point(table, e):
         groups = {}
@@ -938,7 +1100,13 @@ def write_report(args: Args, results: dict, settings: dict, command: str, cost: 
                 groups.setdefault(verdict(*table[(e, p)][1:]), []).append(f"{p:.0%}")
         return "; ".join(f"{claim[v]} at {', '.join(ps)}" for v, ps in groups.items())
 
-    cells_d = [(e, p, k, row) for e in envs for p in points if results[e].get(p) for k, row in enumerate(deciles(results[e][p]), 1)]
+    cells_d = [
+        (e, p, k, row)
+        for e in envs
+        for p in points
+        if results[e].get(p)
+        for k, row in enumerate(deciles(results[e][p]), 1)
+    ]
     if cells_d:
         l_mse = sum(row["mse A_l"] < row["mse A_s"] for *_, row in cells_d)
         l_major = sum(row["l closer"] > 0.5 for *_, row in cells_d)
@@ -946,21 +1114,32 @@ def write_report(args: Args, results: dict, settings: dict, command: str, cost: 
         fused_gae = [(k, row) for _, _, k, row in cells_d if row["mse A"] < row["mse GAE(0.95)"]]
         low = sum(k <= 3 for k, _ in fused_gae)
         ratio_lo, ratio_hi = (f(row["mse A_l"] / row["mse A_s"] for *_, row in cells_d) for f in (min, max))
-        strong = ("the claim holds nowhere" if l_mse == 0 and l_major == 0 else
-                  f"the claim holds in {max(l_mse, l_major)} of the {len(cells_d)} environment × point × ω-decile cells")
-        words.append(f"- **The direct question** (is `A_l` the more reliable estimate where ω is high?): {strong}. `A_l` has the "
-                     f"lower MSE in {l_mse} of the {len(cells_d)} cells (MSE(A_l)/MSE(A_s) from {ratio_lo:.2f} to {ratio_hi:.1f}) "
-                     f"and is the closer estimate for most samples in {l_major}; the largest share of samples where it is "
-                     f"closer, in any cell, is {top_share:.2f}. ω changes how much `A_s` wins by, not which estimate wins.")
-        words.append(f"- **The fused A against GAE(0.95)**, by decile: better in {len(fused_gae)} of the {len(cells_d)} cells, "
-                     f"{low} of them in the three lowest ω deciles (where the fusion leans on `A_s`).")
+        strong = (
+            "the claim holds nowhere"
+            if l_mse == 0 and l_major == 0
+            else f"the claim holds in {max(l_mse, l_major)} of the {len(cells_d)} environment × point × ω-decile cells"
+        )
+        words.append(
+            f"- **The direct question** (is `A_l` the more reliable estimate where ω is high?): {strong}. `A_l` has the "
+            f"lower MSE in {l_mse} of the {len(cells_d)} cells (MSE(A_l)/MSE(A_s) from {ratio_lo:.2f} to {ratio_hi:.1f}) "
+            f"and is the closer estimate for most samples in {l_major}; the largest share of samples where it is "
+            f"closer, in any cell, is {top_share:.2f}. ω changes how much `A_s` wins by, not which estimate wins."
+        )
+        words.append(
+            f"- **The fused A against GAE(0.95)**, by decile: better in {len(fused_gae)} of the {len(cells_d)} cells, "
+            f"{low} of them in the three lowest ω deciles (where the fusion leans on `A_s`)."
+        )
     for e in envs:
-        words.append(f"- **{e}**: over all points r(ω, D) = {rci(*summary[(e, 'all')])}, {claim[verdict(*summary[(e, 'all')][1:])]}; "
-                     f"by training point, {by_point(summary, e)}. With the estimators centred by their batch means: "
-                     f"r = {rci(*centred[(e, 'all')])}, {claim[verdict(*centred[(e, 'all')][1:])]}; by point, {by_point(centred, e)}.")
-    words.append(f"- **Overall** (the {len(runs_all)} runs, each the mean over its points): r(ω, D) = {rci(*overall)}, "
-                 f"{claim[verdict(*overall[1:])]}; centred, r = {rci(*overall_c)}, {claim[verdict(*overall_c[1:])]}. "
-                 "A correlation of this size says how much of D's spread ω explains (r²), not whether ω helps training.")
+        words.append(
+            f"- **{e}**: over all points r(ω, D) = {rci(*summary[(e, 'all')])}, {claim[verdict(*summary[(e, 'all')][1:])]}; "
+            f"by training point, {by_point(summary, e)}. With the estimators centred by their batch means: "
+            f"r = {rci(*centred[(e, 'all')])}, {claim[verdict(*centred[(e, 'all')][1:])]}; by point, {by_point(centred, e)}."
+        )
+    words.append(
+        f"- **Overall** (the {len(runs_all)} runs, each the mean over its points): r(ω, D) = {rci(*overall)}, "
+        f"{claim[verdict(*overall[1:])]}; centred, r = {rci(*overall_c)}, {claim[verdict(*overall_c[1:])]}. "
+        "A correlation of this size says how much of D's spread ω explains (r²), not whether ω helps training."
+    )
     for key, label in (("mse", "raw"), ("cmse", "centred")):
         best = {}
         for e in envs:
@@ -969,15 +1148,24 @@ def write_report(args: Args, results: dict, settings: dict, command: str, cost: 
                     mses = {n: np.mean([m[f"{key} {n}"] for m in per[e][p]]) for n in ESTIMATORS}
                     winner = min(mses, key=mses.get)
                     best[winner] = best.get(winner, 0) + 1
-        words.append(f"- **Lowest MSE ({label})**, of the {sum(best.values())} environment × point cells: "
-                     + ", ".join(f"`{n}` in {best.get(n, 0)}" for n in ESTIMATORS) + ".")
-    words.append(f"- **The fused A** beats all three others beyond the seed noise (raw MSE) in {fused_sig} of {cells} cells and is "
-                 f"worse than the best of them beyond it in {fused_worse}.")
-    L += words + ["", "Caveats: `A*` is itself an estimate (its noise floor is the mean SE² column; it adds equally to every "
-                  "estimator's MSE and pulls sign agreement towards 0.5 alike), it leans on the critic at the cut "
-                  "(γ^h ≤ 0.05 of the tail) and at time limits, as training does; the normalisation statistics are "
-                  f"frozen at the checkpoint's while training's keep moving; {len(args.seeds)} seed{'' if len(args.seeds) == 1 else 's'} give wide t intervals "
-                  f"(t quantile {t_quantile(len(args.seeds)):.2f}). Per-sample results: `{args.work_dir.relative_to(ROOT) if args.work_dir.is_relative_to(ROOT) else args.work_dir}/mc/*.npz` (not committed).", ""]
+        words.append(
+            f"- **Lowest MSE ({label})**, of the {sum(best.values())} environment × point cells: "
+            + ", ".join(f"`{n}` in {best.get(n, 0)}" for n in ESTIMATORS)
+            + "."
+        )
+    words.append(
+        f"- **The fused A** beats all three others beyond the seed noise (raw MSE) in {fused_sig} of {cells} cells and is "
+        f"worse than the best of them beyond it in {fused_worse}."
+    )
+    L += words + [
+        "",
+        "Caveats: `A*` is itself an estimate (its noise floor is the mean SE² column; it adds equally to every "
+        "estimator's MSE and pulls sign agreement towards 0.5 alike), it leans on the critic at the cut "
+        "(γ^h ≤ 0.05 of the tail) and at time limits, as training does; the normalisation statistics are "
+        f"frozen at the checkpoint's while training's keep moving; {len(args.seeds)} seed{'' if len(args.seeds) == 1 else 's'} give wide t intervals "
+        f"(t quantile {t_quantile(len(args.seeds)):.2f}). Per-sample results: `{args.work_dir.relative_to(ROOT) if args.work_dir.is_relative_to(ROOT) else args.work_dir}/mc/*.npz` (not committed).",
+        "",
+    ]
     return "\n".join(L)
 
 
@@ -1018,7 +1206,11 @@ def main(args: Args) -> None:
             check_restorable(env_id)
         flags = preset_flags(args.presets, env_id, module)
         try:
-            preset_budget = tomllib.load(open(args.presets, "rb")).get(env_id, {}).get("total_timesteps", module.Args.total_timesteps)
+            preset_budget = (
+                tomllib.load(open(args.presets, "rb"))
+                .get(env_id, {})
+                .get("total_timesteps", module.Args.total_timesteps)
+            )
         except OSError:
             preset_budget = module.Args.total_timesteps
         budget = args.budget or BUDGETS.get(env_id, preset_budget)
@@ -1027,37 +1219,65 @@ def main(args: Args) -> None:
         samples, rollouts = args.samples or counts[0], args.rollouts or counts[1]
         train_args = module.Args(env_id=env_id, total_timesteps=budget, **flags)
         h = horizon(train_args.gamma, args.cut)
-        settings[env_id] = dict(script=name, budget=budget, preset_budget=preset_budget, gamma=train_args.gamma,
-                                flags=", ".join(f"{k}={v}" for k, v in flags.items()), batch=f"{train_args.num_envs} × {train_args.num_steps}",
-                                limit=sim.max_steps or "none", h=h, samples=samples, rollouts=rollouts, mujoco=sim.mujoco,
-                                h_text=str(h) if sim.max_steps is None or h < sim.max_steps else f"{h} (> the time limit: to the episode's end)")
+        settings[env_id] = dict(
+            script=name,
+            budget=budget,
+            preset_budget=preset_budget,
+            gamma=train_args.gamma,
+            flags=", ".join(f"{k}={v}" for k, v in flags.items()),
+            batch=f"{train_args.num_envs} × {train_args.num_steps}",
+            limit=sim.max_steps or "none",
+            h=h,
+            samples=samples,
+            rollouts=rollouts,
+            mujoco=sim.mujoco,
+            h_text=str(h)
+            if sim.max_steps is None or h < sim.max_steps
+            else f"{h} (> the time limit: to the episode's end)",
+        )
         results[env_id] = {p: [] for p in args.points}
         for seed in args.seeds:
             paths = {p: mc_path(args.work_dir, env_id, seed, p) for p in args.points}
             if not all(f.exists() for f in paths.values()):
                 if args.report_only:
-                    refuse(f"--report-only: {paths[args.points[0]].parent} lacks the results of {env_id} seed {seed}; run without it first.")
+                    refuse(
+                        f"--report-only: {paths[args.points[0]].parent} lacks the results of {env_id} seed {seed}; run without it first."
+                    )
                 started = time.process_time()
                 states = train(module, env_id, seed, budget, args.points, flags, args.work_dir / "train")
                 train_cpu = time.process_time() - started
                 for k, p in enumerate(args.points):
                     if paths[p].exists():
                         continue
-                    r = measure_point(module, env_id, states[p], train_args, samples, rollouts, h, point_seed(seed, env_id, k))
-                    r.update(cpu_train=np.float64(train_cpu / len(args.points)), budget=np.int64(budget), rollouts=np.int64(rollouts), h=np.int64(h))
+                    r = measure_point(
+                        module, env_id, states[p], train_args, samples, rollouts, h, point_seed(seed, env_id, k)
+                    )
+                    r.update(
+                        cpu_train=np.float64(train_cpu / len(args.points)),
+                        budget=np.int64(budget),
+                        rollouts=np.int64(rollouts),
+                        h=np.int64(h),
+                    )
                     paths[p].parent.mkdir(parents=True, exist_ok=True)
                     save_point(paths[p], r)
-                    print(f"{env_id} seed {seed} {p:.0%} (step {int(r['global_step'])}): {len(r['omega'])} samples, "
-                          f"collect {float(r['cpu_collect']):.0f} s, MC {float(r['cpu_mc']):.0f} s CPU", flush=True)
+                    print(
+                        f"{env_id} seed {seed} {p:.0%} (step {int(r['global_step'])}): {len(r['omega'])} samples, "
+                        f"collect {float(r['cpu_collect']):.0f} s, MC {float(r['cpu_mc']):.0f} s CPU",
+                        flush=True,
+                    )
             for p in args.points:
                 with np.load(paths[p]) as z:
                     r = {k: z[k] for k in z.files}
                 if len(r["omega"]) != min(samples, train_args.num_envs * train_args.num_steps):
-                    refuse(f"{paths[p]} holds {len(r['omega'])} samples, not --samples {samples}; remove {args.work_dir / 'mc'} to recompute.")
+                    refuse(
+                        f"{paths[p]} holds {len(r['omega'])} samples, not --samples {samples}; remove {args.work_dir / 'mc'} to recompute."
+                    )
                 made = {"budget": budget, "rollouts": rollouts, "h": h}
                 for key, value in made.items():
                     if int(r[key]) != value:
-                        refuse(f"{paths[p]} was computed with {key} {int(r[key])}, not {value}; remove {args.work_dir / 'mc'} to recompute.")
+                        refuse(
+                            f"{paths[p]} was computed with {key} {int(r[key])}, not {value}; remove {args.work_dir / 'mc'} to recompute."
+                        )
                 results[env_id][p].append(r)
                 cost["train"] += float(r.get("cpu_train", 0.0))
                 cost["collect"] += float(r["cpu_collect"])

@@ -18,6 +18,7 @@ code hash becomes the new code's (scheme 3), and meta.rekeyed records the proof 
 write anything if any configuration or full run of the proof differs, or if the code now in the tree is not the
 proof's new code. Each file is replaced in one atomic rename.
 """
+
 import ast
 import contextlib
 import dataclasses
@@ -37,26 +38,34 @@ from pathlib import Path
 import tyro
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-import benchmark  # noqa: E402
 from code_hash import canonical, local_modules, normalised_tree, tree_sha256  # noqa: E402
+
+import benchmark  # noqa: E402
 
 ROOT = benchmark.ROOT
 SCRIPTS = ("capo_discrete.py", "capo_continuous.py", "ppo_discrete.py", "ppo_continuous.py", "a2c.py")
-NOT_SETTINGS = benchmark.SET_BY_RUNNER - {"env_id"}  # the seed, the budget, folders, threads, checkpoints: not what trains
+# the seed, the budget, folders, threads, checkpoints: not what trains
+NOT_SETTINGS = benchmark.SET_BY_RUNNER - {"env_id"}
 EVAL_EPISODES = 3
 
 
 @dataclass
 class Prove:
     """Train every configuration with both versions and write the proof."""
+
     old: str
     """the commit whose scripts made the stored runs"""
     results_dir: Path = ROOT / "benchmark" / "results"
     """the store whose settings combinations are proven"""
     cells: tuple[str, ...] = ()
     """further ENV:ARM cells to prove (a sweep's still to come), at the presets' settings"""
-    full: tuple[str, ...] = ("CartPole-v1:capo", "CartPole-v1:ppo", "CartPole-v1:a2c", "MountainCarContinuous-v0:capo",
-                             "MountainCarContinuous-v0:ppo")
+    full: tuple[str, ...] = (
+        "CartPole-v1:capo",
+        "CartPole-v1:ppo",
+        "CartPole-v1:a2c",
+        "MountainCarContinuous-v0:capo",
+        "MountainCarContinuous-v0:ppo",
+    )
     """ENV:ARM cells trained at their full budget (seed 1) by both versions: one per script"""
     jobs: int = 1
     """processes at once"""
@@ -67,6 +76,7 @@ class Prove:
 @dataclass
 class Apply:
     """Re-key the store's runs that a proof covers."""
+
     proof: Path
     """a proof written by `prove`"""
     results_dir: Path = ROOT / "benchmark" / "results"
@@ -124,9 +134,15 @@ def compare_definitions(old_dir: Path) -> dict:
             old["collect"] = method
         for name, node in old.items():
             where, now = new.get(name, (None, None))
-            same = now is not None and canonical(strip_annotations(node, name)) == canonical(strip_annotations(now, name))
+            same = now is not None and canonical(strip_annotations(node, name)) == canonical(
+                strip_annotations(now, name)
+            )
             rows.append({"script": script, "name": name, "now_in": where, "same": same})
-    return {"rows": rows, "same": sum(r["same"] for r in rows), "changed": [f"{r['script']}: {r['name']} ({r['now_in']})" for r in rows if not r["same"]]}
+    return {
+        "rows": rows,
+        "same": sum(r["same"] for r in rows),
+        "changed": [f"{r['script']}: {r['name']} ({r['now_in']})" for r in rows if not r["same"]],
+    }
 
 
 def strip_annotations(node, name):
@@ -140,7 +156,13 @@ def cell_settings(cell: str) -> tuple[dict, list[str]]:
     """The settings of an ENV:ARM cell at the presets, and the flags of its seed-1 run at the full budget."""
     env_id, _, arm = cell.partition(":")
     run = benchmark.build_grid(benchmark.Args(envs=(env_id,), algos=(arm,), seeds=(1,)))[0]
-    return settings({"script": run.script, "args": benchmark.full_args(run)}), ["--env-id", run.env_id, "--seed", "1", *run.flags]
+    return settings({"script": run.script, "args": benchmark.full_args(run)}), [
+        "--env-id",
+        run.env_id,
+        "--seed",
+        "1",
+        *run.flags,
+    ]
 
 
 def train_both_ways(version: Path, config: dict, out: Path) -> None:
@@ -153,14 +175,35 @@ def train_both_ways(version: Path, config: dict, out: Path) -> None:
     with tempfile.TemporaryDirectory() as tmp:
         for K in (1, 3):
             batch = config["args"]["num_envs"] * config["args"]["num_steps"]
-            args = module.Args(**{**config["args"], "seed": 1, "num_seeds": K, "total_timesteps": batch, "checkpoint_every": batch,
-                                  "save_model": True, "run_dir": tmp, "run_name": f"K{K}__{{seed}}", "num_threads": 1})
+            args = module.Args(
+                **{
+                    **config["args"],
+                    "seed": 1,
+                    "num_seeds": K,
+                    "total_timesteps": batch,
+                    "checkpoint_every": batch,
+                    "save_model": True,
+                    "run_dir": tmp,
+                    "run_name": f"K{K}__{{seed}}",
+                    "num_threads": 1,
+                }
+            )
             with contextlib.redirect_stdout(io.StringIO()):
                 module.main(args)
                 agents = module.main(dataclasses.replace(args, total_timesteps=2 * batch, resume=True))
-            dump[K] = {"params": [a.state_dict() for a in agents], "scalars": scalars(Path(tmp), f"K{K}__"), "evaluations": [
-                benchmark.evaluate_model(Path(tmp) / f"K{K}__{1 + k}" / f"{args.exp_name}.pt", benchmark.EVAL_SEED_OFFSET + 1 + k,
-                                         EVAL_EPISODES, module)["returns"] for k in range(K)]}
+            dump[K] = {
+                "params": [a.state_dict() for a in agents],
+                "scalars": scalars(Path(tmp), f"K{K}__"),
+                "evaluations": [
+                    benchmark.evaluate_model(
+                        Path(tmp) / f"K{K}__{1 + k}" / f"{args.exp_name}.pt",
+                        benchmark.EVAL_SEED_OFFSET + 1 + k,
+                        EVAL_EPISODES,
+                        module,
+                    )["returns"]
+                    for k in range(K)
+                ],
+            }
     torch.save(dump, out)
 
 
@@ -171,7 +214,9 @@ def scalars(run_dir: Path, prefix: str) -> dict:
     for folder in sorted(run_dir.glob(prefix + "*")):
         acc = EventAccumulator(str(folder), size_guidance={"scalars": 0})
         acc.Reload()
-        out[folder.name] = {t: [(e.step, e.value) for e in acc.Scalars(t)] for t in acc.Tags()["scalars"] if t != "charts/SPS"}
+        out[folder.name] = {
+            t: [(e.step, e.value) for e in acc.Scalars(t)] for t in acc.Tags()["scalars"] if t != "charts/SPS"
+        }
     return out
 
 
@@ -200,14 +245,24 @@ def run_pair(job: tuple, old_dir: Path, tmp: Path) -> dict:
             cmd = [sys.executable, __file__, "one", str(version), json.dumps(payload), str(out)]
         else:
             cmd = [sys.executable, __file__, "full", str(version), json.dumps(payload), str(out)]
-        done = subprocess.run(cmd, capture_output=True, text=True, env=dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1"))
+        done = subprocess.run(
+            cmd, capture_output=True, text=True, env=dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
+        )
         if done.returncode != 0:
-            return {"name": name, "outcome": f"FAILED under {'old' if version == old_dir else 'new'}: {done.stderr.strip()[-400:]}"}
+            return {
+                "name": name,
+                "outcome": f"FAILED under {'old' if version == old_dir else 'new'}: {done.stderr.strip()[-400:]}",
+            }
         outs.append(out)
     import torch
 
     same, values = same_dump(torch.load(outs[0], weights_only=False), torch.load(outs[1], weights_only=False))
-    return {"name": name, "outcome": "same" if same else "DIFFER", "values": values, "seconds": round(time.time() - start, 1)}
+    return {
+        "name": name,
+        "outcome": "same" if same else "DIFFER",
+        "values": values,
+        "seconds": round(time.time() - start, 1),
+    }
 
 
 def train_full(version: Path, flags: list[str], out: Path) -> None:
@@ -231,10 +286,12 @@ def prove(args: Prove) -> None:
         sys.exit(f"error: --old {args.old} is not a commit of this repository.")
     files = [*SCRIPTS, *{f.name for s in SCRIPTS for f in local_modules(ROOT / s).values()}]
     if git("status", "--porcelain", "--", *files):
-        sys.exit(f"error: {', '.join(files)} differ from HEAD: commit them first, so that the proof names the code it proves.")
+        sys.exit(
+            f"error: {', '.join(files)} differ from HEAD: commit them first, so that the proof names the code it proves."
+        )
     runs = store_runs(args.results_dir)
     configs = {}
-    for path, r in runs.items():
+    for r in runs.values():
         meta = r.get("meta", {})
         if "external" not in meta and meta.get("script") in SCRIPTS:
             configs.setdefault(key(settings(meta)), settings(meta))
@@ -242,7 +299,10 @@ def prove(args: Prove) -> None:
         s = cell_settings(cell)[0]
         configs.setdefault(key(s), s)
     fulls = {cell: cell_settings(cell) for cell in args.full}
-    print(f"proving {new[:12]} against {old[:12]}: {len(configs)} configurations x 2 seeds counts, {len(fulls)} full runs", flush=True)
+    print(
+        f"proving {new[:12]} against {old[:12]}: {len(configs)} configurations x 2 seeds counts, {len(fulls)} full runs",
+        flush=True,
+    )
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         old_dir = tmp / "old"
@@ -259,21 +319,39 @@ def prove(args: Prove) -> None:
                 results[job[1]] = outcome
                 print(f"{job[1]} {outcome['outcome']} ({outcome.get('seconds', '-')} s)", flush=True)
     listed = [{**c, "outcome": results[f"c{i:03d}"]} for i, c in enumerate(configs.values())]
-    full = [{"cell": cell, "command": shlex.join(["python", s["script"], *flags]), "outcome": results[cell.replace(":", "_")]}
-            for cell, (s, flags) in fulls.items()]
-    differ = [c for c in listed if c["outcome"]["outcome"] != "same"] + [f for f in full if f["outcome"]["outcome"] != "same"]
-    proof = {"command": shlex.join(["python", "scripts/rekey.py", "prove", *sys.argv[2:]]), "old_commit": old, "new_commit": new,
-             "made": time.strftime("%Y-%m-%d %H:%M:%S"), "python": sys.version.split()[0],
-             "old_hashes": old_hashes,
-             "new_hashes": {s: tree_sha256(ROOT / s) for s in SCRIPTS}, "definitions": trees,
-             "configurations": listed, "full_runs": full, "all_same": not differ}
+    full = [
+        {
+            "cell": cell,
+            "command": shlex.join(["python", s["script"], *flags]),
+            "outcome": results[cell.replace(":", "_")],
+        }
+        for cell, (s, flags) in fulls.items()
+    ]
+    differ = [c for c in listed if c["outcome"]["outcome"] != "same"] + [
+        f for f in full if f["outcome"]["outcome"] != "same"
+    ]
+    proof = {
+        "command": shlex.join(["python", "scripts/rekey.py", "prove", *sys.argv[2:]]),
+        "old_commit": old,
+        "new_commit": new,
+        "made": time.strftime("%Y-%m-%d %H:%M:%S"),
+        "python": sys.version.split()[0],
+        "old_hashes": old_hashes,
+        "new_hashes": {s: tree_sha256(ROOT / s) for s in SCRIPTS},
+        "definitions": trees,
+        "configurations": listed,
+        "full_runs": full,
+        "all_same": not differ,
+    }
     out = args.out or ROOT / "benchmark" / "proofs" / f"{old[:12]}-{new[:12]}.json"
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp_out = out.with_suffix(".json.tmp")
     tmp_out.write_text(json.dumps(proof, indent=1) + "\n")
     os.replace(tmp_out, out)
-    print(f"{len(listed)} configurations and {len(full)} full runs: {'all the same' if not differ else f'{len(differ)} differ'}; "
-          f"{trees['same']} of {len(trees['rows'])} definitions keep their tree; wrote {out}")
+    print(
+        f"{len(listed)} configurations and {len(full)} full runs: {'all the same' if not differ else f'{len(differ)} differ'}; "
+        f"{trees['same']} of {len(trees['rows'])} definitions keep their tree; wrote {out}"
+    )
     sys.exit(1 if differ else 0)
 
 
@@ -286,9 +364,13 @@ def apply(args: Apply) -> None:
         sys.exit(f"error: --proof {args.proof} records configurations that differ; nothing is re-keyed.")
     now = {s: tree_sha256(ROOT / s) for s in SCRIPTS}
     if now != proof["new_hashes"]:
-        sys.exit(f"error: --proof {args.proof} proves other code than the scripts now here ({', '.join(s for s in SCRIPTS if now[s] != proof['new_hashes'][s])}).")
+        sys.exit(
+            f"error: --proof {args.proof} proves other code than the scripts now here ({', '.join(s for s in SCRIPTS if now[s] != proof['new_hashes'][s])})."
+        )
     proven = {key({"script": c["script"], "args": c["args"]}) for c in proof["configurations"]}
-    proof_name = str(args.proof.resolve().relative_to(ROOT)) if args.proof.resolve().is_relative_to(ROOT) else str(args.proof)
+    proof_name = (
+        str(args.proof.resolve().relative_to(ROOT)) if args.proof.resolve().is_relative_to(ROOT) else str(args.proof)
+    )
     todo, left = [], []
     for path, r in store_runs(args.results_dir).items():
         meta = r.get("meta", {})
@@ -297,15 +379,25 @@ def apply(args: Apply) -> None:
         if meta.get("script_code_sha256") == now[meta["script"]]:
             continue  # current already
         if meta.get("script_code_sha256") != proof["old_hashes"][meta["script"]] or key(settings(meta)) not in proven:
-            left.append(f"{path.relative_to(args.results_dir)}: not made by the proof's old code with a proven setting; left as it is")
+            left.append(
+                f"{path.relative_to(args.results_dir)}: not made by the proof's old code with a proven setting; left as it is"
+            )
             continue
-        meta["rekeyed"] = [*meta.get("rekeyed", []), {"proof": proof_name, "old_script_code_sha256": meta["script_code_sha256"],
-                                                      "old_code_hash_scheme": meta.get("code_hash_scheme")}]
+        meta["rekeyed"] = [
+            *meta.get("rekeyed", []),
+            {
+                "proof": proof_name,
+                "old_script_code_sha256": meta["script_code_sha256"],
+                "old_code_hash_scheme": meta.get("code_hash_scheme"),
+            },
+        ]
         meta["script_code_sha256"], meta["code_hash_scheme"] = now[meta["script"]], benchmark.CODE_HASH_SCHEME
         todo.append((path, r))
     for line in left:
         print(line)
-    print(f"{len(todo)} run(s) {'would be ' if args.dry_run else ''}re-keyed by {proof_name}; {len(left)} left as they are")
+    print(
+        f"{len(todo)} run(s) {'would be ' if args.dry_run else ''}re-keyed by {proof_name}; {len(left)} left as they are"
+    )
     if args.dry_run:
         return
     for path, r in todo:

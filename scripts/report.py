@@ -40,6 +40,7 @@ Definitions (also written into the report):
   current runs averages those only and names its stale seeds; a cell whose every run is stale is reported as it was
   made, its seeds named stale.
 """
+
 import hashlib
 import json
 import math
@@ -55,7 +56,14 @@ import tyro
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "scripts"))
-PAPER_ENVS = ("CartPole-v1", "Acrobot-v1", "LunarLander-v3", "MountainCarContinuous-v0", "LunarLanderContinuous-v3", "BipedalWalker-v3")
+PAPER_ENVS = (
+    "CartPole-v1",
+    "Acrobot-v1",
+    "LunarLander-v3",
+    "MountainCarContinuous-v0",
+    "LunarLanderContinuous-v3",
+    "BipedalWalker-v3",
+)
 # The paper's numbers (CAPO_SPEC.md, signs restored): Table 2 final-stage mean and std over its 6 seeds; Tables 3-4
 # thresholds and steps.
 PAPER_SEEDS = 6
@@ -67,16 +75,29 @@ PAPER_TABLE2 = {
     "LunarLanderContinuous-v3": {"capo": (88.26, 14.45), "ppo": (78.56, 29.05), "a2c": (-87.49, 25.12)},
     "BipedalWalker-v3": {"capo": (289.55, 12.71), "ppo": (224.97, 37.18), "a2c": (35.07, 78.56)},
 }
-THRESHOLDS = {"CartPole-v1": 380, "Acrobot-v1": -100, "LunarLander-v3": 100, "MountainCarContinuous-v0": 80,
-              "LunarLanderContinuous-v3": 50, "BipedalWalker-v3": 200}
-PAPER_STEPS = {"CartPole-v1": {"capo": 63e3, "ppo": 72e3}, "Acrobot-v1": {"capo": 58e3, "ppo": 99e3},
-               "LunarLander-v3": {"capo": 451e3, "ppo": 121e3}, "MountainCarContinuous-v0": {"capo": 27e3, "ppo": 21e3},
-               "LunarLanderContinuous-v3": {"capo": 27e3, "ppo": 65e3}, "BipedalWalker-v3": {"capo": 714e3, "ppo": 1524e3}}
+THRESHOLDS = {
+    "CartPole-v1": 380,
+    "Acrobot-v1": -100,
+    "LunarLander-v3": 100,
+    "MountainCarContinuous-v0": 80,
+    "LunarLanderContinuous-v3": 50,
+    "BipedalWalker-v3": 200,
+}
+PAPER_STEPS = {
+    "CartPole-v1": {"capo": 63e3, "ppo": 72e3},
+    "Acrobot-v1": {"capo": 58e3, "ppo": 99e3},
+    "LunarLander-v3": {"capo": 451e3, "ppo": 121e3},
+    "MountainCarContinuous-v0": {"capo": 27e3, "ppo": 21e3},
+    "LunarLanderContinuous-v3": {"capo": 27e3, "ppo": 65e3},
+    "BipedalWalker-v3": {"capo": 714e3, "ppo": 1524e3},
+}
 # RL Zoo's PPO, for comparison with the deterministic evaluation: DLR-RM/rl-baselines3-zoo benchmark.md (one trained
 # agent each, deterministic policy, evaluated over ~150k steps), on the -v2 environments, each at its own budget.
-RL_ZOO_PPO = {"LunarLander-v3": ("LunarLander-v2", 242.119, 31.823, "1M"),
-              "LunarLanderContinuous-v3": ("LunarLanderContinuous-v2", 270.863, 32.072, "1M"),
-              "BipedalWalker-v3": ("BipedalWalker-v3", 213.299, 129.490, "5M")}
+RL_ZOO_PPO = {
+    "LunarLander-v3": ("LunarLander-v2", 242.119, 31.823, "1M"),
+    "LunarLanderContinuous-v3": ("LunarLanderContinuous-v2", 270.863, 32.072, "1M"),
+    "BipedalWalker-v3": ("BipedalWalker-v3", 213.299, 129.490, "5M"),
+}
 # Beyond the paper (issue 25): MuJoCo locomotion under the reference PPO only, never in the paper's tables or its IQM.
 BEYOND_ENVS = ("Hopper-v4", "Walker2d-v4", "HalfCheetah-v4", "InvertedPendulum-v4", "Humanoid-v4", "Pusher-v5")
 BEYOND_ARMS = ("ppo+ref", "capo+ref")
@@ -84,8 +105,14 @@ BEYOND_ARMS = ("ppo+ref", "capo+ref")
 # docs/rl-algorithms/ppo.md; tag pr-424, 3 seeds, 1M steps). Open RL Benchmark (openrlbenchmark/rlops.py) scores a run
 # by the plain mean of its last 100 logged charts/episodic_return values (training episodes), and prints mean ± np.std
 # over seeds: the population std (ddof 0), turned into the sample std before Welch's interval.
-CLEANRL_MUJOCO = {"Hopper-v4": (2382.86, 271.74), "Walker2d-v4": (2287.95, 571.78), "HalfCheetah-v4": (1442.64, 46.03),
-                  "InvertedPendulum-v4": (963.09, 22.20), "Humanoid-v4": (716.11, 49.08), "Pusher-v5": (-40.38, 7.15)}
+CLEANRL_MUJOCO = {
+    "Hopper-v4": (2382.86, 271.74),
+    "Walker2d-v4": (2287.95, 571.78),
+    "HalfCheetah-v4": (1442.64, 46.03),
+    "InvertedPendulum-v4": (963.09, 22.20),
+    "Humanoid-v4": (716.11, 49.08),
+    "Pusher-v5": (-40.38, 7.15),
+}
 # CleanRL's Pusher figure is Pusher-v4's under mujoco 2.x; gymnasium refuses Pusher-v4 under mujoco 3, so ours is Pusher-v5
 CLEANRL_OTHER_VERSION = {"Pusher-v5": "Pusher-v4, mujoco 2.x"}
 CLEANRL_SEEDS, CLEANRL_LAST_EPISODES = 3, 100
@@ -99,10 +126,24 @@ FOLLOW_UPS = (  # issue 26 (why CAPO loses), seeds 1-10: LunarLander-v3's halves
     # Acrobot-v1's ablations, PPO at CAPO's own two lambda on the paper's environments other than BipedalWalker-v3
     [("LunarLander-v3", f"{a}+ref") for a in ("capo-adv-only", "capo-clip-only", "capo-shuffled")]
     + [("Acrobot-v1", a) for a in ("capo-adv-only", "capo-clip-only", "capo-batch-mean", "capo-shuffled")]
-    + [(e, a) for e in PAPER_ENVS if e != "BipedalWalker-v3" for a in ("ppo+lam85", "ppo+lam97", "ppo+lam85+ref", "ppo+lam97+ref")])
+    + [
+        (e, a)
+        for e in PAPER_ENVS
+        if e != "BipedalWalker-v3"
+        for a in ("ppo+lam85", "ppo+lam97", "ppo+lam85+ref", "ppo+lam97+ref")
+    ]
+)
 # One colour per algorithm in every figure, one line style per setting (+switches) it runs under.
-COLOURS = {"capo": "tab:blue", "ppo": "tab:orange", "a2c": "tab:green", "capo-batch-mean": "tab:purple",
-           "capo-adv-only": "tab:brown", "capo-clip-only": "tab:pink", "capo-shuffled": "tab:olive", "cleanrl-ppo": "tab:gray"}
+COLOURS = {
+    "capo": "tab:blue",
+    "ppo": "tab:orange",
+    "a2c": "tab:green",
+    "capo-batch-mean": "tab:purple",
+    "capo-adv-only": "tab:brown",
+    "capo-clip-only": "tab:pink",
+    "capo-shuffled": "tab:olive",
+    "cleanrl-ppo": "tab:gray",
+}
 LINESTYLES = {"": "-", "+ref": "--", "+term": ":", "+vclip": "-.", "+term+vclip": (0, (6, 2, 1, 2, 1, 2))}
 
 
@@ -148,7 +189,9 @@ class Args:
 
 
 # --- statistics (pure functions, tested by hand) ------------------------------------------------------
-def final_stage_return(steps: np.ndarray, returns: np.ndarray, total_steps: float, final_fraction: float = 0.3) -> float:
+def final_stage_return(
+    steps: np.ndarray, returns: np.ndarray, total_steps: float, final_fraction: float = 0.3
+) -> float:
     """Mean of the returns of episodes that ended after (1 - final_fraction) * total_steps; nan if none did."""
     last = returns[steps > (1 - final_fraction) * total_steps]
     return float(last.mean()) if len(last) else float("nan")
@@ -184,8 +227,9 @@ def iqm(x: np.ndarray) -> float | np.ndarray:
     return x[..., cut : x.shape[-1] - cut].mean(-1)
 
 
-def welch_from_stats(mean_a: float, std_a: float, n_a: int, mean_b: float, std_b: float, n_b: int,
-                     level: float = 0.95) -> tuple[float, float]:
+def welch_from_stats(
+    mean_a: float, std_a: float, n_a: int, mean_b: float, std_b: float, n_b: int, level: float = 0.95
+) -> tuple[float, float]:
     """Welch's t interval of mean_a - mean_b from sample means and stds: Welch-Satterthwaite degrees of freedom."""
     from scipy import stats
 
@@ -224,7 +268,9 @@ def percentile_interval(samples: np.ndarray) -> tuple[float, float]:
     return float(np.percentile(samples, 2.5)), float(np.percentile(samples, 97.5))
 
 
-def aggregate_poi(pairs: list[tuple[np.ndarray, np.ndarray]], n: int, rng: np.random.Generator) -> tuple[float, float, float]:
+def aggregate_poi(
+    pairs: list[tuple[np.ndarray, np.ndarray]], n: int, rng: np.random.Generator
+) -> tuple[float, float, float]:
     """Mean over environments of P(a > b), with rliable's stratified-bootstrap 95% interval (each arm's seeds
     resampled independently within each environment), from n resamples."""
     point = float(np.mean([probability_of_improvement(a, b) for a, b in pairs]))
@@ -255,16 +301,24 @@ def read_result(path: Path) -> dict:
     for fields, where in ((REQUIRED, r), (REQUIRED_META, r.get("meta") if isinstance(r, dict) else None)):
         for field, kind in fields.items():
             if not isinstance(where, dict) or not isinstance(where.get(field), kind):
-                sys.exit(f"error: {path} has no valid {'meta.' if fields is REQUIRED_META else ''}{field}; it was not written by "
-                         "scripts/benchmark.py or scripts/import_runs.py; delete it and rerun that run.")
+                sys.exit(
+                    f"error: {path} has no valid {'meta.' if fields is REQUIRED_META else ''}{field}; it was not written by "
+                    "scripts/benchmark.py or scripts/import_runs.py; delete it and rerun that run."
+                )
     if not isinstance(r["meta"]["args"].get("total_timesteps"), int):
         sys.exit(f"error: {path} has no valid meta.args.total_timesteps; delete it and rerun that run.")
     if "evaluation" in r:
         e = r["evaluation"]
-        if not (isinstance(e, dict) and all(isinstance(e.get(k), kind) for k, kind in REQUIRED_EVALUATION.items())
-                and e["deterministic"] is True and e["episodes"] == len(e["returns"]) > 0):
-            sys.exit(f"error: {path} has an evaluation that is not a deterministic one of {{episodes, mean, std, returns, "
-                     "env_seed}; delete it and rerun that run.")
+        if not (
+            isinstance(e, dict)
+            and all(isinstance(e.get(k), kind) for k, kind in REQUIRED_EVALUATION.items())
+            and e["deterministic"] is True
+            and e["episodes"] == len(e["returns"]) > 0
+        ):
+            sys.exit(
+                f"error: {path} has an evaluation that is not a deterministic one of {{episodes, mean, std, returns, "
+                "env_seed}; delete it and rerun that run."
+            )
     return r
 
 
@@ -283,8 +337,10 @@ def settings_key(r: dict) -> str:
     """What must be equal across the seeds of one cell: the script (or the imported source) and every argument but the
     seed. A run made by another version of the script is named stale instead (stale_runs)."""
     m = r["meta"]
-    return json.dumps([m.get("script"), (m.get("external") or {}).get("source"), {k: v for k, v in m["args"].items() if k != "seed"}],
-                      sort_keys=True)
+    return json.dumps(
+        [m.get("script"), (m.get("external") or {}).get("source"), {k: v for k, v in m["args"].items() if k != "seed"}],
+        sort_keys=True,
+    )
 
 
 def check_cells(runs: dict) -> None:
@@ -295,8 +351,10 @@ def check_cells(runs: dict) -> None:
     for (env_id, algo), groups in cells.items():
         if len(groups) > 1:
             seeds = "; ".join(", ".join(map(str, sorted(s))) for s in groups.values())
-            sys.exit(f"error: {env_id} / {algo} mixes runs made with different settings or script versions (seeds {seeds}); "
-                     "rerun the stale ones (python scripts/benchmark.py ... --rerun-stale) before reporting.")
+            sys.exit(
+                f"error: {env_id} / {algo} mixes runs made with different settings or script versions (seeds {seeds}); "
+                "rerun the stale ones (python scripts/benchmark.py ... --rerun-stale) before reporting."
+            )
 
 
 def current_first(runs: dict, stale: dict) -> dict:
@@ -305,10 +363,13 @@ def current_first(runs: dict, stale: dict) -> dict:
     were made under different settings: then it is not averaged at all (its seeds are still listed as stale)."""
     current = {(e, a) for (e, a, seed) in runs if seed not in stale.get((e, a), {})}
     keys = {}
-    for (e, a, seed), r in runs.items():
+    for (e, a, _), r in runs.items():
         keys.setdefault((e, a), set()).add(settings_key(r))
-    return {(e, a, seed): r for (e, a, seed), r in runs.items()
-            if seed not in stale.get((e, a), {}) or ((e, a) not in current and len(keys[e, a]) == 1)}
+    return {
+        (e, a, seed): r
+        for (e, a, seed), r in runs.items()
+        if seed not in stale.get((e, a), {}) or ((e, a) not in current and len(keys[e, a]) == 1)
+    }
 
 
 def stale_runs(runs: dict, presets: Path, results_dir: Path) -> dict[tuple[str, str], dict[int, str]]:
@@ -324,13 +385,26 @@ def stale_runs(runs: dict, presets: Path, results_dir: Path) -> dict[tuple[str, 
         key = (env_id, algo, m["args"]["total_timesteps"])
         if key not in grids:
             try:
-                grids[key] = {run.seed: run for run in benchmark.build_grid(benchmark.Args(
-                    algos=(algo,), envs=(env_id,), seeds=tuple(s for e, a, s in runs if (e, a) == (env_id, algo)),
-                    presets=presets, total_timesteps=key[2]))}
+                grids[key] = {
+                    run.seed: run
+                    for run in benchmark.build_grid(
+                        benchmark.Args(
+                            algos=(algo,),
+                            envs=(env_id,),
+                            seeds=tuple(s for e, a, s in runs if (e, a) == (env_id, algo)),
+                            presets=presets,
+                            total_timesteps=key[2],
+                        )
+                    )
+                }
             except SystemExit:  # the arm or environment is no longer in the presets: every such run is stale
                 grids[key] = {}
         run = grids[key].get(seed)
-        why = benchmark.staleness(run, results_dir / env_id / algo / f"seed{seed}.json") if run else "no longer in the presets"
+        why = (
+            benchmark.staleness(run, results_dir / env_id / algo / f"seed{seed}.json")
+            if run
+            else "no longer in the presets"
+        )
         if why:
             out.setdefault((env_id, algo), {})[seed] = why
     return out
@@ -377,6 +451,7 @@ def interval(lo: float, hi: float) -> str:
 @dataclass(frozen=True)
 class Difference:
     """mean(a) - mean(b) over two arms' finite scores, Welch's 95% interval, and the n of each arm."""
+
     diff: float
     lo: float
     hi: float
@@ -398,34 +473,51 @@ def chance_line(diffs: list[Difference]) -> str:
     cells are separate runs, so with no difference anywhere the count is about Binomial(N, 0.05)."""
     n, up, down = len(diffs), sum(d.direction == 1 for d in diffs), sum(d.direction == -1 for d in diffs)
     k = up + down
-    p = 1 - sum(math.comb(n, i) * 0.05 ** i * 0.95 ** (n - i) for i in range(k))
+    p = 1 - sum(math.comb(n, i) * 0.05**i * 0.95 ** (n - i) for i in range(k))
     odds = f", and {k} or more would with probability {p:.2f}" if k else ""
-    return (f"Of {'these' if n != 1 else 'this'} {n} comparison{'s' * (n != 1)}, {k} exclude{'s' * (k == 1)} 0 ({up} with CAPO "
-            f"higher, {down} lower). Each is a 5% test, so were CAPO and PPO alike everywhere about {0.05 * n:.2f} would "
-            f"exclude 0 by chance{odds}.")
+    return (
+        f"Of {'these' if n != 1 else 'this'} {n} comparison{'s' * (n != 1)}, {k} exclude{'s' * (k == 1)} 0 ({up} with CAPO "
+        f"higher, {down} lower). Each is a 5% test, so were CAPO and PPO alike everywhere about {0.05 * n:.2f} would "
+        f"exclude 0 by chance{odds}."
+    )
 
 
 def every_cell(args, s: "Scored", beyond: "Scored") -> list[tuple[str, str, Difference]]:
     """Every CAPO - PPO comparison the store holds: the paper's grid in both settings, then MuJoCo (reference PPO)."""
-    cells = [(e, SETTINGS[c], d) for e in args.envs if e in PAPER_TABLE2 for c in SETTINGS if (d := s.difference(e, f"capo{c}", f"ppo{c}"))]
-    return cells + [(e, SETTINGS["+ref"], d) for e in args.beyond_envs if (d := beyond.difference(e, "capo+ref", "ppo+ref"))]
+    cells = [
+        (e, SETTINGS[c], d)
+        for e in args.envs
+        if e in PAPER_TABLE2
+        for c in SETTINGS
+        if (d := s.difference(e, f"capo{c}", f"ppo{c}"))
+    ]
+    return cells + [
+        (e, SETTINGS["+ref"], d) for e in args.beyond_envs if (d := beyond.difference(e, "capo+ref", "ppo+ref"))
+    ]
 
 
 def count_line(cells: list[tuple[str, str, Difference]]) -> str:
     """The count of every_cell in one sentence, for the README."""
     n, up, down = len(cells), sum(d.direction == 1 for *_, d in cells), sum(d.direction == -1 for *_, d in cells)
-    return (f"Over every CAPO − PPO cell held ({n}: the paper's grid in both settings and MuJoCo): CAPO above PPO beyond "
-            f"noise in {up}, within noise in {n - up - down}, below in {down}; chance alone would put about {0.05 * n:.1f} "
-            f"outside noise, half each way (RESULTS.md, \"Every CAPO − PPO cell, counted\").")
+    return (
+        f"Over every CAPO − PPO cell held ({n}: the paper's grid in both settings and MuJoCo): CAPO above PPO beyond "
+        f"noise in {up}, within noise in {n - up - down}, below in {down}; chance alone would put about {0.05 * n:.1f} "
+        f'outside noise, half each way (RESULTS.md, "Every CAPO − PPO cell, counted").'
+    )
 
 
 def count_section(cells: list[tuple[str, str, Difference]]) -> list[str]:
     """Every cell's CAPO - PPO, counted the way a reviewer weighing a change to PPO reads it."""
-    lines = ["", "## Every CAPO − PPO cell, counted", "",
-             "Each cell of the paper's grid in both settings and each MuJoCo cell (reference PPO): final-stage return, "
-             "Welch's 95% interval. A change to PPO earns its place by matching or beating PPO nearly everywhere (CleanRL "
-             "took RPO after it matched or beat PPO on 57 of 61 environments); a cell is counted *above* or *below* only "
-             "where its interval excludes 0.", ""]
+    lines = [
+        "",
+        "## Every CAPO − PPO cell, counted",
+        "",
+        "Each cell of the paper's grid in both settings and each MuJoCo cell (reference PPO): final-stage return, "
+        "Welch's 95% interval. A change to PPO earns its place by matching or beating PPO nearly everywhere (CleanRL "
+        "took RPO after it matched or beat PPO on 57 of 61 environments); a cell is counted *above* or *below* only "
+        "where its interval excludes 0.",
+        "",
+    ]
     if not cells:
         return lines + ["No cell holds both arms yet."]
     n, up, down = len(cells), sum(d.direction == 1 for *_, d in cells), sum(d.direction == -1 for *_, d in cells)
@@ -433,17 +525,23 @@ def count_section(cells: list[tuple[str, str, Difference]]) -> list[str]:
     for name, direction in (("above PPO beyond noise", 1), ("within noise", 0), ("below PPO beyond noise", -1)):
         which = [f"{e} ({setting})" for e, setting, d in cells if d.direction == direction]
         lines.append(f"| {name} | {len(which)} | {', '.join(which) if direction else ''} |")
-    lines += ["", chance_line([d for *_, d in cells]), "",
-              f"Read as a reviewer would: CAPO matches or beats PPO (within noise or above) in {n - down} of {n} cells, is "
-              f"above it beyond noise in {up}, below in {down}; with no difference anywhere about {0.025 * n:.1f} cells would "
-              "land on each side by chance, and the cells' intervals are separate 5% tests, not corrected for their number."]
+    lines += [
+        "",
+        chance_line([d for *_, d in cells]),
+        "",
+        f"Read as a reviewer would: CAPO matches or beats PPO (within noise or above) in {n - down} of {n} cells, is "
+        f"above it beyond noise in {up}, below in {down}; with no difference anywhere about {0.025 * n:.1f} cells would "
+        "land on each side by chance, and the cells' intervals are separate 5% tests, not corrected for their number.",
+    ]
     return lines
 
 
 def difference(a, b) -> Difference | None:
     """The Difference of two arms' scores over their finite values; None below 2 each."""
     a, b = finite(a), finite(b)
-    return Difference(float(a.mean() - b.mean()), *welch_ci(a, b), len(a), len(b)) if len(a) > 1 and len(b) > 1 else None
+    return (
+        Difference(float(a.mean() - b.mean()), *welch_ci(a, b), len(a), len(b)) if len(a) > 1 and len(b) > 1 else None
+    )
 
 
 def diff_cells(a, b) -> tuple[str, str, str]:
@@ -451,12 +549,20 @@ def diff_cells(a, b) -> tuple[str, str, str]:
     d = difference(a, b)
     if d is None:
         return "", "", ""
-    return f"{d.diff:.2f}", f"{interval(d.lo, d.hi)} (n={d.n_a}, {d.n_b})", {1: "yes, higher", -1: "yes, lower", 0: "no"}[d.direction]
+    return (
+        f"{d.diff:.2f}",
+        f"{interval(d.lo, d.hi)} (n={d.n_a}, {d.n_b})",
+        {1: "yes, higher", -1: "yes, lower", 0: "no"}[d.direction],
+    )
 
 
 def outcome(d: Difference, whose: str = "the") -> str:
     """A CAPO - PPO difference in words."""
-    return {1: "CAPO is higher beyond noise", -1: "CAPO is lower beyond noise", 0: f"{whose} seeds cannot tell CAPO from PPO"}[d.direction]
+    return {
+        1: "CAPO is higher beyond noise",
+        -1: "CAPO is lower beyond noise",
+        0: f"{whose} seeds cannot tell CAPO from PPO",
+    }[d.direction]
 
 
 def fmt_steps(x: float | None) -> str:
@@ -474,11 +580,11 @@ def step_label(x: float, _pos=None) -> str:
 # --- the store, scored -------------------------------------------------------------------------------------
 @dataclass
 class Scored:
-    runs: dict     # (env, arm, seed) -> result
-    finals: dict   # (env, arm, seed) -> final-stage return
-    grids: dict    # env -> the learning curves' step grid
-    curves: dict   # (env, arm) -> (seed-mean curve, sample std over seeds, n seeds)
-    cells: dict    # (env, arm) -> seeds reported
+    runs: dict  # (env, arm, seed) -> result
+    finals: dict  # (env, arm, seed) -> final-stage return
+    grids: dict  # env -> the learning curves' step grid
+    curves: dict  # (env, arm) -> (seed-mean curve, sample std over seeds, n seeds)
+    cells: dict  # (env, arm) -> seeds reported
 
     def seeds(self, env_id: str, arm: str) -> list[int]:
         return self.cells.get((env_id, arm), [])
@@ -487,7 +593,11 @@ class Scored:
         return np.array([self.finals[env_id, arm, s] for s in self.seeds(env_id, arm)])
 
     def evaluations(self, env_id: str, arm: str) -> list[dict]:
-        return [self.runs[env_id, arm, s]["evaluation"] for s in self.seeds(env_id, arm) if "evaluation" in self.runs[env_id, arm, s]]
+        return [
+            self.runs[env_id, arm, s]["evaluation"]
+            for s in self.seeds(env_id, arm)
+            if "evaluation" in self.runs[env_id, arm, s]
+        ]
 
     def external(self, env_id: str, arm: str) -> bool:
         return any("external" in self.runs[env_id, arm, s]["meta"] for s in self.seeds(env_id, arm))
@@ -507,11 +617,17 @@ def score(args: Args, runs: dict) -> Scored:
     for (env_id, arm, seed), r in sorted(runs.items()):
         steps_returns = np.array(r["returns"], dtype=float).reshape(-1, 2)
         budget = r["meta"]["args"]["total_timesteps"]
-        finals[env_id, arm, seed] = final_stage_return(steps_returns[:, 0], steps_returns[:, 1], budget, args.final_fraction)
+        finals[env_id, arm, seed] = final_stage_return(
+            steps_returns[:, 0], steps_returns[:, 1], budget, args.final_fraction
+        )
         grid = grids.setdefault(env_id, np.linspace(0, budget, args.grid_points + 1)[1:])
         if grid[-1] != budget:
-            sys.exit(f"error: {env_id} has runs with different budgets ({int(grid[-1])} and {budget} steps); report them separately.")
-        seed_curves.setdefault((env_id, arm), []).append(curve(steps_returns[:, 0], steps_returns[:, 1], grid, args.window_fraction * budget))
+            sys.exit(
+                f"error: {env_id} has runs with different budgets ({int(grid[-1])} and {budget} steps); report them separately."
+            )
+        seed_curves.setdefault((env_id, arm), []).append(
+            curve(steps_returns[:, 0], steps_returns[:, 1], grid, args.window_fraction * budget)
+        )
         cells.setdefault((env_id, arm), []).append(seed)
     curves = {cell: (*seed_mean_curve(cs), len(cs)) for cell, cs in seed_curves.items()}
     return Scored(runs, finals, grids, curves, cells)
@@ -541,7 +657,8 @@ CONTROL_MEANING = {  # where CAPO beats PPO: what CAPO - capo-batch-mean says, b
     1: "CAPO beats its batch-mean control: the per-sample signal, not only its average, makes the difference here",
     -1: "the batch-mean control scores higher than CAPO: the average omega does as well",
     0: "the batch-mean control cannot be told from CAPO, so these seeds do not show that the per-sample signal, "
-       "rather than its batch average, makes the difference"}
+    "rather than its batch average, makes the difference",
+}
 
 
 def control_needed(s: Scored, env_id: str, c: str) -> bool:
@@ -561,7 +678,12 @@ def expected_cells(args: Args, s: Scored, store: dict) -> dict[tuple[str, str], 
         return {cell: tuple(args.seeds) for cell in cells if cell not in imported}
     expected = {(e, a): grid_seeds(e, a) for e in args.envs for a in args.algos}
     expected |= {cell: grid_seeds(*cell) for cell in store if cell[0] == GRID_EXTRAS_ENV and cell not in imported}
-    expected |= {(e, f"capo-batch-mean{c}"): grid_seeds(e, f"capo{c}") for e in args.envs for c in SETTINGS if control_needed(s, e, c)}
+    expected |= {
+        (e, f"capo-batch-mean{c}"): grid_seeds(e, f"capo{c}")
+        for e in args.envs
+        for c in SETTINGS
+        if control_needed(s, e, c)
+    }
     expected |= {cell: tuple(range(1, 11)) for cell in FOLLOW_UPS if cell[0] in args.envs}
     return expected
 
@@ -570,8 +692,12 @@ def expected_cells(args: Args, s: Scored, store: dict) -> dict[tuple[str, str], 
 def load(args: Args, envs: tuple[str, ...]) -> tuple[dict, Scored, dict]:
     """The store's cells of envs, their runs scored (the current ones first: current_first), and the stale runs."""
     store = scan_store(args.results_dir, envs)
-    runs = {(e, a, seed): read_result(args.results_dir / e / a / f"seed{seed}.json")
-            for (e, a), seeds in store.items() for seed in seeds if args.seeds is None or seed in args.seeds}
+    runs = {
+        (e, a, seed): read_result(args.results_dir / e / a / f"seed{seed}.json")
+        for (e, a), seeds in store.items()
+        for seed in seeds
+        if args.seeds is None or seed in args.seeds
+    }
     stale = stale_runs(runs, args.presets, args.results_dir)
     runs = current_first(runs, stale)
     check_cells(runs)
@@ -588,10 +714,18 @@ def main(args: Args) -> None:
     if (fig := beyond_figure(args, beyond)) is not None:
         figures.append(fig)
 
-    lines = ["# Results", "", "Generated by `python scripts/report.py` from the results store (`benchmark/results/`); "
-             "do not edit by hand.", "", __doc__.split("Definitions (also written into the report):")[1].strip(), ""]
+    lines = [
+        "# Results",
+        "",
+        "Generated by `python scripts/report.py` from the results store (`benchmark/results/`); do not edit by hand.",
+        "",
+        __doc__.split("Definitions (also written into the report):")[1].strip(),
+        "",
+    ]
     lines += ["## Budgets (scripts/presets.toml)", "", "| environment | steps | why |", "|---|---|---|"]
-    lines += [f"| {e} | {presets[e]['total_timesteps']} | {presets[e].get('budget', '')} |" for e in args.envs if e in presets]
+    lines += [
+        f"| {e} | {presets[e]['total_timesteps']} | {presets[e].get('budget', '')} |" for e in args.envs if e in presets
+    ]
     lines += python_line(runs)
     lines += verdict_section(args, s, stale)
     lines += table2_section(args, s, stale)
@@ -606,12 +740,27 @@ def main(args: Args) -> None:
     lines += wall_time_section(args, s, stale)
     lines += beyond_section(args, beyond, beyond_stale)
     lines += count_section(every_cell(args, s, beyond))
-    lines += ["", "## Runs", "", "| environment | algorithm | seed | steps | wall time (s) | SPS | commit |", "|---|---|---|---|---|---|---|"]
+    lines += [
+        "",
+        "## Runs",
+        "",
+        "| environment | algorithm | seed | steps | wall time (s) | SPS | commit |",
+        "|---|---|---|---|---|---|---|",
+    ]
     for (env_id, algo, seed), r in sorted({**runs, **beyond.runs}.items()):
         m = r["meta"]
-        lines.append(f"| {env_id} | {algo} | {seed} | {m['args']['total_timesteps']} | {m['wall_time_s']} | {m['sps']:.0f} | {m['git_commit'][:8]} |")
+        lines.append(
+            f"| {env_id} | {algo} | {seed} | {m['args']['total_timesteps']} | {m['wall_time_s']} | {m['sps']:.0f} | {m['git_commit'][:8]} |"
+        )
     link = Path(os.path.relpath(args.figures_dir, args.out.parent)).as_posix()
-    lines += ["", "## Figures", "", *figure_notes, *([""] if figure_notes else []), *(f"![{f.stem}]({link}/{f.name})" for f in figures)]
+    lines += [
+        "",
+        "## Figures",
+        "",
+        *figure_notes,
+        *([""] if figure_notes else []),
+        *(f"![{f.stem}]({link}/{f.name})" for f in figures),
+    ]
 
     args.out.parent.mkdir(parents=True, exist_ok=True)
     tmp = args.out.with_suffix(".md.tmp")
@@ -619,10 +768,16 @@ def main(args: Args) -> None:
     tmp.replace(args.out)
     readme = args.readme or (ROOT / "README.md" if args.out.resolve() == Args.out.resolve() else None)
     if readme is not None:
-        write_readme_verdict(readme, readme_verdict(args, s, stale) + beyond_readme_rows(args, beyond, beyond_stale)
-                             + ["", count_line(every_cell(args, s, beyond))])
+        write_readme_verdict(
+            readme,
+            readme_verdict(args, s, stale)
+            + beyond_readme_rows(args, beyond, beyond_stale)
+            + ["", count_line(every_cell(args, s, beyond))],
+        )
     missing = sum(len(set(seeds) - set(s.seeds(*cell))) for cell, seeds in expected.items())
-    print(f"wrote {args.out} ({len(runs)} runs, {missing} missing, {sum(map(len, stale.values()))} stale) and {len(figures)} figures")
+    print(
+        f"wrote {args.out} ({len(runs)} runs, {missing} missing, {sum(map(len, stale.values()))} stale) and {len(figures)} figures"
+    )
 
 
 def python_line(runs: dict) -> list[str]:
@@ -632,30 +787,46 @@ def python_line(runs: dict) -> list[str]:
         if r["meta"].get("python"):
             made[r["meta"]["python"]] = made.get(r["meta"]["python"], 0) + 1
     if len(made) > 1:
-        return ["", "Runs were made under more than one Python: " + ", ".join(f"{v} ({n} runs)" for v, n in sorted(made.items()))
-                + ". The code fingerprint is the same under each; a rerun matches in distribution, not bit for bit (README)."]
-    return ["", f"Every run that records its Python was made under Python {next(iter(made))} ({sum(made.values())} runs)."] if made else []
+        return [
+            "",
+            "Runs were made under more than one Python: "
+            + ", ".join(f"{v} ({n} runs)" for v, n in sorted(made.items()))
+            + ". The code fingerprint is the same under each; a rerun matches in distribution, not bit for bit (README).",
+        ]
+    return (
+        ["", f"Every run that records its Python was made under Python {next(iter(made))} ({sum(made.values())} runs)."]
+        if made
+        else []
+    )
 
 
 def verdict_section(args: Args, s: Scored, stale: dict | None = None) -> list[str]:
     """Per environment: the paper's CAPO - PPO beside ours in both settings, and a paragraph in plain words."""
     envs = [e for e in args.envs if e in PAPER_TABLE2]
-    lines = ["", "## Verdict: CAPO − PPO per environment", "",
-             "The paper's difference (its Table 2, with Welch's 95% interval from its mean ± std at 6 seeds each) beside "
-             "ours at the paper's settings (arms `capo`, `ppo`) and under the reference PPO (`capo+ref`, `ppo+ref`: "
-             "CleanRL's PPO, the same settings for both). Where CAPO − PPO excludes 0, the last column is CAPO − "
-             "`capo-batch-mean` in the same setting: the control that gives every sample its batch's mean omega, "
-             "so that a gain of CAPO's per-sample coherence signal shows as a difference there.", "",
-             "| environment | setting | paper CAPO − PPO [95% CI] | CAPO − PPO | 95% CI | n (CAPO, PPO) | P(CAPO > PPO) [95% CI] | "
-             "CAPO − batch-mean [95% CI] (n) |", "|---|---|---|---|---|---|---|---|"]
+    lines = [
+        "",
+        "## Verdict: CAPO − PPO per environment",
+        "",
+        "The paper's difference (its Table 2, with Welch's 95% interval from its mean ± std at 6 seeds each) beside "
+        "ours at the paper's settings (arms `capo`, `ppo`) and under the reference PPO (`capo+ref`, `ppo+ref`: "
+        "CleanRL's PPO, the same settings for both). Where CAPO − PPO excludes 0, the last column is CAPO − "
+        "`capo-batch-mean` in the same setting: the control that gives every sample its batch's mean omega, "
+        "so that a gain of CAPO's per-sample coherence signal shows as a difference there.",
+        "",
+        "| environment | setting | paper CAPO − PPO [95% CI] | CAPO − PPO | 95% CI | n (CAPO, PPO) | P(CAPO > PPO) [95% CI] | "
+        "CAPO − batch-mean [95% CI] (n) |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
     for env_id in envs:
         paper = paper_difference(env_id)
         for c, setting in SETTINGS.items():
             d = s.difference(env_id, f"capo{c}", f"ppo{c}")
             if d is None:
                 n = f"{len(s.seeds(env_id, f'capo{c}'))}, {len(s.seeds(env_id, f'ppo{c}'))}"
-                lines.append(f"| {env_id} | {setting} | {paper.diff:.2f} {interval(paper.lo, paper.hi)} | "
-                             f"{s.why_not_compared(env_id, f'capo{c}', f'ppo{c}')} | | {n} | | |")
+                lines.append(
+                    f"| {env_id} | {setting} | {paper.diff:.2f} {interval(paper.lo, paper.hi)} | "
+                    f"{s.why_not_compared(env_id, f'capo{c}', f'ppo{c}')} | | {n} | | |"
+                )
                 continue
             control = ""
             if control_needed(s, env_id, c):
@@ -663,12 +834,16 @@ def verdict_section(args: Args, s: Scored, stale: dict | None = None) -> list[st
                 control = str(s.difference(*pair) or s.why_not_compared(*pair))
             old = stale_arms(s, stale or {}, env_id, (f"capo{c}", f"ppo{c}"))
             mark = f" (stale: {', '.join(old)})" if old else ""  # made by earlier scripts or settings: see Completeness
-            lines.append(f"| {env_id} | {setting} | {paper.diff:.2f} {interval(paper.lo, paper.hi)} | {d.diff:.2f} | {interval(d.lo, d.hi)} | "
-                         f"{d.n_a}, {d.n_b}{mark} | {poi_text(s, f'capo{c}', f'ppo{c}', [env_id], args.bootstrap)} | {control} |")
+            lines.append(
+                f"| {env_id} | {setting} | {paper.diff:.2f} {interval(paper.lo, paper.hi)} | {d.diff:.2f} | {interval(d.lo, d.hi)} | "
+                f"{d.n_a}, {d.n_b}{mark} | {poi_text(s, f'capo{c}', f'ppo{c}', [env_id], args.bootstrap)} | {control} |"
+            )
     for c, setting in SETTINGS.items():
         both = [e for e in envs if s.difference(e, f"capo{c}", f"ppo{c}")]
         if len(both) > 1:
-            lines.append(f"| mean over {', '.join(both)} | {setting} | | | | | {poi_text(s, f'capo{c}', f'ppo{c}', both, args.bootstrap)} | |")
+            lines.append(
+                f"| mean over {', '.join(both)} | {setting} | | | | | {poi_text(s, f'capo{c}', f'ppo{c}', both, args.bootstrap)} | |"
+            )
     if diffs := [d for e in envs for c in SETTINGS if (d := s.difference(e, f"capo{c}", f"ppo{c}"))]:
         lines += ["", chance_line(diffs)]
     for env_id in envs:
@@ -687,16 +862,25 @@ def short_outcome(s: Scored, env_id: str, c: str, d: Difference) -> tuple[str, s
     word, control_words = {1: "CAPO higher", -1: "CAPO lower", 0: "no difference"}[d.direction], ""
     if d.direction == 1:
         control = s.difference(env_id, f"capo{c}", f"capo-batch-mean{c}")
-        control_words = " (batch-mean control not run yet)" if control is None else {
-            1: ", and higher than its batch-mean control", -1: ", but lower than its batch-mean control",
-            0: ", not told from its batch-mean control"}[control.direction]
+        control_words = (
+            " (batch-mean control not run yet)"
+            if control is None
+            else {
+                1: ", and higher than its batch-mean control",
+                -1: ", but lower than its batch-mean control",
+                0: ", not told from its batch-mean control",
+            }[control.direction]
+        )
     return word, control_words
 
 
 def readme_verdict(args: Args, s: Scored, stale: dict) -> list[str]:
     """The verdict in a short table for the README: per environment the paper's CAPO - PPO, ours in both settings, and
     the outcome in a few words."""
-    lines = ["| environment | paper: CAPO − PPO | ours, paper's settings | ours, reference PPO | in short |", "|---|---|---|---|---|"]
+    lines = [
+        "| environment | paper: CAPO − PPO | ours, paper's settings | ours, reference PPO | in short |",
+        "|---|---|---|---|---|",
+    ]
     for env_id in [e for e in args.envs if e in PAPER_TABLE2]:
         paper, cells, words = paper_difference(env_id), [], {}
         for c in SETTINGS:
@@ -720,10 +904,12 @@ def write_readme_verdict(path: Path, table: list[str]) -> None:
     text = path.read_text() if path.exists() else ""
     start, end = text.find(README_START), text.find(README_END)
     if start < 0 or end < start:
-        sys.exit(f"error: --readme {path} has no block between {README_START!r} and {README_END!r} to write the verdict into; "
-                 "add those two lines, or name another file with --readme.")
+        sys.exit(
+            f"error: --readme {path} has no block between {README_START!r} and {README_END!r} to write the verdict into; "
+            "add those two lines, or name another file with --readme."
+        )
     tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(text[:start + len(README_START)] + "\n" + "\n".join(table) + "\n" + text[end:])
+    tmp.write_text(text[: start + len(README_START)] + "\n" + "\n".join(table) + "\n" + text[end:])
     tmp.replace(path)
 
 
@@ -732,8 +918,10 @@ def verdict_paragraph(s: Scored, env_id: str) -> str:
     be told from it: in plain words, from the numbers."""
     (capo, _), (ppo, _) = PAPER_TABLE2[env_id]["capo"], PAPER_TABLE2[env_id]["ppo"]
     paper = paper_difference(env_id)
-    text = [f"**{env_id}.** The paper reports CAPO {capo:.2f} against PPO {ppo:.2f}, CAPO − PPO {paper.diff:+.2f} "
-            f"{interval(paper.lo, paper.hi)} at 6 seeds each: {outcome(paper, 'its')}."]
+    text = [
+        f"**{env_id}.** The paper reports CAPO {capo:.2f} against PPO {ppo:.2f}, CAPO − PPO {paper.diff:+.2f} "
+        f"{interval(paper.lo, paper.hi)} at 6 seeds each: {outcome(paper, 'its')}."
+    ]
     measured = []
     for c in SETTINGS:
         d = s.difference(env_id, f"capo{c}", f"ppo{c}")
@@ -741,7 +929,9 @@ def verdict_paragraph(s: Scored, env_id: str) -> str:
             measured.append(f"{IN_SETTING[c]} it is {s.why_not_compared(env_id, f'capo{c}', f'ppo{c}')}")
         else:
             agree = "as in the paper" if d.direction == paper.direction else "unlike the paper"
-            measured.append(f"{IN_SETTING[c]} we measure {d.diff:+.2f} {interval(d.lo, d.hi)} (n = {d.n_a}, {d.n_b}): {outcome(d)}, {agree}")
+            measured.append(
+                f"{IN_SETTING[c]} we measure {d.diff:+.2f} {interval(d.lo, d.hi)} (n = {d.n_a}, {d.n_b}): {outcome(d)}, {agree}"
+            )
     sentence = "; ".join(measured)
     text.append(sentence[0].upper() + sentence[1:] + ".")
     for c in SETTINGS:
@@ -751,11 +941,15 @@ def verdict_paragraph(s: Scored, env_id: str) -> str:
         pair = (env_id, f"capo{c}", f"capo-batch-mean{c}")
         control = s.difference(*pair)
         if control is None:
-            text.append(f"Where CAPO wins ({IN_SETTING[c]}), `capo-batch-mean{c}` is {s.why_not_compared(*pair)}, "
-                        "so the coherence signal is not yet told from its batch average.")
+            text.append(
+                f"Where CAPO wins ({IN_SETTING[c]}), `capo-batch-mean{c}` is {s.why_not_compared(*pair)}, "
+                "so the coherence signal is not yet told from its batch average."
+            )
             continue
-        text.append(f"Where CAPO wins ({IN_SETTING[c]}), CAPO − `capo-batch-mean{c}` is {control.diff:+.2f} "
-                    f"{interval(control.lo, control.hi)} (n = {control.n_a}, {control.n_b}): {CONTROL_MEANING[control.direction]}.")
+        text.append(
+            f"Where CAPO wins ({IN_SETTING[c]}), CAPO − `capo-batch-mean{c}` is {control.diff:+.2f} "
+            f"{interval(control.lo, control.hi)} (n = {control.n_a}, {control.n_b}): {CONTROL_MEANING[control.direction]}."
+        )
     return " ".join(text)
 
 
@@ -771,42 +965,70 @@ def evaluation_text(evaluations: list[dict]) -> str:
 
 
 def table2_section(args: Args, s: Scored, stale: dict) -> list[str]:
-    lines = ["", "## Table 2: final-stage return", "",
-             "Per seed in the order of the seeds column (stale seeds named there). Beside the paper's number, the "
-             "deterministic evaluation of each run's final policy: the mean over its episodes, then mean ± std over the "
-             "seeds that have one (— for runs made before it was recorded).", "",
-             "| environment | algorithm | per seed | final-stage mean ± std | paper | deterministic evaluation | seeds |",
-             "|---|---|---|---|---|---|---|"]
+    lines = [
+        "",
+        "## Table 2: final-stage return",
+        "",
+        "Per seed in the order of the seeds column (stale seeds named there). Beside the paper's number, the "
+        "deterministic evaluation of each run's final policy: the mean over its episodes, then mean ± std over the "
+        "seeds that have one (— for runs made before it was recorded).",
+        "",
+        "| environment | algorithm | per seed | final-stage mean ± std | paper | deterministic evaluation | seeds |",
+        "|---|---|---|---|---|---|---|",
+    ]
     for env_id in args.envs:
         for algo in args.algos:
             vals, seeds, old = s.scores(env_id, algo), s.seeds(env_id, algo), stale.get((env_id, algo), {})
             paper = PAPER_TABLE2.get(env_id, {}).get(algo)
-            lines.append(f"| {env_id} | {algo} | {', '.join(fmt(v) for v in vals) or 'not run'} | {mean_std(vals)} | "
-                         f"{f'{paper[0]:.2f} ± {paper[1]:.2f}' if paper else ''} | {evaluation_text(s.evaluations(env_id, algo))} | "
-                         f"{seed_list(seeds)}{f' (stale: {seed_list(old)})' if old else ''} |")
-    zoo = [f"{name} {m:.1f} ± {sd:.1f} at {budget} steps" for e, (name, m, sd, budget) in RL_ZOO_PPO.items() if e in args.envs]
+            lines.append(
+                f"| {env_id} | {algo} | {', '.join(fmt(v) for v in vals) or 'not run'} | {mean_std(vals)} | "
+                f"{f'{paper[0]:.2f} ± {paper[1]:.2f}' if paper else ''} | {evaluation_text(s.evaluations(env_id, algo))} | "
+                f"{seed_list(seeds)}{f' (stale: {seed_list(old)})' if old else ''} |"
+            )
+    zoo = [
+        f"{name} {m:.1f} ± {sd:.1f} at {budget} steps"
+        for e, (name, m, sd, budget) in RL_ZOO_PPO.items()
+        if e in args.envs
+    ]
     if zoo:
-        lines += ["", "For comparison with the evaluation column, RL Zoo's PPO (DLR-RM/rl-baselines3-zoo `benchmark.md`: one "
-                  "trained agent each, deterministic policy, about 150k evaluation steps, each at its own budget): "
-                  + "; ".join(zoo) + "."]
+        lines += [
+            "",
+            "For comparison with the evaluation column, RL Zoo's PPO (DLR-RM/rl-baselines3-zoo `benchmark.md`: one "
+            "trained agent each, deterministic policy, about 150k evaluation steps, each at its own budget): "
+            + "; ".join(zoo)
+            + ".",
+        ]
     return lines
 
 
 def tables34_section(args: Args, s: Scored) -> list[str]:
-    lines = ["", "## Tables 3–4: steps to the paper's threshold (seed-mean curve)", "",
-             "– : the seed-mean curve never reaches the threshold within the budget.", "",
-             "| environment | threshold | " + " | ".join(args.algos) + " | paper CAPO | paper PPO |", "|---" * (len(args.algos) + 4) + "|"]
+    lines = [
+        "",
+        "## Tables 3–4: steps to the paper's threshold (seed-mean curve)",
+        "",
+        "– : the seed-mean curve never reaches the threshold within the budget.",
+        "",
+        "| environment | threshold | " + " | ".join(args.algos) + " | paper CAPO | paper PPO |",
+        "|---" * (len(args.algos) + 4) + "|",
+    ]
     for env_id in args.envs:
         cells = []
         for algo in args.algos:
             if (env_id, algo) not in s.curves:
                 cells.append("not run")
             else:
-                hit = steps_to_threshold(s.grids[env_id], s.curves[env_id, algo][0], THRESHOLDS[env_id]) if env_id in THRESHOLDS else None
+                hit = (
+                    steps_to_threshold(s.grids[env_id], s.curves[env_id, algo][0], THRESHOLDS[env_id])
+                    if env_id in THRESHOLDS
+                    else None
+                )
                 cells.append(fmt_steps(hit))
         paper = PAPER_STEPS.get(env_id, {})
-        lines.append(f"| {env_id} | {THRESHOLDS.get(env_id, '')} | " + " | ".join(cells) +
-                     f" | {fmt_steps(paper.get('capo'))} | {fmt_steps(paper.get('ppo'))} |")
+        lines.append(
+            f"| {env_id} | {THRESHOLDS.get(env_id, '')} | "
+            + " | ".join(cells)
+            + f" | {fmt_steps(paper.get('capo'))} | {fmt_steps(paper.get('ppo'))} |"
+        )
     return lines
 
 
@@ -830,27 +1052,45 @@ def iqm_section(args: Args, s: Scored) -> list[str]:
             rows.append(f"| {arm} | {point:.3f} | [{lo:.3f}, {hi:.3f}] | {', '.join(arms)} | {', '.join(envs)} |")
     if not rows:
         return []
-    return ["", "## IQM across environments", "",
-            "Interquartile mean of final-stage returns normalised per environment to [0, 1] by the lowest and highest run "
-            "there of the arms it is compared with (one setting's arms, over the environments where all of them have "
-            "scores): the IQM of each environment, then their mean, so that every environment weighs the same whatever "
-            "its seeds; 95% stratified-bootstrap CI.", "",
-            "| algorithm | IQM | 95% CI | compared with | environments |", "|---|---|---|---|---|", *rows]
+    return [
+        "",
+        "## IQM across environments",
+        "",
+        "Interquartile mean of final-stage returns normalised per environment to [0, 1] by the lowest and highest run "
+        "there of the arms it is compared with (one setting's arms, over the environments where all of them have "
+        "scores): the IQM of each environment, then their mean, so that every environment weighs the same whatever "
+        "its seeds; 95% stratified-bootstrap CI.",
+        "",
+        "| algorithm | IQM | 95% CI | compared with | environments |",
+        "|---|---|---|---|---|",
+        *rows,
+    ]
 
 
 def reference_section(args: Args, s: Scored) -> list[str]:
-    return reference_rows(s, args.envs, (args.reference, "ppo+ref", "ppo"), ["", "## Reference PPO: ours beside CleanRL's own ppo.py", "",
-        f"`{args.reference}` is CleanRL's `ppo.py` run unchanged in its own environment (gymnasium 0.29.1), imported "
-        "from its TensorBoard events by `scripts/import_runs.py`; `ppo+ref` is `ppo_discrete.py` with the flags "
-        "that make it CleanRL's algorithm (`--truncation terminal --clip-vloss --vf-coef 0.25 --norm-adv-scope "
-        "minibatch`); `ppo` is ours at its defaults. Same seeds, same metric."])
+    return reference_rows(
+        s,
+        args.envs,
+        (args.reference, "ppo+ref", "ppo"),
+        [
+            "",
+            "## Reference PPO: ours beside CleanRL's own ppo.py",
+            "",
+            f"`{args.reference}` is CleanRL's `ppo.py` run unchanged in its own environment (gymnasium 0.29.1), imported "
+            "from its TensorBoard events by `scripts/import_runs.py`; `ppo+ref` is `ppo_discrete.py` with the flags "
+            "that make it CleanRL's algorithm (`--truncation terminal --clip-vloss --vf-coef 0.25 --norm-adv-scope "
+            "minibatch`); `ppo` is ours at its defaults. Same seeds, same metric.",
+        ],
+    )
 
 
 def continuous_reference_section(args: Args) -> list[str]:
     """CleanRL's ppo_continuous_action.py beside ppo_continuous.py +ref, from the store of its own."""
     d = args.continuous_reference_dir
     store = scan_store(d, args.envs) if d.is_dir() else {}
-    runs = {(e, a, seed): read_result(d / e / a / f"seed{seed}.json") for (e, a), seeds in store.items() for seed in seeds}
+    runs = {
+        (e, a, seed): read_result(d / e / a / f"seed{seed}.json") for (e, a), seeds in store.items() for seed in seeds
+    }
     if not runs:
         return []
     stale = stale_runs(runs, args.presets, d)
@@ -858,15 +1098,23 @@ def continuous_reference_section(args: Args) -> list[str]:
     s = score(args, runs)
     budgets = sorted({r["meta"]["args"]["total_timesteps"] for r in runs.values()})
     old = [f"{e} {a} seeds {seed_list(seeds)}" for (e, a), seeds in stale.items()]
-    return reference_rows(s, args.envs, (args.continuous_reference, "ppo+ref"), ["", "## Reference PPO for continuous actions: ours beside "
-        "CleanRL's own ppo_continuous_action.py", "",
-        f"`{args.continuous_reference}` is CleanRL's `ppo_continuous_action.py` run unchanged in its own environment "
-        "(gymnasium 0.29.1), imported by `scripts/import_runs.py`; `ppo+ref` is `ppo_continuous.py` with the same "
-        "four switches as the discrete reference plus the presets' `[env.ref]` (`--ent-coef 0.0 --norm-stats env`: "
-        "no entropy bonus, normalisation statistics per sub-environment), so that it is CleanRL's algorithm. "
-        f"Both at {', '.join(f'{b:,}' for b in budgets)} steps (below the grid's budget, so in a store of its own: "
-        f"`{os.path.relpath(d, ROOT)}/`), same seeds, same metric (the final stage is the last 30% of that budget)."
-        + (f" Stale: {'; '.join(old)}." if old else "")])
+    return reference_rows(
+        s,
+        args.envs,
+        (args.continuous_reference, "ppo+ref"),
+        [
+            "",
+            "## Reference PPO for continuous actions: ours beside CleanRL's own ppo_continuous_action.py",
+            "",
+            f"`{args.continuous_reference}` is CleanRL's `ppo_continuous_action.py` run unchanged in its own environment "
+            "(gymnasium 0.29.1), imported by `scripts/import_runs.py`; `ppo+ref` is `ppo_continuous.py` with the same "
+            "four switches as the discrete reference plus the presets' `[env.ref]` (`--ent-coef 0.0 --norm-stats env`: "
+            "no entropy bonus, normalisation statistics per sub-environment), so that it is CleanRL's algorithm. "
+            f"Both at {', '.join(f'{b:,}' for b in budgets)} steps (below the grid's budget, so in a store of its own: "
+            f"`{os.path.relpath(d, ROOT)}/`), same seeds, same metric (the final stage is the last 30% of that budget)."
+            + (f" Stale: {'; '.join(old)}." if old else ""),
+        ],
+    )
 
 
 def reference_rows(s: Scored, envs: tuple[str, ...], arms: tuple[str, ...], lines: list[str]) -> list[str]:
@@ -876,13 +1124,19 @@ def reference_rows(s: Scored, envs: tuple[str, ...], arms: tuple[str, ...], line
     envs = [e for e in envs if s.seeds(e, reference)]
     if not envs:
         return []
-    lines += ["", "| environment | arm | per seed | mean ± std | arm − CleanRL | 95% CI (n) | beyond noise? |", "|---|---|---|---|---|---|---|"]
+    lines += [
+        "",
+        "| environment | arm | per seed | mean ± std | arm − CleanRL | 95% CI (n) | beyond noise? |",
+        "|---|---|---|---|---|---|---|",
+    ]
     for env_id in envs:
         ref = s.scores(env_id, reference)
         for arm in arms:
             vals = s.scores(env_id, arm)
             diff, ci, verdict = diff_cells(vals, ref) if arm != reference else ("", "", "")
-            lines.append(f"| {env_id} | {arm} | {', '.join(fmt(v) for v in vals) or 'not run'} | {mean_std(vals)} | {diff} | {ci} | {verdict} |")
+            lines.append(
+                f"| {env_id} | {arm} | {', '.join(fmt(v) for v in vals) or 'not run'} | {mean_std(vals)} | {diff} | {ci} | {verdict} |"
+            )
     return lines
 
 
@@ -894,14 +1148,19 @@ def sensitivity_section(args: Args, s: Scored) -> list[str]:
     envs = sensitivity_envs(args, s)
     if not envs:
         return []
-    lines = ["", "## Sensitivity: CAPO − PPO under the choices the paper does not pin", "",
-             "Each cell changes what PPO and CAPO share (`scripts/benchmark.py` arms): `+vclip` CleanRL's value loss "
-             "(clipped to V_old ± clip_coef, halved: `--clip-vloss --vf-coef 0.25`), `+term` time limits as terminations "
-             "(`--truncation terminal`), `+ref` both plus per-minibatch advantage normalisation (CleanRL's ppo.py). "
-             "`capo-batch-mean` rows give every sample its batch's mean omega: the same average horizon and clip "
-             "without the per-sample signal.", "",
-             "| environment | cell | PPO | CAPO | CAPO − PPO | 95% CI (n) | beyond noise? | P(CAPO > PPO) [95% CI] |",
-             "|---|---|---|---|---|---|---|---|"]
+    lines = [
+        "",
+        "## Sensitivity: CAPO − PPO under the choices the paper does not pin",
+        "",
+        "Each cell changes what PPO and CAPO share (`scripts/benchmark.py` arms): `+vclip` CleanRL's value loss "
+        "(clipped to V_old ± clip_coef, halved: `--clip-vloss --vf-coef 0.25`), `+term` time limits as terminations "
+        "(`--truncation terminal`), `+ref` both plus per-minibatch advantage normalisation (CleanRL's ppo.py). "
+        "`capo-batch-mean` rows give every sample its batch's mean omega: the same average horizon and clip "
+        "without the per-sample signal.",
+        "",
+        "| environment | cell | PPO | CAPO | CAPO − PPO | 95% CI (n) | beyond noise? | P(CAPO > PPO) [95% CI] |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
     for env_id in envs:
         for c in args.cells:
             ppo, capo = s.scores(env_id, f"ppo{c}"), s.scores(env_id, f"capo{c}")
@@ -909,12 +1168,16 @@ def sensitivity_section(args: Args, s: Scored) -> list[str]:
                 continue
             diff, ci, verdict = diff_cells(capo, ppo)
             poi = poi_text(s, f"capo{c}", f"ppo{c}", [env_id], args.bootstrap)
-            lines.append(f"| {env_id} | {c[1:] or 'defaults'} | {mean_std(ppo)} | {mean_std(capo)} | {diff} | {ci} | {verdict} | {poi} |")
+            lines.append(
+                f"| {env_id} | {c[1:] or 'defaults'} | {mean_std(ppo)} | {mean_std(capo)} | {diff} | {ci} | {verdict} | {poi} |"
+            )
             control = s.scores(env_id, f"capo-batch-mean{c}")
             if len(control):
                 diff, ci, verdict = diff_cells(capo, control)
-                lines.append(f"| {env_id} | {c[1:] or 'defaults'}: capo-batch-mean | | {mean_std(control)} | "
-                             f"CAPO − batch-mean {diff} | {ci} | {verdict} | |")
+                lines.append(
+                    f"| {env_id} | {c[1:] or 'defaults'}: capo-batch-mean | | {mean_std(control)} | "
+                    f"CAPO − batch-mean {diff} | {ci} | {verdict} | |"
+                )
     return lines
 
 
@@ -922,7 +1185,10 @@ ABLATION_MEANS = {  # what each ablation switches off, and what a difference to 
     "capo-adv-only": ("the per-sample clip (fixed clip 0.2, the fused advantage kept)", "the per-sample clip"),
     "capo-clip-only": ("the fused advantage (GAE(0.95), the per-sample clip kept)", "the fused advantage"),
     "capo-batch-mean": ("the per-sample signal (every sample gets its batch's mean omega)", "the per-sample signal"),
-    "capo-shuffled": ("which sample gets which omega (omega permuted across the batch)", "the assignment of omega to samples"),
+    "capo-shuffled": (
+        "which sample gets which omega (omega permuted across the batch)",
+        "the assignment of omega to samples",
+    ),
 }
 
 
@@ -934,9 +1200,11 @@ def ablation_sentence(s: Scored, env_id: str, arm: str, c: str) -> str:
     if d is None:
         return f"`{arm}` switches off {off}; it is {s.why_not_compared(env_id, arm, f'capo{c}')}."
     vs_ppo = "" if p is None else f"; against PPO {p.diff:+.2f} {interval(p.lo, p.hi)}"
-    meaning = {1: f"without it CAPO does better, so {part} costs CAPO here",
-               -1: f"without it CAPO does worse, so {part} helps CAPO here",
-               0: f"the seeds cannot tell it from CAPO, so they do not show {part} mattering here"}[d.direction]
+    meaning = {
+        1: f"without it CAPO does better, so {part} costs CAPO here",
+        -1: f"without it CAPO does worse, so {part} helps CAPO here",
+        0: f"the seeds cannot tell it from CAPO, so they do not show {part} mattering here",
+    }[d.direction]
     if d.direction == 1 and p is not None and p.direction == 0:
         meaning += ", and switching it off brings CAPO level with PPO"
     return f"`{arm}` switches off {off}: {d.diff:+.2f} {interval(d.lo, d.hi)} against CAPO (n = {d.n_a}, {d.n_b}){vs_ppo}: {meaning}."
@@ -946,16 +1214,26 @@ def ablation_section(args: Args, s: Scored) -> list[str]:
     blocks = [(e, c) for c in SETTINGS for e in args.envs if any(s.seeds(e, f"{a}{c}") for a in args.ablations)]
     if not blocks:
         return []
-    lines = ["", "## Ablations", "", "CAPO with one part switched off (`scripts/ablations.sh`): `capo-adv-only` keeps the fused "
-             "advantage with the fixed clip 0.2, `capo-clip-only` keeps the per-sample clip with GAE(0.95), `capo-batch-mean` "
-             "gives every sample the batch-mean omega, `capo-shuffled` permutes omega across the batch; `+ref` arms do so "
-             "under the reference PPO, against `capo+ref`. Difference to CAPO of the same setting with Welch's 95% interval "
-             "over seeds; below each table a sentence per arm.", ""]
+    lines = [
+        "",
+        "## Ablations",
+        "",
+        "CAPO with one part switched off (`scripts/ablations.sh`): `capo-adv-only` keeps the fused "
+        "advantage with the fixed clip 0.2, `capo-clip-only` keeps the per-sample clip with GAE(0.95), `capo-batch-mean` "
+        "gives every sample the batch-mean omega, `capo-shuffled` permutes omega across the batch; `+ref` arms do so "
+        "under the reference PPO, against `capo+ref`. Difference to CAPO of the same setting with Welch's 95% interval "
+        "over seeds; below each table a sentence per arm.",
+        "",
+    ]
     for env_id, c in blocks:
         capo = f"capo{c}"
         base = s.scores(env_id, capo)
-        lines += [f"### {env_id}, {SETTINGS[c]}", "",
-                  "| environment | arm | per seed | mean ± std | arm − capo | 95% CI (n) | beyond noise? |", "|---|---|---|---|---|---|---|"]
+        lines += [
+            f"### {env_id}, {SETTINGS[c]}",
+            "",
+            "| environment | arm | per seed | mean ± std | arm − capo | 95% CI (n) | beyond noise? |",
+            "|---|---|---|---|---|---|---|",
+        ]
         others = [f"ppo{c}"] if c else [a for a in args.algos if a != "capo" and "+" not in a]
         for arm in [capo, *(f"{a}{c}" for a in args.ablations), *others]:
             vals = s.scores(env_id, arm)
@@ -963,12 +1241,20 @@ def ablation_section(args: Args, s: Scored) -> list[str]:
                 lines.append(f"| {env_id} | {arm} | not run | | | | |")
                 continue
             diff, ci, verdict = diff_cells(vals, base) if arm != capo else ("", "", "")
-            lines.append(f"| {env_id} | {arm} | {', '.join(fmt(v) for v in vals)} | {mean_std(vals)} | {diff} | {ci} | {verdict} |")
-        lines += [""] + [x for a in args.ablations if s.seeds(env_id, f"{a}{c}") for x in (ablation_sentence(s, env_id, f"{a}{c}", c), "")]
+            lines.append(
+                f"| {env_id} | {arm} | {', '.join(fmt(v) for v in vals)} | {mean_std(vals)} | {diff} | {ci} | {verdict} |"
+            )
+        lines += [""] + [
+            x
+            for a in args.ablations
+            if s.seeds(env_id, f"{a}{c}")
+            for x in (ablation_sentence(s, env_id, f"{a}{c}", c), "")
+        ]
     return lines
 
 
-LAMBDAS = (("+lam85", 0.85), ("", 0.95), ("+lam97", 0.97))  # PPO's arms at CAPO's lambda_s, its own default, CAPO's lambda_l
+# PPO's arms at CAPO's lambda_s, its own default, CAPO's lambda_l
+LAMBDAS = (("+lam85", 0.85), ("", 0.95), ("+lam97", 0.97))
 
 
 def lambda_section(args: Args, s: Scored) -> list[str]:
@@ -981,16 +1267,25 @@ def lambda_section(args: Args, s: Scored) -> list[str]:
         return []
     envs = [e for e in args.envs if (e, "ppo+lam85") in FOLLOW_UPS or any(has_lambda(e, c) for c in SETTINGS)]
     left_out = [e for e in args.envs if e not in envs]
-    lines = ["", "## PPO at CAPO's own λ", "",
-             "CAPO mixes GAE(0.85) and GAE(0.97); `ppo+lam85` and `ppo+lam97` are PPO with either λ alone (all else PPO's), "
-             "beside PPO's own 0.95 and CAPO, in each setting. CAPO − best PPO compares CAPO with whichever of the three "
-             "λ scores highest on that environment: picking the best by its observed mean favours PPO a little (the "
-             "winner of three noisy means is biased upward), so an interval that still lies above 0 is strong evidence "
-             "for CAPO, and one that contains 0 is not evidence against it."
-             + (f" {', '.join(left_out)}: no λ arms (outside issue 26's grid), left out." if left_out else ""), ""]
+    lines = [
+        "",
+        "## PPO at CAPO's own λ",
+        "",
+        "CAPO mixes GAE(0.85) and GAE(0.97); `ppo+lam85` and `ppo+lam97` are PPO with either λ alone (all else PPO's), "
+        "beside PPO's own 0.95 and CAPO, in each setting. CAPO − best PPO compares CAPO with whichever of the three "
+        "λ scores highest on that environment: picking the best by its observed mean favours PPO a little (the "
+        "winner of three noisy means is biased upward), so an interval that still lies above 0 is strong evidence "
+        "for CAPO, and one that contains 0 is not evidence against it."
+        + (f" {', '.join(left_out)}: no λ arms (outside issue 26's grid), left out." if left_out else ""),
+        "",
+    ]
     for c in blocks:
-        lines += [f"### {SETTINGS[c]}", "", "| environment | PPO λ 0.85 | PPO λ 0.95 | PPO λ 0.97 | CAPO | best PPO | "
-                  "CAPO − best PPO [95% CI] (n) |", "|---|---|---|---|---|---|---|"]
+        lines += [
+            f"### {SETTINGS[c]}",
+            "",
+            "| environment | PPO λ 0.85 | PPO λ 0.95 | PPO λ 0.97 | CAPO | best PPO | CAPO − best PPO [95% CI] (n) |",
+            "|---|---|---|---|---|---|---|",
+        ]
         sentences = []
         for env_id in envs:
             ppo = {lam: s.scores(env_id, arm(tag, c)) for tag, lam in LAMBDAS}
@@ -1000,17 +1295,27 @@ def lambda_section(args: Args, s: Scored) -> list[str]:
                 continue
             best = ranked[0][1] if ranked else None
             d = difference(capo, ppo[best]) if best is not None else None
-            lines.append(f"| {env_id} | " + " | ".join(mean_std(ppo[lam]) for _, lam in LAMBDAS) + f" | {mean_std(capo)} | "
-                         f"{'' if best is None else f'λ {best}'} | {'' if d is None else str(d)} |")
+            lines.append(
+                f"| {env_id} | " + " | ".join(mean_std(ppo[lam]) for _, lam in LAMBDAS) + f" | {mean_std(capo)} | "
+                f"{'' if best is None else f'λ {best}'} | {'' if d is None else str(d)} |"
+            )
             if d is not None and all(len(finite(v)) > 1 for v in ppo.values()):
-                sentences.append(f"**{env_id}** ({SETTINGS[c]}): PPO's best λ is {best} ({ranked[0][0]:.2f}; the others "
-                                 + ", ".join(f"λ {lam} {m:.2f}" for m, lam in ranked[1:]) + f"); CAPO − it is {d.diff:+.2f} "
-                                 f"{interval(d.lo, d.hi)} (n = {d.n_a}, {d.n_b}): "
-                                 + {1: "CAPO beats the best single λ beyond noise.", -1: "CAPO is below the best single λ beyond noise.",
-                                    0: "the seeds cannot tell CAPO from PPO at its best λ."}[d.direction])
+                sentences.append(
+                    f"**{env_id}** ({SETTINGS[c]}): PPO's best λ is {best} ({ranked[0][0]:.2f}; the others "
+                    + ", ".join(f"λ {lam} {m:.2f}" for m, lam in ranked[1:])
+                    + f"); CAPO − it is {d.diff:+.2f} "
+                    f"{interval(d.lo, d.hi)} (n = {d.n_a}, {d.n_b}): "
+                    + {
+                        1: "CAPO beats the best single λ beyond noise.",
+                        -1: "CAPO is below the best single λ beyond noise.",
+                        0: "the seeds cannot tell CAPO from PPO at its best λ.",
+                    }[d.direction]
+                )
             elif d is not None:
-                sentences.append(f"**{env_id}** ({SETTINGS[c]}): not every λ has two seeds yet; CAPO − the best so far (λ {best}) "
-                                 f"is {d.diff:+.2f} {interval(d.lo, d.hi)} (n = {d.n_a}, {d.n_b}).")
+                sentences.append(
+                    f"**{env_id}** ({SETTINGS[c]}): not every λ has two seeds yet; CAPO − the best so far (λ {best}) "
+                    f"is {d.diff:+.2f} {interval(d.lo, d.hi)} (n = {d.n_a}, {d.n_b})."
+                )
         lines += [""] + [x for t in sentences for x in (t, "")]
     return lines
 
@@ -1020,38 +1325,58 @@ def completeness_section(args: Args, s: Scored, expected: dict, stale: dict, pre
     if args.seeds is not None:
         grid = f"Expected (--seeds): seeds {seed_list(args.seeds)} of {', '.join(args.algos)} and of every arm in the store."
     else:
-        grid = (f"Expected: issue 17's grid. Seeds 1-10 of {', '.join(args.algos)} on every environment (on BipedalWalker-v3 "
-                f"seeds 1-6, and 1-10 of capo and ppo); on {GRID_EXTRAS_ENV} also the sensitivity and ablation arms in the "
-                "store; and wherever CAPO − PPO excludes 0 in a setting, `capo-batch-mean` of that setting at capo's seeds "
-                "(the batch-mean control); and issue 26's follow-ups at seeds 1-10: on LunarLander-v3 `capo-adv-only+ref`, "
-                "`capo-clip-only+ref`, `capo-shuffled+ref`; on Acrobot-v1 the four ablation arms; on the paper's environments "
-                "other than BipedalWalker-v3 `ppo+lam85`, `ppo+lam97` and their `+ref` (FOLLOW_UPS). Imported arms are not the runner's, "
-                "and other arms in the store are outside the grid.")
+        grid = (
+            f"Expected: issue 17's grid. Seeds 1-10 of {', '.join(args.algos)} on every environment (on BipedalWalker-v3 "
+            f"seeds 1-6, and 1-10 of capo and ppo); on {GRID_EXTRAS_ENV} also the sensitivity and ablation arms in the "
+            "store; and wherever CAPO − PPO excludes 0 in a setting, `capo-batch-mean` of that setting at capo's seeds "
+            "(the batch-mean control); and issue 26's follow-ups at seeds 1-10: on LunarLander-v3 `capo-adv-only+ref`, "
+            "`capo-clip-only+ref`, `capo-shuffled+ref`; on Acrobot-v1 the four ablation arms; on the paper's environments "
+            "other than BipedalWalker-v3 `ppo+lam85`, `ppo+lam97` and their `+ref` (FOLLOW_UPS). Imported arms are not the runner's, "
+            "and other arms in the store are outside the grid."
+        )
     order = {a: i for i, a in enumerate(args.algos)}
-    cells = sorted(set(expected) | set(s.cells), key=lambda c: (args.envs.index(c[0]), order.get(c[1], len(order)), c[1]))
-    lines = ["", "## Completeness against the grid", "", grid, "",
-             "| environment | arm | expected | present | stale | missing | steps |", "|---|---|---|---|---|---|---|"]
+    cells = sorted(
+        set(expected) | set(s.cells), key=lambda c: (args.envs.index(c[0]), order.get(c[1], len(order)), c[1])
+    )
+    lines = [
+        "",
+        "## Completeness against the grid",
+        "",
+        grid,
+        "",
+        "| environment | arm | expected | present | stale | missing | steps |",
+        "|---|---|---|---|---|---|---|",
+    ]
     missing = {}
     for env_id, arm in cells:
         want, have, old = expected.get((env_id, arm)), s.seeds(env_id, arm), stale.get((env_id, arm), {})
         if want:
-            missing_seeds = sorted(set(want) - set(have) - set(old))  # a stale seed is listed as stale, not also as missing
+            # a stale seed is listed as stale, not also as missing
+            missing_seeds = sorted(set(want) - set(have) - set(old))
             if missing_seeds:
                 missing[env_id, arm] = missing_seeds
         budget = {s.runs[env_id, arm, seed]["meta"]["args"]["total_timesteps"] for seed in have}
         preset = presets.get(env_id, {}).get("total_timesteps")
         steps = ", ".join(f"{b}" + (f" (presets: {preset})" if preset and b != preset else "") for b in sorted(budget))
         want_text = seed_list(want) if want else "imported" if s.external(env_id, arm) else "outside the grid"
-        lines.append(f"| {env_id} | {arm} | {want_text} | {seed_list(have) or 'none'} | {seed_list(old) or 'none'} | "
-                     f"{seed_list(missing.get((env_id, arm), [])) or 'none'} | {steps} |")
+        lines.append(
+            f"| {env_id} | {arm} | {want_text} | {seed_list(have) or 'none'} | {seed_list(old) or 'none'} | "
+            f"{seed_list(missing.get((env_id, arm), [])) or 'none'} | {steps} |"
+        )
     lines += ["", "### Missing runs", ""]
     if missing:
         lines += ["| environment | arm | missing seeds |", "|---|---|---|"]
         lines += [f"| {e} | {a} | {seed_list(m)} |" for (e, a), m in missing.items()]
     else:
         lines.append("none")
-    lines += ["", "### Stale runs", "", "Runs whose record (script version, settings) differs from what `scripts/benchmark.py` "
-              "would run now; they are reported as they were made, and `--rerun-stale` replaces them.", ""]
+    lines += [
+        "",
+        "### Stale runs",
+        "",
+        "Runs whose record (script version, settings) differs from what `scripts/benchmark.py` "
+        "would run now; they are reported as they were made, and `--rerun-stale` replaces them.",
+        "",
+    ]
     if stale:
         lines += ["| environment | arm | seeds | why |", "|---|---|---|---|"]
         for (env_id, arm), whys in sorted(stale.items(), key=lambda kv: cells.index(kv[0])):
@@ -1075,18 +1400,29 @@ def wall_time_section(args: Args, s: Scored, stale: dict, heading: str = "## Wal
             continue
         proc = m.get("process") or {"seeds": [seed], "wall_time_s": m["wall_time_s"]}
         old = seed in stale.get((env_id, arm), {})
-        processes[env_id, arm, tuple(proc["seeds"]), m["git_commit"], old] = (proc["wall_time_s"], proc.get("resumed_from_step"))
-    lines = ["", heading, "", "The reported runs' processes (one torch thread each; a sweep runs `--workers` of them "
-             "at once) and their summed wall time. A process resumed from a checkpoint counts from its resume only. "
-             "Stale runs' processes (made by earlier scripts or settings) are counted apart.", "",
-             "| environment | processes | runs | summed wall time (core-hours) | of them resumed | stale runs: processes, core-hours |",
-             "|---|---|---|---|---|---|"]
+        processes[env_id, arm, tuple(proc["seeds"]), m["git_commit"], old] = (
+            proc["wall_time_s"],
+            proc.get("resumed_from_step"),
+        )
+    lines = [
+        "",
+        heading,
+        "",
+        "The reported runs' processes (one torch thread each; a sweep runs `--workers` of them "
+        "at once) and their summed wall time. A process resumed from a checkpoint counts from its resume only. "
+        "Stale runs' processes (made by earlier scripts or settings) are counted apart.",
+        "",
+        "| environment | processes | runs | summed wall time (core-hours) | of them resumed | stale runs: processes, core-hours |",
+        "|---|---|---|---|---|---|",
+    ]
     for env_id in (*args.envs, *args.beyond_envs):  # those s has runs of
         mine = [(k, v) for k, v in processes.items() if k[0] == env_id and not k[4]]
         old = [v for k, v in processes.items() if k[0] == env_id and k[4]]
         if mine or old:
-            lines.append(f"| {env_id} | {len(mine)} | {sum(len(k[2]) for k, _ in mine)} | {sum(v[0] for _, v in mine) / 3600:.2f} | "
-                         f"{sum(v[1] is not None for _, v in mine)} | {len(old)}, {sum(v[0] for v in old) / 3600:.2f} |")
+            lines.append(
+                f"| {env_id} | {len(mine)} | {sum(len(k[2]) for k, _ in mine)} | {sum(v[0] for _, v in mine) / 3600:.2f} | "
+                f"{sum(v[1] is not None for _, v in mine)} | {len(old)}, {sum(v[0] for v in old) / 3600:.2f} |"
+            )
     return lines
 
 
@@ -1163,17 +1499,24 @@ def mechanism_figure(args: Args, s: Scored, plt):
 
 def sensitivity_figure(args: Args, s: Scored, plt):
     """PPO, CAPO and its batch-mean control in each sensitivity cell that has runs, a row per environment."""
-    rows = {e: [c for c in args.cells if (e, f"capo{c}") in s.curves or (e, f"ppo{c}") in s.curves] for e in sensitivity_envs(args, s)}
+    rows = {
+        e: [c for c in args.cells if (e, f"capo{c}") in s.curves or (e, f"ppo{c}") in s.curves]
+        for e in sensitivity_envs(args, s)
+    }
     rows = {e: cs for e, cs in rows.items() if cs}
     if not rows:
         return None
     ncols = max(map(len, rows.values()))
     fig, axes = plt.subplots(len(rows), ncols, figsize=(3.6 * ncols, 3.0 * len(rows)), squeeze=False)
     for ax_row, (env_id, cells) in zip(axes, rows.items()):
-        for ax in ax_row[len(cells):]:
+        for ax in ax_row[len(cells) :]:
             fig.delaxes(ax)
         for ax, c in zip(ax_row, cells):
-            arms = [(a, s.curves[env_id, a]) for a in (f"ppo{c}", f"capo{c}", f"capo-batch-mean{c}") if (env_id, a) in s.curves]
+            arms = [
+                (a, s.curves[env_id, a])
+                for a in (f"ppo{c}", f"capo{c}", f"capo-batch-mean{c}")
+                if (env_id, a) in s.curves
+            ]
             draw_curves(ax, s.grids[env_id], arms, label=lambda arm: arm.split("+")[0])
             ax.set(title=f"{env_id} {c[1:] or 'defaults'}")
     fig.tight_layout()
@@ -1188,8 +1531,11 @@ def plot(args: Args, s: Scored) -> tuple[list[Path], list[str]]:
     import matplotlib.pyplot as plt
 
     fig4, skipped = figure4(args, s, plt)
-    figures = {"figure4_returns.png": fig4, "capo_mechanism.png": mechanism_figure(args, s, plt),
-               "sensitivity.png": sensitivity_figure(args, s, plt)}
+    figures = {
+        "figure4_returns.png": fig4,
+        "capo_mechanism.png": mechanism_figure(args, s, plt),
+        "sensitivity.png": sensitivity_figure(args, s, plt),
+    }
     paths = []
     for name, fig in figures.items():
         if fig is not None:
@@ -1197,7 +1543,11 @@ def plot(args: Args, s: Scored) -> tuple[list[Path], list[str]]:
             paths.append(args.figures_dir / name)
             fig.savefig(paths[-1], dpi=80)
             plt.close(fig)
-    notes = [f"Figure 4 has no panel for {', '.join(skipped)}: no runs of {', '.join(args.algos)} there."] if skipped else []
+    notes = (
+        [f"Figure 4 has no panel for {', '.join(skipped)}: no runs of {', '.join(args.algos)} there."]
+        if skipped
+        else []
+    )
     return paths, notes
 
 
@@ -1225,90 +1575,147 @@ def beyond_paragraph(args: Args, s: Scored, env_id: str) -> str:
     if d is None:
         why = s.why_not_compared(env_id, "capo+ref", "ppo+ref")
         return f"**{env_id}.** {'Not run yet' if why == 'not run' else f'CAPO − PPO has {why} so far'}."
-    text = [f"**{env_id}.** Under the reference PPO, CAPO scores {s.scores(env_id, 'capo+ref').mean():.2f} and PPO "
-            f"{s.scores(env_id, 'ppo+ref').mean():.2f} in final-stage return: CAPO − PPO {d.diff:+.2f} {interval(d.lo, d.hi)} "
-            f"(n = {d.n_a}, {d.n_b}), {outcome(d)}; P(CAPO > PPO) {poi_text(s, 'capo+ref', 'ppo+ref', [env_id], args.bootstrap)}."]
+    text = [
+        f"**{env_id}.** Under the reference PPO, CAPO scores {s.scores(env_id, 'capo+ref').mean():.2f} and PPO "
+        f"{s.scores(env_id, 'ppo+ref').mean():.2f} in final-stage return: CAPO − PPO {d.diff:+.2f} {interval(d.lo, d.hi)} "
+        f"(n = {d.n_a}, {d.n_b}), {outcome(d)}; P(CAPO > PPO) {poi_text(s, 'capo+ref', 'ppo+ref', [env_id], args.bootstrap)}."
+    ]
     ev = {a: [e["mean"] for e in s.evaluations(env_id, a)] for a in BEYOND_ARMS}
     if all(len(v) > 1 for v in ev.values()):
         e = difference(ev["capo+ref"], ev["ppo+ref"])
-        agree = ("cannot tell them apart either" if e.direction == d.direction == 0 else "agree" if e.direction == d.direction
-                 else "say otherwise")
-        text.append(f"The deterministic evaluations {agree}: CAPO − PPO {e.diff:+.2f} {interval(e.lo, e.hi)} (n = {e.n_a}, {e.n_b}).")
+        agree = (
+            "cannot tell them apart either"
+            if e.direction == d.direction == 0
+            else "agree"
+            if e.direction == d.direction
+            else "say otherwise"
+        )
+        text.append(
+            f"The deterministic evaluations {agree}: CAPO − PPO {e.diff:+.2f} {interval(e.lo, e.hi)} (n = {e.n_a}, {e.n_b})."
+        )
     if d.direction != 0:
         control = s.difference(env_id, "capo+ref", "capo-batch-mean+ref")
         meaning = f": {CONTROL_MEANING[control.direction]}" if control and d.direction == 1 else ""
-        text.append(f"CAPO − `capo-batch-mean+ref` is {control if control else s.why_not_compared(env_id, 'capo+ref', 'capo-batch-mean+ref')}{meaning}.")
+        text.append(
+            f"CAPO − `capo-batch-mean+ref` is {control if control else s.why_not_compared(env_id, 'capo+ref', 'capo-batch-mean+ref')}{meaning}."
+        )
     ours, anchor = beyond_anchor(s, env_id)
     if anchor is not None:
-        text.append(f"Our PPO by CleanRL's metric is {ours.mean():.2f} against CleanRL's published {CLEANRL_MUJOCO[env_id][0]:.2f}"
-                    f"{f' (for {CLEANRL_OTHER_VERSION[env_id]}, another version)' if env_id in CLEANRL_OTHER_VERSION else ''}: "
-                    f"{anchor.diff:+.2f} {interval(anchor.lo, anchor.hi)}, "
-                    f"{'within noise' if anchor.direction == 0 else 'higher beyond noise' if anchor.direction == 1 else 'lower beyond noise'}.")
+        text.append(
+            f"Our PPO by CleanRL's metric is {ours.mean():.2f} against CleanRL's published {CLEANRL_MUJOCO[env_id][0]:.2f}"
+            f"{f' (for {CLEANRL_OTHER_VERSION[env_id]}, another version)' if env_id in CLEANRL_OTHER_VERSION else ''}: "
+            f"{anchor.diff:+.2f} {interval(anchor.lo, anchor.hi)}, "
+            f"{'within noise' if anchor.direction == 0 else 'higher beyond noise' if anchor.direction == 1 else 'lower beyond noise'}."
+        )
     return " ".join(text)
 
 
 def beyond_section(args: Args, s: Scored, stale: dict) -> list[str]:
     """Issue 25's part: Table 2 rows, the verdict, a paragraph per environment, CleanRL's anchor, completeness and cost."""
     arms = [*BEYOND_ARMS, *(a for a in ("capo-batch-mean+ref",) if any(s.seeds(e, a) for e in args.beyond_envs))]
-    lines = ["", "## Beyond the paper: MuJoCo locomotion", "",
-             "The paper says CAPO's advantage is largest in high-dimensional locomotion; it reports no MuJoCo result. Here "
-             f"{', '.join(args.beyond_envs)} (gymnasium's -v4, the versions of CleanRL's published table, but Pusher-v5: gymnasium refuses Pusher-v4 under "
-             "mujoco 3, and CleanRL's Pusher-v4 figure, made under mujoco 2.x, is set beside it as another version; "
-             "`pip install -e \".[mujoco]\"`) "
-             "at 1M steps under the reference PPO only (`ppo+ref`, `capo+ref`: CleanRL's `ppo_continuous_action.py` "
-             "settings for both, `[env.ref]` of the presets), same seeds. These environments never enter the paper's "
-             "tables, its IQM or the sections above.", "",
-             "### Table 2 rows: final-stage return and deterministic evaluation", "",
-             "| environment | arm | per seed | final-stage mean ± std | deterministic evaluation | seeds |", "|---|---|---|---|---|---|"]
+    lines = [
+        "",
+        "## Beyond the paper: MuJoCo locomotion",
+        "",
+        "The paper says CAPO's advantage is largest in high-dimensional locomotion; it reports no MuJoCo result. Here "
+        f"{', '.join(args.beyond_envs)} (gymnasium's -v4, the versions of CleanRL's published table, but Pusher-v5: gymnasium refuses Pusher-v4 under "
+        "mujoco 3, and CleanRL's Pusher-v4 figure, made under mujoco 2.x, is set beside it as another version; "
+        '`pip install -e ".[mujoco]"`) '
+        "at 1M steps under the reference PPO only (`ppo+ref`, `capo+ref`: CleanRL's `ppo_continuous_action.py` "
+        "settings for both, `[env.ref]` of the presets), same seeds. These environments never enter the paper's "
+        "tables, its IQM or the sections above.",
+        "",
+        "### Table 2 rows: final-stage return and deterministic evaluation",
+        "",
+        "| environment | arm | per seed | final-stage mean ± std | deterministic evaluation | seeds |",
+        "|---|---|---|---|---|---|",
+    ]
     for env_id in args.beyond_envs:
         for arm in arms:
             vals, old = s.scores(env_id, arm), stale.get((env_id, arm), {})
-            lines.append(f"| {env_id} | {arm} | {', '.join(fmt(v) for v in vals) or 'not run'} | {mean_std(vals)} | "
-                         f"{evaluation_text(s.evaluations(env_id, arm))} | {seed_list(s.seeds(env_id, arm))}"
-                         f"{f' (stale: {seed_list(old)})' if old else ''} |")
-    lines += ["", "### Verdict: CAPO − PPO under the reference PPO", "",
-              "| environment | CAPO − PPO | 95% CI | n (CAPO, PPO) | P(CAPO > PPO) [95% CI] | CAPO − batch-mean [95% CI] (n) |",
-              "|---|---|---|---|---|---|"]
+            lines.append(
+                f"| {env_id} | {arm} | {', '.join(fmt(v) for v in vals) or 'not run'} | {mean_std(vals)} | "
+                f"{evaluation_text(s.evaluations(env_id, arm))} | {seed_list(s.seeds(env_id, arm))}"
+                f"{f' (stale: {seed_list(old)})' if old else ''} |"
+            )
+    lines += [
+        "",
+        "### Verdict: CAPO − PPO under the reference PPO",
+        "",
+        "| environment | CAPO − PPO | 95% CI | n (CAPO, PPO) | P(CAPO > PPO) [95% CI] | CAPO − batch-mean [95% CI] (n) |",
+        "|---|---|---|---|---|---|",
+    ]
     for env_id in args.beyond_envs:
         d = s.difference(env_id, "capo+ref", "ppo+ref")
         if d is None:
             lines.append(f"| {env_id} | {s.why_not_compared(env_id, 'capo+ref', 'ppo+ref')} | | | | |")
             continue
-        control = "" if d.direction == 0 else str(s.difference(env_id, "capo+ref", "capo-batch-mean+ref")
-                                                  or s.why_not_compared(env_id, "capo+ref", "capo-batch-mean+ref"))
-        lines.append(f"| {env_id} | {d.diff:+.2f} | {interval(d.lo, d.hi)} | {d.n_a}, {d.n_b} | "
-                     f"{poi_text(s, 'capo+ref', 'ppo+ref', [env_id], args.bootstrap)} | {control} |")
+        control = (
+            ""
+            if d.direction == 0
+            else str(
+                s.difference(env_id, "capo+ref", "capo-batch-mean+ref")
+                or s.why_not_compared(env_id, "capo+ref", "capo-batch-mean+ref")
+            )
+        )
+        lines.append(
+            f"| {env_id} | {d.diff:+.2f} | {interval(d.lo, d.hi)} | {d.n_a}, {d.n_b} | "
+            f"{poi_text(s, 'capo+ref', 'ppo+ref', [env_id], args.bootstrap)} | {control} |"
+        )
     if diffs := [d for e in args.beyond_envs if (d := s.difference(e, "capo+ref", "ppo+ref"))]:
         lines += ["", chance_line(diffs)]
     lines += [""] + [x for env_id in args.beyond_envs for x in (beyond_paragraph(args, s, env_id), "")]
-    lines += ["### Anchor: our PPO beside CleanRL's published `ppo_continuous_action.py`", "",
-              "CleanRL's MuJoCo v4 table (its docs, `docs/rl-algorithms/ppo.md`, from `docs/benchmark/ppo_continuous_action.md`: "
-              "3 seeds, 1M steps) is made by Open RL Benchmark (`openrlbenchmark/rlops.py`), which scores a run by the plain "
-              f"mean of its last {CLEANRL_LAST_EPISODES} logged `charts/episodic_return` values (training episodes, sampled "
-              "actions; with one env the last 100 episodes) and prints mean ± the population std (ddof 0) over seeds. Ours "
-              "below is `ppo+ref` scored the same way from the stored episodes and printed the same way, mean ± population "
-              "std; Welch's interval uses both as sample stds (CleanRL's × √(3/2) at n = 3).", "",
-              "| environment | CleanRL, mean ± population std (n = 3) | ours, same metric, mean ± population std | ours − CleanRL | "
-              "95% CI (n) | beyond noise? |", "|---|---|---|---|---|---|"]
+    lines += [
+        "### Anchor: our PPO beside CleanRL's published `ppo_continuous_action.py`",
+        "",
+        "CleanRL's MuJoCo v4 table (its docs, `docs/rl-algorithms/ppo.md`, from `docs/benchmark/ppo_continuous_action.md`: "
+        "3 seeds, 1M steps) is made by Open RL Benchmark (`openrlbenchmark/rlops.py`), which scores a run by the plain "
+        f"mean of its last {CLEANRL_LAST_EPISODES} logged `charts/episodic_return` values (training episodes, sampled "
+        "actions; with one env the last 100 episodes) and prints mean ± the population std (ddof 0) over seeds. Ours "
+        "below is `ppo+ref` scored the same way from the stored episodes and printed the same way, mean ± population "
+        "std; Welch's interval uses both as sample stds (CleanRL's × √(3/2) at n = 3).",
+        "",
+        "| environment | CleanRL, mean ± population std (n = 3) | ours, same metric, mean ± population std | ours − CleanRL | "
+        "95% CI (n) | beyond noise? |",
+        "|---|---|---|---|---|---|",
+    ]
     for env_id in args.beyond_envs:
         ours, anchor = beyond_anchor(s, env_id)
         mean, std = CLEANRL_MUJOCO[env_id]
         verdict = "" if anchor is None else {1: "yes, higher", -1: "yes, lower", 0: "no"}[anchor.direction]
-        ours_text = f"{ours.mean():.2f} ± {ours.std():.2f} (n={len(ours)})" if len(ours) else "not run"  # np.std: ddof 0, as CleanRL's
+        # np.std: ddof 0, as CleanRL's
+        ours_text = f"{ours.mean():.2f} ± {ours.std():.2f} (n={len(ours)})" if len(ours) else "not run"
         other = f" ({CLEANRL_OTHER_VERSION[env_id]}: another version)" if env_id in CLEANRL_OTHER_VERSION else ""
-        lines.append(f"| {env_id} | {mean:.2f} ± {std:.2f}{other} | {ours_text} | "
-                     f"{'' if anchor is None else f'{anchor.diff:+.2f}'} | {'' if anchor is None else f'{interval(anchor.lo, anchor.hi)} (n={anchor.n_a}, 3)'} | {verdict} |")
+        lines.append(
+            f"| {env_id} | {mean:.2f} ± {std:.2f}{other} | {ours_text} | "
+            f"{'' if anchor is None else f'{anchor.diff:+.2f}'} | {'' if anchor is None else f'{interval(anchor.lo, anchor.hi)} (n={anchor.n_a}, 3)'} | {verdict} |"
+        )
     expected = {(e, a): tuple(range(1, 11)) for e in args.beyond_envs for a in BEYOND_ARMS}
-    expected |= {(e, "capo-batch-mean+ref"): tuple(range(1, 11)) for e in args.beyond_envs if control_needed(s, e, "+ref")}
-    missing = [f"{e} {a} seeds {seed_list(m)}" for (e, a), want in expected.items()
-               if (m := sorted(set(want) - set(s.seeds(e, a)) - set(stale.get((e, a), {}))))]
+    expected |= {
+        (e, "capo-batch-mean+ref"): tuple(range(1, 11)) for e in args.beyond_envs if control_needed(s, e, "+ref")
+    }
+    missing = [
+        f"{e} {a} seeds {seed_list(m)}"
+        for (e, a), want in expected.items()
+        if (m := sorted(set(want) - set(s.seeds(e, a)) - set(stale.get((e, a), {}))))
+    ]
     old = [f"{e} {a} seeds {seed_list(seeds)}" for (e, a), seeds in stale.items()]
-    lines += ["", "### Completeness", "",
-              f"Expected: seeds 1-10 of {', '.join(BEYOND_ARMS)} on each, and of `capo-batch-mean+ref` where CAPO − PPO "
-              f"excludes 0. Missing: {'; '.join(missing) or 'none'}. Stale: {'; '.join(old) or 'none'}."]
+    lines += [
+        "",
+        "### Completeness",
+        "",
+        f"Expected: seeds 1-10 of {', '.join(BEYOND_ARMS)} on each, and of `capo-batch-mean+ref` where CAPO − PPO "
+        f"excludes 0. Missing: {'; '.join(missing) or 'none'}. Stale: {'; '.join(old) or 'none'}.",
+    ]
     lines += wall_time_section(args, s, stale, "### Wall time")
-    lines += ["", "![mujoco_returns](" + Path(os.path.relpath(args.figures_dir, args.out.parent)).as_posix() + "/mujoco_returns.png)"
-              if any(s.curves) else "No learning curves yet: no runs."]
+    lines += [
+        "",
+        "![mujoco_returns]("
+        + Path(os.path.relpath(args.figures_dir, args.out.parent)).as_posix()
+        + "/mujoco_returns.png)"
+        if any(s.curves)
+        else "No learning curves yet: no runs.",
+    ]
     return lines
 
 
@@ -1321,10 +1728,14 @@ def beyond_readme_rows(args: Args, s: Scored, stale: dict) -> list[str]:
         d = s.difference(env_id, "capo+ref", "ppo+ref")
         old = " stale" if stale_arms(s, stale, env_id, BEYOND_ARMS) else ""
         if d is None:
-            rows.append(f"| {env_id} | none (not in the paper) | – (the paper sets none) | {s.why_not_compared(env_id, 'capo+ref', 'ppo+ref')} | not measured yet |")
+            rows.append(
+                f"| {env_id} | none (not in the paper) | – (the paper sets none) | {s.why_not_compared(env_id, 'capo+ref', 'ppo+ref')} | not measured yet |"
+            )
             continue
-        rows.append(f"| {env_id} | none (not in the paper) | – (the paper sets none) | {d.diff:+.2f} {interval(d.lo, d.hi)} (n = {d.n_a}, {d.n_b}){old} | "
-                    "{} under the reference PPO{} |".format(*short_outcome(s, env_id, "+ref", d)))
+        rows.append(
+            f"| {env_id} | none (not in the paper) | – (the paper sets none) | {d.diff:+.2f} {interval(d.lo, d.hi)} (n = {d.n_a}, {d.n_b}){old} | "
+            "{} under the reference PPO{} |".format(*short_outcome(s, env_id, "+ref", d))
+        )
     return rows
 
 
@@ -1340,7 +1751,11 @@ def beyond_figure(args: Args, s: Scored) -> Path | None:
 
     fig, axes = panels(plt, len(envs), 3)
     for ax, env_id in zip(axes, envs):
-        draw_curves(ax, s.grids[env_id], [(a, s.curves[env_id, a]) for a in (*BEYOND_ARMS, "capo-batch-mean+ref") if (env_id, a) in s.curves])
+        draw_curves(
+            ax,
+            s.grids[env_id],
+            [(a, s.curves[env_id, a]) for a in (*BEYOND_ARMS, "capo-batch-mean+ref") if (env_id, a) in s.curves],
+        )
         ax.set(title=f"{env_id} (beyond the paper)", ylabel="episodic return")
     fig.tight_layout()
     args.figures_dir.mkdir(parents=True, exist_ok=True)

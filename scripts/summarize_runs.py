@@ -6,6 +6,7 @@ Final-stage return: the mean episodic return of the episodes that ended in the l
 --scalars adds, per run, the mean of other logged scalars over the same final stage, for example
     python scripts/summarize_runs.py runs/benchmark/CartPole-v1__ppo__seed* --scalars losses/grad_norm losses/value_loss
 """
+
 import sys
 from dataclasses import dataclass
 from pathlib import Path
@@ -28,7 +29,10 @@ class Args:
 def main(args: Args) -> None:
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
-    print(f"{'run':60s} {'steps':>9s} {'episodes':>8s} {'final-stage return':>18s} {'SPS':>6s}" + "".join(f" {s:>20s}" for s in args.scalars))
+    print(
+        f"{'run':60s} {'steps':>9s} {'episodes':>8s} {'final-stage return':>18s} {'SPS':>6s}"
+        + "".join(f" {s:>20s}" for s in args.scalars)
+    )
     for run in args.runs:
         if not run.is_dir():
             sys.exit(f"error: {run} is not a run folder.")
@@ -47,7 +51,10 @@ def main(args: Args) -> None:
                 sys.exit(f"error: {run} has no scalar {tag} (--scalars).")
             late = [e.value for e in acc.Scalars(tag) if e.step > (1 - args.final_fraction) * total]
             extra += f" {np.mean(late) if late else float('nan'):20.4g}"
-        print(f"{run.name:60s} {total:9d} {len(returns):8d} {final_stage_return(steps, returns, total, args.final_fraction):18.2f} {sps[-1].value:6.0f}" + extra)
+        print(
+            f"{run.name:60s} {total:9d} {len(returns):8d} {final_stage_return(steps, returns, total, args.final_fraction):18.2f} {sps[-1].value:6.0f}"
+            + extra
+        )
 
 
 if __name__ == "__main__":

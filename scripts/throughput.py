@@ -13,6 +13,7 @@ With `--num-seeds 1 6`, each script also runs 6 seeds in one process (`--num-see
 aggregate over the seeds, and `xK1` is its ratio to the same script with one seed.
 This is a benchmark that prints figures, not a test.
 """
+
 import contextlib
 import dataclasses
 import functools
@@ -30,8 +31,9 @@ import torch
 import tyro
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from benchmark import PAPER_ENVS, ROOT, preset_flags, script_for  # noqa: E402
 from evaluate import load_script  # noqa: E402
+
+from benchmark import PAPER_ENVS, ROOT, preset_flags, script_for  # noqa: E402
 
 PHASES = ("env", "inference", "rollout_other", "advantages", "update")
 
@@ -70,7 +72,8 @@ class Timer:
     def wrap(self, phase, fn):
         @functools.wraps(fn)
         def timed(*a, **k):
-            if self.active - {"rollout_other"}:  # nested in a timed call (act or evaluate calling get_value): counted there
+            # nested in a timed call (act or evaluate calling get_value): counted there
+            if self.active - {"rollout_other"}:
                 return fn(*a, **k)
             self.active.add(phase)
             start = time.perf_counter()
@@ -102,7 +105,9 @@ def instrumented(module, timer: Timer):
 
     saved[module, "make_envs"] = make_envs
     module.make_envs = timed_make_envs
-    for cls in (getattr(module, n) for n in ("Seeds", "Agent", "DiscreteAgent", "ContinuousAgent") if hasattr(module, n)):
+    for cls in (
+        getattr(module, n) for n in ("Seeds", "Agent", "DiscreteAgent", "ContinuousAgent") if hasattr(module, n)
+    ):
         patch(cls, "act", "inference")
         patch(cls, "get_value", "inference")
         patch(cls, "evaluate", "update")  # the update's forward passes, critic included, are the update's
@@ -116,7 +121,9 @@ def instrumented(module, timer: Timer):
             setattr(owner, name, fn)
 
 
-def train_once(module, flags: list[str], env_id: str, iterations: int, min_steps: int, num_seeds: int = 1) -> tuple[float, dict]:
+def train_once(
+    module, flags: list[str], env_id: str, iterations: int, min_steps: int, num_seeds: int = 1
+) -> tuple[float, dict]:
     args = tyro.cli(module.Args, args=["--env-id", env_id, *flags])
     batch = args.num_envs * args.num_steps
     n = iterations or max(2, -(-min_steps // batch))
@@ -162,7 +169,9 @@ def main(args: Args) -> list[dict]:
                 flags = preset_flags(presets[env_id], algo, None) + ["--env-backend", backend]
                 i = flags.index("--total-timesteps")
                 del flags[i : i + 2]
-                jobs.append(((algo, backend, k), script_for(algo, env_id), load_script(script_for(algo, env_id)), flags))
+                jobs.append(
+                    ((algo, backend, k), script_for(algo, env_id), load_script(script_for(algo, env_id)), flags)
+                )
         samples = {algo: [] for algo, *_ in jobs}
         for algo, _, module, flags in jobs:  # warm-up: first calls into torch and tensorboard are slow
             train_once(module, flags, env_id, 2, 0, algo[2])
@@ -173,25 +182,59 @@ def main(args: Args) -> list[dict]:
             sps = statistics.median(s for s, _ in samples[algo])
             shares = {p: statistics.median(sh[p] for _, sh in samples[algo]) for p in PHASES}
             num_envs = tyro.cli(module.Args, args=["--env-id", env_id, *flags]).num_envs
-            raw = statistics.median(raw_env_sps(module, env_id, num_envs * algo[2], args.raw_steps, algo[1]) for _ in range(args.repeats))
-            rows.append(dict(env=env_id, script=script, backend=algo[1], num_seeds=algo[2], num_envs=num_envs, train_sps=round(sps), raw_env_sps=round(raw),
-                             train_over_raw=round(sps / raw, 3), shares={p: round(v, 3) for p, v in shares.items()}))
+            raw = statistics.median(
+                raw_env_sps(module, env_id, num_envs * algo[2], args.raw_steps, algo[1]) for _ in range(args.repeats)
+            )
+            rows.append(
+                dict(
+                    env=env_id,
+                    script=script,
+                    backend=algo[1],
+                    num_seeds=algo[2],
+                    num_envs=num_envs,
+                    train_sps=round(sps),
+                    raw_env_sps=round(raw),
+                    train_over_raw=round(sps / raw, 3),
+                    shares={p: round(v, 3) for p, v in shares.items()},
+                )
+            )
         for backend in args.backends:
             for k in args.num_seeds:
-                by_algo = {r["script"].split("_")[0]: r for r in rows if (r["env"], r["backend"], r["num_seeds"]) == (env_id, backend, k)}
+                by_algo = {
+                    r["script"].split("_")[0]: r
+                    for r in rows
+                    if (r["env"], r["backend"], r["num_seeds"]) == (env_id, backend, k)
+                }
                 if "capo" in by_algo and "ppo" in by_algo:
-                    by_algo["capo"]["capo_over_ppo"] = round(by_algo["capo"]["train_sps"] / by_algo["ppo"]["train_sps"], 3)
+                    by_algo["capo"]["capo_over_ppo"] = round(
+                        by_algo["capo"]["train_sps"] / by_algo["ppo"]["train_sps"], 3
+                    )
         for r in rows:
-            one = next((o for o in rows if o["env"] == r["env"] and o["script"] == r["script"] and o["backend"] == r["backend"] and o["num_seeds"] == 1), None)
+            one = next(
+                (
+                    o
+                    for o in rows
+                    if o["env"] == r["env"]
+                    and o["script"] == r["script"]
+                    and o["backend"] == r["backend"]
+                    and o["num_seeds"] == 1
+                ),
+                None,
+            )
             if one is not None and r["num_seeds"] > 1:
                 r["over_one_seed"] = round(r["train_sps"] / one["train_sps"], 3)
 
-    header = f"{'env':26s} {'script':20s} {'backend':9s} {'seeds':>5s} {'train SPS':>9s} {'raw env SPS':>11s} {'train/raw':>9s} {'CAPO/PPO':>8s} {'xK1':>6s}  " + \
-             " ".join(f"{p:>13s}" for p in PHASES)
+    header = (
+        f"{'env':26s} {'script':20s} {'backend':9s} {'seeds':>5s} {'train SPS':>9s} {'raw env SPS':>11s} {'train/raw':>9s} {'CAPO/PPO':>8s} {'xK1':>6s}  "
+        + " ".join(f"{p:>13s}" for p in PHASES)
+    )
     print(header)
     for r in rows:
-        print(f"{r['env']:26s} {r['script']:20s} {r['backend']:9s} {r['num_seeds']:5d} {r['train_sps']:9d} {r['raw_env_sps']:11d} {r['train_over_raw']:9.3f} "
-              f"{r.get('capo_over_ppo', ''):>8} {r.get('over_one_seed', ''):>6}  " + " ".join(f"{r['shares'][p]:13.1%}" for p in PHASES))
+        print(
+            f"{r['env']:26s} {r['script']:20s} {r['backend']:9s} {r['num_seeds']:5d} {r['train_sps']:9d} {r['raw_env_sps']:11d} {r['train_over_raw']:9.3f} "
+            f"{r.get('capo_over_ppo', ''):>8} {r.get('over_one_seed', ''):>6}  "
+            + " ".join(f"{r['shares'][p]:13.1%}" for p in PHASES)
+        )
     if args.json:
         args.json.write_text(json.dumps(rows, indent=1))
     return rows

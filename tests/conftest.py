@@ -1,4 +1,5 @@
 """Shared helpers: the scripts as modules, a tiny environment with known rewards, TensorBoard readers."""
+
 import importlib
 import importlib.util
 
@@ -12,13 +13,18 @@ PPO = ["ppo_discrete", "ppo_continuous"]
 ALL = CAPO + PPO
 SCRIPTS = ALL + ["a2c"]
 # (script, action kind) pairs: a2c runs both kinds
-KINDS = [(n, "Continuous" if n.endswith("continuous") else "Discrete") for n in ALL] + [("a2c", "Discrete"), ("a2c", "Continuous")]
+KINDS = [(n, "Continuous" if n.endswith("continuous") else "Discrete") for n in ALL] + [
+    ("a2c", "Discrete"),
+    ("a2c", "Continuous"),
+]
 DISCRETE_ENVS = ["CartPole-v1", "Acrobot-v1", "LunarLander-v3"]
 CONTINUOUS_ENVS = ["MountainCarContinuous-v0", "LunarLanderContinuous-v3", "BipedalWalker-v3"]
 
 
 # MuJoCo's tests run with the mujoco extra (CI installs it) and skip, saying why, without it
-needs_mujoco = pytest.mark.skipif(importlib.util.find_spec("mujoco") is None, reason='needs the mujoco extra: pip install -e ".[mujoco]"')
+needs_mujoco = pytest.mark.skipif(
+    importlib.util.find_spec("mujoco") is None, reason='needs the mujoco extra: pip install -e ".[mujoco]"'
+)
 
 
 def script(name):
@@ -46,13 +52,31 @@ class CountingEnv(gym.Env):
 
 
 for _kind in ("Discrete", "Continuous"):
-    gym.register(f"CountTrunc{_kind}-v0", entry_point=CountingEnv, max_episode_steps=3,
-                 kwargs=dict(continuous=_kind == "Continuous"))
-    gym.register(f"CountTerm{_kind}-v0", entry_point=CountingEnv, max_episode_steps=100,
-                 kwargs=dict(terminate_at=3, continuous=_kind == "Continuous"))
-    gym.register(f"CountLong{_kind}-v0", entry_point=CountingEnv, max_episode_steps=100, kwargs=dict(continuous=_kind == "Continuous"))
+    gym.register(
+        f"CountTrunc{_kind}-v0",
+        entry_point=CountingEnv,
+        max_episode_steps=3,
+        kwargs=dict(continuous=_kind == "Continuous"),
+    )
+    gym.register(
+        f"CountTerm{_kind}-v0",
+        entry_point=CountingEnv,
+        max_episode_steps=100,
+        kwargs=dict(terminate_at=3, continuous=_kind == "Continuous"),
+    )
+    gym.register(
+        f"CountLong{_kind}-v0",
+        entry_point=CountingEnv,
+        max_episode_steps=100,
+        kwargs=dict(continuous=_kind == "Continuous"),
+    )
     # every episode ends at the boundary of an 8-step rollout: a run resumed there meets environments in the state a reset gives
-    gym.register(f"CountEight{_kind}-v0", entry_point=CountingEnv, max_episode_steps=8, kwargs=dict(continuous=_kind == "Continuous"))
+    gym.register(
+        f"CountEight{_kind}-v0",
+        entry_point=CountingEnv,
+        max_episode_steps=8,
+        kwargs=dict(continuous=_kind == "Continuous"),
+    )
 
 
 class StubAgent:

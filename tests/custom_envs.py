@@ -1,5 +1,6 @@
 """Environments a researcher might bring, registered when this module is imported, so that the gymnasium form
 `--env-id custom_envs:OffsetActions-v0` must import it first (the tests put tests/ on PYTHONPATH)."""
+
 import gymnasium as gym
 import numpy as np
 
@@ -44,6 +45,12 @@ class OtherObservations(OffsetActions):
 
 gym.register("OffsetActions-v0", entry_point=OffsetActions, max_episode_steps=10)
 gym.register("Line-v0", entry_point=Line, max_episode_steps=10)
-gym.register("DictObs-v0", entry_point=OtherObservations, max_episode_steps=10,
-             kwargs=dict(space=gym.spaces.Dict({"x": gym.spaces.Box(-1, 1, (1,))})))
-gym.register("DiscreteObs-v0", entry_point=OtherObservations, max_episode_steps=10, kwargs=dict(space=gym.spaces.Discrete(3)))
+gym.register(
+    "DictObs-v0",
+    entry_point=OtherObservations,
+    max_episode_steps=10,
+    kwargs=dict(space=gym.spaces.Dict({"x": gym.spaces.Box(-1, 1, (1,))})),
+)
+gym.register(
+    "DiscreteObs-v0", entry_point=OtherObservations, max_episode_steps=10, kwargs=dict(space=gym.spaces.Discrete(3))
+)

@@ -1,11 +1,12 @@
 """CAPO's ablation switches: which half matters, and is it the per-sample coherence signal itself."""
+
 import dataclasses
 import subprocess
 import sys
 
 import pytest
 import torch
-from conftest import read_scalars, script, CAPO
+from conftest import CAPO, read_scalars, script
 
 SHORT = dict(total_timesteps=512, num_envs=2, num_steps=128, num_minibatches=4, update_epochs=2)
 ENV = {"discrete": "CartPole-v1", "continuous": "Pendulum-v1"}
@@ -26,7 +27,9 @@ def test_both_switches_off_is_ppo(kind, source, tmp_path):
         assert torch.equal(a, b), key
 
 
-@pytest.mark.parametrize("flags", [dict(adaptive_advantage=False), dict(adaptive_clip=False), dict(omega_source="batch-mean")])
+@pytest.mark.parametrize(
+    "flags", [dict(adaptive_advantage=False), dict(adaptive_clip=False), dict(omega_source="batch-mean")]
+)
 def test_each_single_ablation_changes_training(flags, tmp_path):
     big_steps = dict(learning_rate=1e-2, update_epochs=8)  # so that some ratios leave the clip ranges
     full = run("capo_discrete", tmp_path / "full", **big_steps)
@@ -57,6 +60,9 @@ def test_bad_omega_source(name, tmp_path):
     m = script(name)
     with pytest.raises(SystemExit, match="--omega-source must be sample, batch-mean or shuffled"):
         m.main(m.Args(omega_source="bogus", run_dir=str(tmp_path)))
-    result = subprocess.run([sys.executable, f"{name}.py", "--omega-source", "bogus", "--run-dir", str(tmp_path)],
-                            capture_output=True, text=True)
+    result = subprocess.run(
+        [sys.executable, f"{name}.py", "--omega-source", "bogus", "--run-dir", str(tmp_path)],
+        capture_output=True,
+        text=True,
+    )
     assert result.returncode != 0 and "--omega-source" in result.stderr and "Traceback" not in result.stderr

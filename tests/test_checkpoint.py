@@ -1,6 +1,7 @@
 """--checkpoint-every and --resume: a killed run continues from its checkpoint with the same parameters, optimizer
 state, statistics and random state, its TensorBoard curve continues without a repeated or missing step, and a
 resume exactly at a rollout boundary (where the environments are reset anyway) trains bit for bit as if never stopped."""
+
 import copy
 import dataclasses
 import signal
@@ -10,14 +11,19 @@ import time
 
 import pytest
 import torch
-import machinery
 from conftest import read_scalars, script
+
+import machinery
 
 ENV = {"discrete": "CartPole-v1", "continuous": "Pendulum-v1"}
 
 
 def tiny(name, continuous=False):
-    small = dict(num_envs=2, num_steps=5) if name == "a2c" else dict(num_envs=2, num_steps=16, num_minibatches=2, update_epochs=2)
+    small = (
+        dict(num_envs=2, num_steps=5)
+        if name == "a2c"
+        else dict(num_envs=2, num_steps=16, num_minibatches=2, update_epochs=2)
+    )
     return dict(small, env_id=ENV["continuous" if continuous or name.endswith("continuous") else "discrete"])
 
 
@@ -27,9 +33,16 @@ def flags(settings):
 
 @pytest.mark.parametrize("name", ["ppo_discrete", "capo_continuous", "a2c"])
 def test_sigkill_after_a_checkpoint_then_resume(name, tmp_path, monkeypatch):
-    settings = dict(tiny(name), total_timesteps=200 * 32 if name != "a2c" else 400 * 10, checkpoint_every=32 if name != "a2c" else 10,
-                    run_dir=tmp_path, run_name="r")
-    proc = subprocess.Popen([sys.executable, f"{name}.py", *flags(settings)], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    settings = dict(
+        tiny(name),
+        total_timesteps=200 * 32 if name != "a2c" else 400 * 10,
+        checkpoint_every=32 if name != "a2c" else 10,
+        run_dir=tmp_path,
+        run_name="r",
+    )
+    proc = subprocess.Popen(
+        [sys.executable, f"{name}.py", *flags(settings)], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE
+    )
     checkpoint = tmp_path / "r" / "checkpoint.pt"
     deadline = time.time() + 120
     while not checkpoint.exists() and time.time() < deadline and proc.poll() is None:
@@ -44,13 +57,24 @@ def test_sigkill_after_a_checkpoint_then_resume(name, tmp_path, monkeypatch):
     seen, optimizers = {}, []
     for opt_name in ("Adam", "RMSprop"):
         base = getattr(torch.optim, opt_name)
-        monkeypatch.setattr(torch.optim, opt_name, type(opt_name, (base,), {"__init__": lambda self, *a, _b=base, **k: (_b.__init__(self, *a, **k), optimizers.append(self))[0]}))
+        monkeypatch.setattr(
+            torch.optim,
+            opt_name,
+            type(
+                opt_name,
+                (base,),
+                {"__init__": lambda self, *a, _b=base, **k: (_b.__init__(self, *a, **k), optimizers.append(self))[0]},
+            ),
+        )
     collect = m.collect
 
     def first_collect(self, agent):  # the state right after the resume, before anything trains
         if not seen:
-            seen.update(params={k: v.detach().clone() for k, v in agent.params.items()}, rollout=self.state_dict(),
-                        optimizer=copy.deepcopy(optimizers[0].state_dict()))
+            seen.update(
+                params={k: v.detach().clone() for k, v in agent.params.items()},
+                rollout=self.state_dict(),
+                optimizer=copy.deepcopy(optimizers[0].state_dict()),
+            )
         return collect(self, agent)
 
     monkeypatch.setattr(m, "collect", first_collect)
@@ -60,7 +84,10 @@ def test_sigkill_after_a_checkpoint_then_resume(name, tmp_path, monkeypatch):
         assert torch.equal(seen["params"][key], value), key
     for key in ("obs_rms", "return_rms"):
         if saved["rollout"][key] is not None:
-            assert torch.equal(torch.as_tensor(seen["rollout"][key]["mean"]), saved["rollout"][key]["mean"]) and seen["rollout"][key]["count"] == saved["rollout"][key]["count"]
+            assert (
+                torch.equal(torch.as_tensor(seen["rollout"][key]["mean"]), saved["rollout"][key]["mean"])
+                and seen["rollout"][key]["count"] == saved["rollout"][key]["count"]
+            )
     assert torch.equal(seen["rollout"]["discounted_return"], saved["rollout"]["discounted_return"])
     for i, state in saved["optimizer"]["state"].items():
         for key, value in state.items():
@@ -68,12 +95,17 @@ def test_sigkill_after_a_checkpoint_then_resume(name, tmp_path, monkeypatch):
     batch = settings["num_envs"] * settings["num_steps"]
     scalars = read_scalars(tmp_path / "r")
     for tag in ("charts/learning_rate", "losses/value_loss", "charts/SPS"):
-        assert [s for s, _ in scalars[tag]] == list(range(batch, settings["total_timesteps"] + 1, batch)), tag  # each step once
+        # each step once
+        assert [s for s, _ in scalars[tag]] == list(range(batch, settings["total_timesteps"] + 1, batch)), tag
     assert torch.load(checkpoint, weights_only=True)["global_step"] == settings["total_timesteps"]
 
 
-CASES = [("ppo_discrete", 1, {}), ("capo_discrete", 1, dict(omega_source="shuffled", norm_obs=True, norm_reward=True)),
-         ("capo_continuous", 2, {}), ("a2c", 1, dict(norm_obs=True))]
+CASES = [
+    ("ppo_discrete", 1, {}),
+    ("capo_discrete", 1, dict(omega_source="shuffled", norm_obs=True, norm_reward=True)),
+    ("capo_continuous", 2, {}),
+    ("a2c", 1, dict(norm_obs=True)),
+]
 
 
 @pytest.mark.parametrize("name,num_seeds,extra", CASES)
@@ -83,7 +115,15 @@ def test_resume_at_a_rollout_boundary_is_bit_identical(name, num_seeds, extra, t
     the logged scalars of the run that was never stopped."""
     m = script(name)
     kind = "Continuous" if name.endswith("continuous") else "Discrete"
-    settings = dict(env_id=f"CountEight{kind}-v0", num_envs=2, num_steps=8, total_timesteps=6 * 16, num_seeds=num_seeds, run_name="r{seed}", **extra)
+    settings = dict(
+        env_id=f"CountEight{kind}-v0",
+        num_envs=2,
+        num_steps=8,
+        total_timesteps=6 * 16,
+        num_seeds=num_seeds,
+        run_name="r{seed}",
+        **extra,
+    )
     if name != "a2c":
         settings.update(num_minibatches=2, update_epochs=2)
     [uninterrupted] = [m.main(dataclasses.replace(m.Args(run_dir=str(tmp_path / "straight")), **settings))]
@@ -112,35 +152,64 @@ def test_resume_at_a_rollout_boundary_is_bit_identical(name, num_seeds, extra, t
 
 def test_resume_refuses_what_it_cannot_continue(tmp_path):
     m = script("ppo_discrete")
-    base = dataclasses.replace(m.Args(run_dir=str(tmp_path), run_name="r"), **tiny("ppo_discrete"), total_timesteps=64, checkpoint_every=32)
+    base = dataclasses.replace(
+        m.Args(run_dir=str(tmp_path), run_name="r"), **tiny("ppo_discrete"), total_timesteps=64, checkpoint_every=32
+    )
 
     def refusal(**changes):
         with pytest.raises(SystemExit) as err:
             m.main(dataclasses.replace(base, resume=True, **changes))
         return str(err.value.code)
 
-    assert refusal() == f"error: --resume: there is no checkpoint {tmp_path / 'r' / 'checkpoint.pt'} (a run writes one with --checkpoint-every)."
+    assert (
+        refusal()
+        == f"error: --resume: there is no checkpoint {tmp_path / 'r' / 'checkpoint.pt'} (a run writes one with --checkpoint-every)."
+    )
     m.main(base)
     path = tmp_path / "r" / "checkpoint.pt"
     events = sorted(p.stat().st_mtime_ns for p in (tmp_path / "r").iterdir())
-    result = subprocess.run([sys.executable, "ppo_discrete.py", *flags(dict(tiny("ppo_discrete"), total_timesteps=64, checkpoint_every=32,
-                             run_dir=tmp_path, run_name="r")), "--resume"], capture_output=True, text=True)
+    result = subprocess.run(
+        [
+            sys.executable,
+            "ppo_discrete.py",
+            *flags(dict(tiny("ppo_discrete"), total_timesteps=64, checkpoint_every=32, run_dir=tmp_path, run_name="r")),
+            "--resume",
+        ],
+        capture_output=True,
+        text=True,
+    )
     assert result.returncode == 0 and result.stdout.strip() == "r: finished at step 64; nothing to resume."
     assert sorted(p.stat().st_mtime_ns for p in (tmp_path / "r").iterdir()) == events  # nothing written
-    assert refusal(learning_rate=1e-3) == "error: --resume: the checkpoint was made with --learning-rate 0.00025, not 0.001; only --total-timesteps may change."
+    assert (
+        refusal(learning_rate=1e-3)
+        == "error: --resume: the checkpoint was made with --learning-rate 0.00025, not 0.001; only --total-timesteps may change."
+    )
     assert refusal(total_timesteps=32) == "error: --resume: --total-timesteps 32 is below the checkpoint's 64 steps."
     capo = script("capo_discrete")
-    with pytest.raises(SystemExit, match=r"error: --resume: .*checkpoint.pt is not a checkpoint of capo_discrete.py \(it is of ppo_discrete.py\)."):
-        capo.main(dataclasses.replace(capo.Args(run_dir=str(tmp_path), run_name="r"), **tiny("capo_discrete"), total_timesteps=64, resume=True))
+    with pytest.raises(
+        SystemExit,
+        match=r"error: --resume: .*checkpoint.pt is not a checkpoint of capo_discrete.py \(it is of ppo_discrete.py\).",
+    ):
+        capo.main(
+            dataclasses.replace(
+                capo.Args(run_dir=str(tmp_path), run_name="r"), **tiny("capo_discrete"), total_timesteps=64, resume=True
+            )
+        )
     path.write_bytes(b"not a checkpoint")
     assert refusal() == f"error: --resume: {path} cannot be read (UnpicklingError); it is damaged or not a checkpoint."
-    result = subprocess.run([sys.executable, "ppo_discrete.py", "--resume", "--run-dir", str(tmp_path), "--run-name", "r"], capture_output=True, text=True)
+    result = subprocess.run(
+        [sys.executable, "ppo_discrete.py", "--resume", "--run-dir", str(tmp_path), "--run-name", "r"],
+        capture_output=True,
+        text=True,
+    )
     assert result.returncode == 1 and result.stderr.count("\n") == 1 and "Traceback" not in result.stderr
 
 
 def test_resume_continues_with_a_larger_budget(tmp_path):
     m = script("ppo_discrete")
-    args = dataclasses.replace(m.Args(run_dir=str(tmp_path), run_name="r"), **tiny("ppo_discrete"), total_timesteps=64, checkpoint_every=32)
+    args = dataclasses.replace(
+        m.Args(run_dir=str(tmp_path), run_name="r"), **tiny("ppo_discrete"), total_timesteps=64, checkpoint_every=32
+    )
     m.main(args)
     m.main(dataclasses.replace(args, total_timesteps=128, resume=True))
     assert [s for s, _ in read_scalars(tmp_path / "r")["charts/learning_rate"]] == [32, 64, 96, 128]

@@ -1,10 +1,12 @@
 """Bad input stops before training with one sentence naming the flag, exit code 1, and no traceback."""
+
 import subprocess
 import sys
 
 import pytest
-from conftest import script, ALL, CAPO
+from conftest import ALL, CAPO, script
 
+# was ignored
 BAD = [  # (flags, words the message must contain)
     (["--env-id", "NoSuchEnv-v9"], "--env-id NoSuchEnv-v9 is not a registered"),
     (["--num-minibatches", "3"], "--num-minibatches 3 does not divide"),
@@ -20,13 +22,32 @@ BAD = [  # (flags, words the message must contain)
     (["--ent-coef", "-0.01"], "--ent-coef must be non-negative and finite (got -0.01)"),
     (["--clip-coef", "1.0"], "--clip-coef must lie in (0, 1) (got 1.0)"),
     (["--target-kl", "0"], "--target-kl must be positive (got 0.0)"),
-    (["--adv-clip", "2", "--no-norm-adv"], "--adv-clip clips normalised advantages; it needs --norm-adv."),  # was ignored
-    (["--norm-adv-scope", "minibatch", "--num-envs", "1", "--num-steps", "4", "--num-minibatches", "4", "--total-timesteps", "4"],
-     "--norm-adv-scope minibatch needs minibatches of at least 2 samples."),
+    (["--adv-clip", "2", "--no-norm-adv"], "--adv-clip clips normalised advantages; it needs --norm-adv."),
+    (
+        [
+            "--norm-adv-scope",
+            "minibatch",
+            "--num-envs",
+            "1",
+            "--num-steps",
+            "4",
+            "--num-minibatches",
+            "4",
+            "--total-timesteps",
+            "4",
+        ],
+        "--norm-adv-scope minibatch needs minibatches of at least 2 samples.",
+    ),
     (["--num-seeds", "0"], "--num-seeds must be at least 1 (got 0)."),
     (["--num-seeds", "2", "--capture-video"], "--capture-video films a single run; it needs --num-seeds 1."),
-    (["--num-seeds", "2", "--run-name", "mine"], "--run-name names one run; with --num-seeds it needs a {seed} placeholder"),
-    (["--num-seeds", "2", "--target-kl", "0.02"], "--target-kl ends each run's epochs at its own point; it needs --num-seeds 1."),
+    (
+        ["--num-seeds", "2", "--run-name", "mine"],
+        "--run-name names one run; with --num-seeds it needs a {seed} placeholder",
+    ),
+    (
+        ["--num-seeds", "2", "--target-kl", "0.02"],
+        "--target-kl ends each run's epochs at its own point; it needs --num-seeds 1.",
+    ),
 ]
 CAPO_BAD = [
     (["--lambda-s", "0.99"], "--lambda-s 0.99 must not exceed --lambda-l 0.97"),
@@ -38,8 +59,9 @@ WRONG_KIND = {"discrete": ("BipedalWalker-v3", "needs Discrete ones"), "continuo
 
 
 def cli(name, flags, tmp_path):
-    return subprocess.run([sys.executable, f"{name}.py", "--run-dir", str(tmp_path), *flags],
-                          capture_output=True, text=True, timeout=120)
+    return subprocess.run(
+        [sys.executable, f"{name}.py", "--run-dir", str(tmp_path), *flags], capture_output=True, text=True, timeout=120
+    )
 
 
 def parse(m, flags):
@@ -72,8 +94,27 @@ def test_cli_exit_code_and_no_traceback(name, tmp_path):
 
 
 def test_paper_ids_map_to_v3_with_a_notice(tmp_path):
-    result = cli("capo_discrete", ["--env-id", "LunarLander-v2", "--total-timesteps", "64", "--num-envs", "1",
-                                   "--num-steps", "64", "--num-minibatches", "1", "--update-epochs", "1"], tmp_path)
+    result = cli(
+        "capo_discrete",
+        [
+            "--env-id",
+            "LunarLander-v2",
+            "--total-timesteps",
+            "64",
+            "--num-envs",
+            "1",
+            "--num-steps",
+            "64",
+            "--num-minibatches",
+            "1",
+            "--update-epochs",
+            "1",
+        ],
+        tmp_path,
+    )
     assert result.returncode == 0, result.stderr
-    assert result.stdout.splitlines()[0] == "note: LunarLander-v2 is not in gymnasium 1.x; running its successor LunarLander-v3."
+    assert (
+        result.stdout.splitlines()[0]
+        == "note: LunarLander-v2 is not in gymnasium 1.x; running its successor LunarLander-v3."
+    )
     assert [p.name.split("__")[0] for p in tmp_path.iterdir()] == ["LunarLander-v3"]

@@ -1,5 +1,6 @@
 """The store's code fingerprint (scripts/code_hash.py) is the same under every Python found here, still changes for a
 one-token change, and an old store converts to it (scripts/migrate_code_hash.py) only from the scripts that made it."""
+
 import glob
 import json
 import os
@@ -12,9 +13,10 @@ import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "scripts"))
-import benchmark  # noqa: E402
 import code_hash  # noqa: E402
 import migrate_code_hash  # noqa: E402
+
+import benchmark  # noqa: E402
 
 SCRIPTS = ["capo_discrete.py", "capo_continuous.py", "ppo_discrete.py", "ppo_continuous.py", "a2c.py"]
 # Syntax the scripts use and more: decorators, annotations, defaults, f-strings with specs and conversions, comprehensions,
@@ -50,13 +52,22 @@ def f(x: int, *rest, scale: float = 2.0, **kw) -> str:
 def interpreters() -> dict[str, str]:
     """{version: path} of every CPython 3.11+ found: this one, pyenv's installed versions, python3.N on PATH."""
     candidates = [sys.executable]
-    pyenv = subprocess.run(["pyenv", "root"], capture_output=True, text=True).stdout.strip() if shutil.which("pyenv") else ""
-    candidates += sorted(glob.glob(os.path.join(pyenv or os.path.expanduser("~/.pyenv"), "versions", "3.*", "bin", "python")))
+    pyenv = (
+        subprocess.run(["pyenv", "root"], capture_output=True, text=True).stdout.strip()
+        if shutil.which("pyenv")
+        else ""
+    )
+    candidates += sorted(
+        glob.glob(os.path.join(pyenv or os.path.expanduser("~/.pyenv"), "versions", "3.*", "bin", "python"))
+    )
     candidates += [p for n in range(11, 20) if (p := shutil.which(f"python3.{n}"))]
     found = {}
     for path in candidates:
-        r = subprocess.run([path, "-c", "import sys; print(sys.version.split()[0], sys.version_info >= (3, 11))"],
-                           capture_output=True, text=True)
+        r = subprocess.run(
+            [path, "-c", "import sys; print(sys.version.split()[0], sys.version_info >= (3, 11))"],
+            capture_output=True,
+            text=True,
+        )
         if r.returncode == 0 and r.stdout.split()[1] == "True":
             found.setdefault(r.stdout.split()[0], path)
     return found
@@ -66,7 +77,9 @@ INTERPRETERS = interpreters()
 
 
 def hashes_under(python: str, files: list[Path]) -> dict[str, str]:
-    r = subprocess.run([python, str(ROOT / "scripts" / "code_hash.py"), *map(str, files)], capture_output=True, text=True, timeout=120)
+    r = subprocess.run(
+        [python, str(ROOT / "scripts" / "code_hash.py"), *map(str, files)], capture_output=True, text=True, timeout=120
+    )
     assert r.returncode == 0, r.stderr
     return {Path(name).name: digest for digest, name in (line.split("  ") for line in r.stdout.splitlines())}
 
@@ -74,7 +87,8 @@ def hashes_under(python: str, files: list[Path]) -> dict[str, str]:
 def test_the_canonical_text_names_every_non_empty_field_and_nothing_else():
     assert code_hash.normalised_code("x = f(1, k='a')  # note\n") == (
         "Module(body=[Assign(targets=[Name(id='x', ctx=Store())], value=Call(func=Name(id='f', ctx=Load()), "
-        "args=[Constant(value=1)], keywords=[keyword(arg='k', value=Constant(value='a'))]))])")
+        "args=[Constant(value=1)], keywords=[keyword(arg='k', value=Constant(value='a'))]))])"
+    )
     # no type_params (3.12+), no type_ignores, no Constant kind: empty fields are left out under every Python
     assert "type_params" not in code_hash.normalised_code(SNIPPET) and "kind=" not in code_hash.normalised_code(SNIPPET)
 
@@ -97,11 +111,18 @@ def test_the_fingerprint_is_the_same_under_every_python_found(tmp_path):
 def test_comments_docstrings_and_definition_order_are_not_code_one_token_is():
     moved = SNIPPET.replace('"""A module docstring."""', "# only a comment").replace('    """help"""\n', "")
     head, fdef = moved.split("\n\n\ndef f", 1)
-    cls = head[head.index("@dataclass"):]
-    reordered = head[:head.index("@dataclass")] + "def f" + fdef + "\n\n" + cls + "\n"
+    cls = head[head.index("@dataclass") :]
+    reordered = head[: head.index("@dataclass")] + "def f" + fdef + "\n\n" + cls + "\n"
     assert code_hash.code_sha256(reordered) == code_hash.code_sha256(SNIPPET) and reordered != SNIPPET
-    for a, b in [("x not in {1, 2}", "x in {1, 2}"), ("3e-4", "3e-5"), ("i ** 2", "i ** 3"), ("[-1:]", "[-2:]"), ("!r", "!s"),
-                 ('"b")', '"c")'), ("raise RuntimeError", "raise ValueError")]:
+    for a, b in [
+        ("x not in {1, 2}", "x in {1, 2}"),
+        ("3e-4", "3e-5"),
+        ("i ** 2", "i ** 3"),
+        ("[-1:]", "[-2:]"),
+        ("!r", "!s"),
+        ('"b")', '"c")'),
+        ("raise RuntimeError", "raise ValueError"),
+    ]:
         assert code_hash.code_sha256(SNIPPET.replace(a, b, 1)) != code_hash.code_sha256(SNIPPET), (a, b)
 
 
@@ -114,7 +135,10 @@ def old_store(tmp_path) -> tuple[Path, Path, str]:
     for name in ("code_hash.py", "migrate_code_hash.py"):
         shutil.copy(ROOT / "scripts" / name, repo / "scripts" / name)
     (repo / "train.py").write_text(SNIPPET)
-    git = lambda *a: subprocess.run(["git", "-C", str(repo), *a], capture_output=True, text=True, check=True).stdout.strip()  # noqa: E731
+
+    def git(*a):
+        return subprocess.run(["git", "-C", str(repo), *a], capture_output=True, text=True, check=True).stdout.strip()
+
     git("init", "-q")
     git("add", ".")
     git("-c", "user.name=t", "-c", "user.email=t@t", "commit", "-qm", "a script")
@@ -122,14 +146,21 @@ def old_store(tmp_path) -> tuple[Path, Path, str]:
     (repo / "train.py").write_text(SNIPPET.replace("z * scale", "z - scale"))  # the working tree has moved on since
     run = repo / "store" / "Env-v0" / "ppo" / "seed1.json"
     run.parent.mkdir(parents=True)
-    meta = {"script": "train.py", "script_code_sha256": migrate_code_hash.old_code_sha256(SNIPPET), "git_commit": commit,
-            "python": sys.version.split()[0], "args": {"seed": 1}}
+    meta = {
+        "script": "train.py",
+        "script_code_sha256": migrate_code_hash.old_code_sha256(SNIPPET),
+        "git_commit": commit,
+        "python": sys.version.split()[0],
+        "args": {"seed": 1},
+    }
     run.write_text(json.dumps({"returns": [[1, 2.0]], "meta": meta}))
     return repo / "scripts" / "migrate_code_hash.py", run, commit
 
 
 def migrate(tool: Path, store: Path, *flags):
-    return subprocess.run([sys.executable, str(tool), "--results-dir", str(store), *flags], capture_output=True, text=True, timeout=120)
+    return subprocess.run(
+        [sys.executable, str(tool), "--results-dir", str(store), *flags], capture_output=True, text=True, timeout=120
+    )
 
 
 def test_the_migration_records_the_new_hash_of_the_script_at_the_runs_commit(tmp_path):
@@ -140,17 +171,27 @@ def test_the_migration_records_the_new_hash_of_the_script_at_the_runs_commit(tmp
     assert r.returncode == 0 and "1 run(s) converted to code hash scheme 2" in r.stdout, r.stdout + r.stderr
     data = json.loads(run.read_text())
     assert data["returns"] == [[1, 2.0]] and data["meta"]["args"] == {"seed": 1}
-    assert data["meta"]["script_code_sha256"] == code_hash.code_sha256(SNIPPET)  # the committed source, not the working tree's
+    # the committed source, not the working tree's
+    assert data["meta"]["script_code_sha256"] == code_hash.code_sha256(SNIPPET)
     assert data["meta"]["code_hash_scheme"] == 2
     assert data["meta"]["code_hash_migrated"]["old_script_code_sha256"] == migrate_code_hash.old_code_sha256(SNIPPET)
     assert "0 run(s) converted" in migrate(tool, run.parents[2]).stdout  # a converted store is left alone
 
 
-@pytest.mark.parametrize("tamper, says", [
-    (lambda m: m.update(git_commit="0" * 40), "its script train.py cannot be found at its recorded commit 0000000000000000000000000000000000000000."),
-    (lambda m: m.update(script_code_sha256="ab" * 32), "so the run was not made by that file."),
-    (lambda m: m.update(python="3.10.4"), "made under Python 3.10.4, and its old hash can only be recomputed under Python 3.10"),
-])
+@pytest.mark.parametrize(
+    "tamper, says",
+    [
+        (
+            lambda m: m.update(git_commit="0" * 40),
+            "its script train.py cannot be found at its recorded commit 0000000000000000000000000000000000000000.",
+        ),
+        (lambda m: m.update(script_code_sha256="ab" * 32), "so the run was not made by that file."),
+        (
+            lambda m: m.update(python="3.10.4"),
+            "made under Python 3.10.4, and its old hash can only be recomputed under Python 3.10",
+        ),
+    ],
+)
 def test_the_migration_refuses_a_run_it_cannot_check_and_changes_nothing(tmp_path, tamper, says):
     tool, run, _ = old_store(tmp_path)
     good = run.parent / "seed2.json"
@@ -160,7 +201,9 @@ def test_the_migration_refuses_a_run_it_cannot_check_and_changes_nothing(tmp_pat
     run.write_text(json.dumps(data))
     before = {p: p.read_bytes() for p in (run, good)}
     r = migrate(tool, run.parents[2])
-    assert r.returncode == 1 and says in r.stdout and "1 run(s) refused; nothing was changed." in r.stderr, r.stdout + r.stderr
+    assert r.returncode == 1 and says in r.stdout and "1 run(s) refused; nothing was changed." in r.stderr, (
+        r.stdout + r.stderr
+    )
     assert "Traceback" not in r.stderr and {p: p.read_bytes() for p in (run, good)} == before
 
 
@@ -181,8 +224,10 @@ def test_scheme_3_covers_the_local_modules_a_script_imports_and_their_own(tmp_pa
     (tmp_path / "train.py").write_text("import json\nfrom helper import f\n\nprint(json.dumps(f(1)))\n")
     (tmp_path / "alone.py").write_text(SNIPPET)
     train = tmp_path / "train.py"
-    assert code_hash.local_modules(train) == {"deeper": tmp_path / "deeper.py", "helper": tmp_path / "helper.py"}  # json is not local
-    assert code_hash.tree_sha256(tmp_path / "alone.py") == code_hash.code_sha256(SNIPPET)  # a script alone keeps its scheme-2 hash
+    # json is not local
+    assert code_hash.local_modules(train) == {"deeper": tmp_path / "deeper.py", "helper": tmp_path / "helper.py"}
+    # a script alone keeps its scheme-2 hash
+    assert code_hash.tree_sha256(tmp_path / "alone.py") == code_hash.code_sha256(SNIPPET)
     before = code_hash.tree_sha256(train)
     (tmp_path / "helper.py").write_text("from deeper import g\n" + SNIPPET.replace('"""help"""', "# a comment"))
     assert code_hash.tree_sha256(train) == before  # docstrings and comments of a module are not code either
@@ -196,5 +241,7 @@ def test_a_run_of_other_code_says_that_a_proof_can_rekey_it(tmp_path):
     meta = {**benchmark.fingerprint(run), "script_code_sha256": "ab" * 32, "code_hash_scheme": 2}
     path = tmp_path / "seed1.json"
     path.write_text(json.dumps({"meta": meta}))
-    assert benchmark.staleness(run, path) == ("made by another version of ppo_discrete.py (its code differs; scripts/rekey.py "
-                                              "re-keys the runs of a version proven to train alike)")
+    assert benchmark.staleness(run, path) == (
+        "made by another version of ppo_discrete.py (its code differs; scripts/rekey.py "
+        "re-keys the runs of a version proven to train alike)"
+    )

@@ -1,5 +1,6 @@
 """--env-backend envpool gives the same rollout semantics as gymnasium: every step is a real step, time limits
 bootstrap from the final observation, returns are raw. Skipped where envpool is not installed."""
+
 import functools
 import subprocess
 import sys
@@ -50,8 +51,23 @@ def test_same_rollout_checks_on_both_backends(name, backend, short_envpool):
 
 def test_envpool_training_run_and_errors(tmp_path):
     run = [sys.executable, "capo_continuous.py", "--env-backend", "envpool", "--run-dir", str(tmp_path)]
-    r = subprocess.run(run + ["--env-id", "BipedalWalker-v3", "--total-timesteps", "512", "--num-steps", "256",
-                              "--num-minibatches", "4", "--update-epochs", "1"], capture_output=True, text=True)
+    r = subprocess.run(
+        run
+        + [
+            "--env-id",
+            "BipedalWalker-v3",
+            "--total-timesteps",
+            "512",
+            "--num-steps",
+            "256",
+            "--num-minibatches",
+            "4",
+            "--update-epochs",
+            "1",
+        ],
+        capture_output=True,
+        text=True,
+    )
     assert r.returncode == 0 and "512/512 steps" in r.stdout, r.stderr
     r = subprocess.run(run + ["--capture-video"], capture_output=True, text=True)
     assert r.returncode == 1 and r.stderr == "error: --capture-video needs --env-backend gymnasium.\n"

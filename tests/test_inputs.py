@@ -1,5 +1,6 @@
 """What a researcher brings: custom environments in gymnasium's `module:Env-v0` form, Discrete actions that do not
 start at 0, observation spaces the scripts cannot take; and settings that would train wrongly without a word."""
+
 import os
 import subprocess
 import sys
@@ -9,8 +10,21 @@ import pytest
 from conftest import ALL, script
 
 ROOT = Path(__file__).resolve().parent.parent
-TINY = {"ppo": ["--total-timesteps", "64", "--num-envs", "2", "--num-steps", "32", "--num-minibatches", "2", "--update-epochs", "1"],
-        "a2c": ["--total-timesteps", "40", "--num-envs", "2", "--num-steps", "5"]}
+TINY = {
+    "ppo": [
+        "--total-timesteps",
+        "64",
+        "--num-envs",
+        "2",
+        "--num-steps",
+        "32",
+        "--num-minibatches",
+        "2",
+        "--update-epochs",
+        "1",
+    ],
+    "a2c": ["--total-timesteps", "40", "--num-envs", "2", "--num-steps", "5"],
+}
 ENV = {"discrete": "custom_envs:OffsetActions-v0", "continuous": "custom_envs:Line-v0"}
 
 
@@ -19,7 +33,9 @@ def run(cmd, tmp_path):
     return subprocess.run([sys.executable, *cmd], capture_output=True, text=True, timeout=300, cwd=ROOT, env=env)
 
 
-@pytest.mark.parametrize("name,env_id", [(n, ENV[n.split("_")[1]]) for n in ALL] + [("a2c", ENV["discrete"]), ("a2c", ENV["continuous"])])
+@pytest.mark.parametrize(
+    "name,env_id", [(n, ENV[n.split("_")[1]]) for n in ALL] + [("a2c", ENV["discrete"]), ("a2c", ENV["continuous"])]
+)
 def test_custom_module_env_trains_and_evaluates(name, env_id, tmp_path):
     """OffsetActions raises on any action outside {5, 6}: training and evaluation must add the Discrete start."""
     flags = TINY["a2c" if name == "a2c" else "ppo"] + ["--run-dir", str(tmp_path), "--run-name", "r", "--save-model"]
@@ -36,10 +52,12 @@ def test_unsupported_observation_spaces_and_missing_module_are_one_sentence(name
     m = script(name)
     import custom_envs  # noqa: F401  registers DictObs-v0 and DiscreteObs-v0 in this process
 
-    for env_id, words in [("DictObs-v0", "--env-id DictObs-v0 has Dict observations; these scripts need Box (array) ones."),
-                          ("DiscreteObs-v0", "--env-id DiscreteObs-v0 has Discrete observations; these scripts need Box (array) ones."),
-                          ("no_such_module:Env-v0", "--env-id no_such_module:Env-v0: module no_such_module cannot be imported"),
-                          ("custom_envs:NoSuchEnv-v0", "--env-id custom_envs:NoSuchEnv-v0 is not a registered gymnasium environment.")]:
+    for env_id, words in [
+        ("DictObs-v0", "--env-id DictObs-v0 has Dict observations; these scripts need Box (array) ones."),
+        ("DiscreteObs-v0", "--env-id DiscreteObs-v0 has Discrete observations; these scripts need Box (array) ones."),
+        ("no_such_module:Env-v0", "--env-id no_such_module:Env-v0: module no_such_module cannot be imported"),
+        ("custom_envs:NoSuchEnv-v0", "--env-id custom_envs:NoSuchEnv-v0 is not a registered gymnasium environment."),
+    ]:
         with pytest.raises(SystemExit) as err:
             m.main(m.Args(env_id=env_id, run_dir=str(tmp_path)))
         assert str(err.value.code).startswith("error: " + words), env_id
@@ -48,4 +66,8 @@ def test_unsupported_observation_spaces_and_missing_module_are_one_sentence(name
 
 def test_cli_of_an_unsupported_space_has_no_traceback(tmp_path):
     r = run(["ppo_discrete.py", "--env-id", "custom_envs:DictObs-v0", "--run-dir", str(tmp_path)], tmp_path)
-    assert r.returncode == 1 and r.stderr == "error: --env-id custom_envs:DictObs-v0 has Dict observations; these scripts need Box (array) ones.\n"
+    assert (
+        r.returncode == 1
+        and r.stderr
+        == "error: --env-id custom_envs:DictObs-v0 has Dict observations; these scripts need Box (array) ones.\n"
+    )

@@ -1,5 +1,6 @@
 """machinery.py, tested once for all five scripts: the checks every script shares, environments gymnasium refuses,
 normalisation statistics updated in place, and one script with the module training alone in an empty folder."""
+
 import importlib.util
 import shutil
 import subprocess
@@ -21,9 +22,23 @@ def run_script(*argv, cwd=None):
 
 def shared_args(**overrides):
     """The fields common_rules reads, at the scripts' CartPole defaults."""
-    fields = dict(num_envs=4, num_steps=128, num_threads=1, num_seeds=1, seed=1, checkpoint_every=0, resume=False, run_name=None,
-                  capture_video=False, total_timesteps=500_000, learning_rate=2.5e-4, max_grad_norm=0.5, vf_coef=0.5, ent_coef=0.01,
-                  gamma=0.99)
+    fields = dict(
+        num_envs=4,
+        num_steps=128,
+        num_threads=1,
+        num_seeds=1,
+        seed=1,
+        checkpoint_every=0,
+        resume=False,
+        run_name=None,
+        capture_video=False,
+        total_timesteps=500_000,
+        learning_rate=2.5e-4,
+        max_grad_norm=0.5,
+        vf_coef=0.5,
+        ent_coef=0.01,
+        gamma=0.99,
+    )
     return SimpleNamespace(**{**fields, **overrides})
 
 
@@ -31,27 +46,40 @@ def first_failure(args) -> str | None:
     return next((message for ok, message in machinery.common_rules(args) if not ok), None)
 
 
-@pytest.mark.parametrize("overrides, message", [
-    (dict(seed=-1), "--seed must lie in [0, 2^32 - 1], as numpy's seeds do (got -1)."),
-    (dict(seed=2**32), "--seed must lie in [0, 2^32 - 1], as numpy's seeds do (got 4294967296)."),
-    (dict(seed=2**32 - 2, num_seeds=3), "--seed must lie in [0, 2^32 - 1], as numpy's seeds do (got 4294967294, and --num-seeds 3 "
-                                        "runs up to seed 4294967296)."),
-    (dict(num_seeds=100_000), "--num-seeds must be at most 256 (got 100000): each seed builds its own environments and agent in "
-                              "this process."),
-    (dict(total_timesteps=100), "--total-timesteps 100 is smaller than one batch of 512 steps."),
-])
+@pytest.mark.parametrize(
+    "overrides, message",
+    [
+        (dict(seed=-1), "--seed must lie in [0, 2^32 - 1], as numpy's seeds do (got -1)."),
+        (dict(seed=2**32), "--seed must lie in [0, 2^32 - 1], as numpy's seeds do (got 4294967296)."),
+        (
+            dict(seed=2**32 - 2, num_seeds=3),
+            "--seed must lie in [0, 2^32 - 1], as numpy's seeds do (got 4294967294, and --num-seeds 3 "
+            "runs up to seed 4294967296).",
+        ),
+        (
+            dict(num_seeds=100_000),
+            "--num-seeds must be at most 256 (got 100000): each seed builds its own environments and agent in "
+            "this process.",
+        ),
+        (dict(total_timesteps=100), "--total-timesteps 100 is smaller than one batch of 512 steps."),
+    ],
+)
 def test_the_shared_checks_name_the_flag_in_one_sentence(overrides, message):
     assert first_failure(shared_args()) is None
     assert first_failure(shared_args(**overrides)) == message
-    assert first_failure(shared_args(seed=2**32 - 1)) is None and first_failure(shared_args(seed=0, num_seeds=256)) is None
+    assert (
+        first_failure(shared_args(seed=2**32 - 1)) is None and first_failure(shared_args(seed=0, num_seeds=256)) is None
+    )
 
 
 @pytest.mark.parametrize("script", ["capo_discrete.py", "a2c.py"])
 def test_a_seed_out_of_numpys_range_stops_the_script_in_one_sentence(script, tmp_path):
     r = run_script(ROOT / script, "--seed", "4294967295", "--num-seeds", "2", cwd=tmp_path)
     assert r.returncode == 1 and "Traceback" not in r.stderr
-    assert r.stderr.strip() == ("error: --seed must lie in [0, 2^32 - 1], as numpy's seeds do (got 4294967295, and --num-seeds 2 "
-                                "runs up to seed 4294967296).")
+    assert r.stderr.strip() == (
+        "error: --seed must lie in [0, 2^32 - 1], as numpy's seeds do (got 4294967295, and --num-seeds 2 "
+        "runs up to seed 4294967296)."
+    )
 
 
 def test_an_environment_gymnasium_refuses_to_build_is_one_sentence(tmp_path):
@@ -60,7 +88,11 @@ def test_an_environment_gymnasium_refuses_to_build_is_one_sentence(tmp_path):
     if r.returncode == 0:
         pytest.skip("this mujoco still runs Pusher-v4")
     assert r.returncode == 1 and "Traceback" not in r.stderr
-    assert r.stderr.strip().splitlines()[-1].startswith("error: --env-id Pusher-v4 cannot be made: `Pusher-v4` is only supported on `mujoco<3`")
+    assert (
+        r.stderr.strip()
+        .splitlines()[-1]
+        .startswith("error: --env-id Pusher-v4 cannot be made: `Pusher-v4` is only supported on `mujoco<3`")
+    )
 
 
 def test_running_statistics_update_in_place_to_the_parallel_formula_and_checkpoints_copy_them():
@@ -71,7 +103,9 @@ def test_running_statistics_update_in_place_to_the_parallel_formula_and_checkpoi
     count = 1e-4 + 2
     np.testing.assert_allclose(rms.mean, [[2.0 * 2 / count, 4.0 * 2 / count], [15.0 * 2 / count, 0.0]])
     # Chan et al.: var = (var_a n_a + var_b n_b + delta^2 n_a n_b / n) / n, with the prior (0, 1, 1e-4)
-    expected = (1.0 * 1e-4 + np.array([[1.0, 4.0], [25.0, 0.0]]) * 2 + np.array([[4.0, 16.0], [225.0, 0.0]]) * 1e-4 * 2 / count) / count
+    expected = (
+        1.0 * 1e-4 + np.array([[1.0, 4.0], [25.0, 0.0]]) * 2 + np.array([[4.0, 16.0], [225.0, 0.0]]) * 1e-4 * 2 / count
+    ) / count
     np.testing.assert_allclose(rms.var, expected)
     rms.update(np.array([[5.0, 5.0]]), np.array([1]))  # one row to group 1 (a final observation, --norm-stats env)
     assert rms.count.tolist() == pytest.approx([count, count + 1])
@@ -88,4 +122,5 @@ def test_one_script_and_the_module_train_alone_in_an_empty_folder(tmp_path):
     r = run_script(tmp_path / "ppo_discrete.py", "--total-timesteps", "512", "--run-name", "alone", cwd=tmp_path)
     assert r.returncode == 0, r.stderr
     assert "512/512 steps" in r.stdout and (tmp_path / "runs" / "alone").is_dir()
-    assert importlib.util.find_spec("machinery").origin == str(ROOT / "machinery.py")  # the tests' own is the repository's
+    # the tests' own is the repository's
+    assert importlib.util.find_spec("machinery").origin == str(ROOT / "machinery.py")

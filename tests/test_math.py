@@ -1,8 +1,9 @@
 """Every script's copy of the advantage and loss math against hand-computed values (SPEC, Eq. 9-19)."""
+
 import numpy as np
 import pytest
 import torch
-from conftest import script, CAPO, SCRIPTS
+from conftest import CAPO, SCRIPTS, script
 
 EPS = 1e-8
 T = torch.tensor
@@ -165,7 +166,10 @@ def test_every_script_has_the_same_signatures():
     for name in SCRIPTS:
         m = script(name)
         for fn in capo_names if name in CAPO else names[:2] if name == "a2c" else names:
-            assert str(inspect.signature(getattr(m, fn))) == str(inspect.signature(getattr(script(CAPO[0]), fn))), (name, fn)
+            assert str(inspect.signature(getattr(m, fn))) == str(inspect.signature(getattr(script(CAPO[0]), fn))), (
+                name,
+                fn,
+            )
 
 
 # --- Eq. 21 and CleanRL's clipped value loss; Eq. 15 ------------------------------------------------
@@ -196,7 +200,15 @@ def test_shared_code_is_the_same_source_in_every_copy():
 
     import machinery
 
-    shared = ["td_residuals", "gae", "clipped_surrogate_loss", "normalize_advantages", "value_loss", "layer_init", "collect"]
+    shared = [
+        "td_residuals",
+        "gae",
+        "clipped_surrogate_loss",
+        "normalize_advantages",
+        "value_loss",
+        "layer_init",
+        "collect",
+    ]
     capo_only = ["temporal_coherence", "dual_gae", "fuse_advantages", "ablate_omega", "clip_range"]
     modules = {name: script(name) for name in SCRIPTS}
     checked = 0
@@ -206,10 +218,17 @@ def test_shared_code_is_the_same_source_in_every_copy():
         reference = next(iter(sources.values()))
         assert all(s == reference for s in sources.values()), (fn, [n for n, s in sources.items() if s != reference])
         checked += len(sources)
-    assert checked == 4 * len(shared) + (len(shared) - 3) + 2 * len(capo_only)  # a2c: no clipped loss, normalisation, value clip
+    # a2c: no clipped loss, normalisation, value clip
+    assert checked == 4 * len(shared) + (len(shared) - 3) + 2 * len(capo_only)
     for constant in ("ETA", "LOG_SQRT_2PI"):
-        assert {getattr(m, constant) for m in modules.values() if hasattr(m, constant)} == {getattr(machinery, constant, 0.5 * np.log(2 * np.pi))}
+        assert {getattr(m, constant) for m in modules.values() if hasattr(m, constant)} == {
+            getattr(machinery, constant, 0.5 * np.log(2 * np.pi))
+        }
     for name, m in modules.items():
-        imported = [n for n in vars(machinery) if not n.startswith("_") and n in vars(m) and n not in ("ETA", "np", "torch", "nn", "gym", "os", "random")]
+        imported = [
+            n
+            for n in vars(machinery)
+            if not n.startswith("_") and n in vars(m) and n not in ("ETA", "np", "torch", "nn", "gym", "os", "random")
+        ]
         assert {"Experiment", "Rollout", "Seeds", "Stats", "make_envs", "common_rules"} <= set(imported), name
         assert all(getattr(m, n) is getattr(machinery, n) for n in imported), name

@@ -1,6 +1,7 @@
 """scripts/omega_mc.py: the Monte Carlo advantage against known answers, the estimators against the training scripts'
 own functions on the same batch, the batch's bookkeeping, and the refusal of an environment whose state cannot be
 restored."""
+
 import math
 import sys
 import zlib
@@ -81,7 +82,9 @@ class Unpicklable(ActionBlindReward):
 
 
 gym.register("OmegaBlindDiscrete-v0", entry_point=ActionBlindReward, max_episode_steps=100)
-gym.register("OmegaBlindContinuous-v0", entry_point=ActionBlindReward, max_episode_steps=100, kwargs=dict(continuous=True))
+gym.register(
+    "OmegaBlindContinuous-v0", entry_point=ActionBlindReward, max_episode_steps=100, kwargs=dict(continuous=True)
+)
 gym.register("OmegaTwoStep-v0", entry_point=TwoStep, max_episode_steps=10)
 gym.register("OmegaTwoStepLimit-v0", entry_point=TwoStep, max_episode_steps=1)  # the time limit cuts after one step
 gym.register("OmegaGlobalRandom-v0", entry_point=GlobalRandom, max_episode_steps=100)
@@ -92,7 +95,9 @@ def fresh_policy(module, env_id, seed=0):
     sim = omega_mc.make_sim(env_id)
     space = sim.core.action_space
     torch.manual_seed(seed)
-    agent = module.Agent(int(np.prod(sim.core.observation_space.shape)), int(space.n) if sim.discrete else int(np.prod(space.shape)))
+    agent = module.Agent(
+        int(np.prod(sim.core.observation_space.shape)), int(space.n) if sim.discrete else int(np.prod(space.shape))
+    )
     return omega_mc.Policy(agent, None, None, sim.core.observation_space.shape)
 
 
@@ -112,7 +117,9 @@ def test_mc_advantage_is_zero_when_the_reward_ignores_the_action(kind):
     policy = fresh_policy(module, env_id)
     _, snaps = snapshots_of(policy, env_id)
     omega_mc.verify(snaps, env_id)
-    a_star, se, q, v = omega_mc.mc_advantages(policy, snaps, gamma=0.9, h=omega_mc.horizon(0.9, 0.05), rollouts=64, seed=3)
+    a_star, se, q, v = omega_mc.mc_advantages(
+        policy, snaps, gamma=0.9, h=omega_mc.horizon(0.9, 0.05), rollouts=64, seed=3
+    )
     assert (se > 0).mean() > 0.9  # a real estimate with noise, not pairs that cancel by construction
     assert np.all(np.abs(a_star) <= 3 * se), np.abs(a_star / se).max()
     assert abs(np.mean(a_star / se)) < 3 / math.sqrt(len(a_star))  # no common bias either
@@ -150,7 +157,7 @@ def two_step_truth(pi, gamma, value=None):
     return first, second
 
 
-def biased_policy(module, env_id, logits=(0.0, math.log(3.0))):
+def biased_policy(module, env_id, logits=(0.0, math.log(3.0))):  # noqa: B008 (a constant)
     """A fresh Agent whose policy is softmax(logits) in every state: pi = (0.25, 0.75)."""
     policy = fresh_policy(module, env_id)
     with torch.no_grad():
@@ -189,38 +196,61 @@ def test_horizon_is_the_first_step_with_gamma_power_at_most_the_cut():
 
 
 def test_a_points_random_seed_follows_the_environments_name_not_its_place_in_envs():
-    first = lambda seed, stream, k: int(np.random.SeedSequence([seed, stream, k]).generate_state(1)[0]) % 2**31  # noqa: E731
+    def first(seed, stream, k):
+        return int(np.random.SeedSequence([seed, stream, k]).generate_state(1)[0]) % 2**31
+
     # the classic environments keep the seeds of the first OMEGA.md, which numbered them by their place in ENVS
-    assert [omega_mc.point_seed(2, e, 3) for e in ("CartPole-v1", "Acrobot-v1", "MountainCarContinuous-v0")] == [first(2, i, 3) for i in range(3)]
+    assert [omega_mc.point_seed(2, e, 3) for e in ("CartPole-v1", "Acrobot-v1", "MountainCarContinuous-v0")] == [
+        first(2, i, 3) for i in range(3)
+    ]
     # a MuJoCo environment draws the same whether it is studied alone or fourth of five (scripts/beyond_paper.sh)
     # (by place it would draw first(1, 0, 0) alone and first(1, 3, 0) fourth, and share CartPole-v1's stream alone)
     hopper = omega_mc.point_seed(1, "Hopper-v4", 0)
     assert hopper == first(1, zlib.crc32(b"Hopper-v4"), 0) and hopper not in (first(1, 0, 0), first(1, 3, 0))
-    assert len({omega_mc.point_seed(1, e, 0) for e in ("CartPole-v1", "Hopper-v4", "HalfCheetah-v4", "Walker2d-v4")}) == 4
+    assert (
+        len({omega_mc.point_seed(1, e, 0) for e in ("CartPole-v1", "Hopper-v4", "HalfCheetah-v4", "Walker2d-v4")}) == 4
+    )
 
 
 # --- the batch and the estimators, as training computes them -----------------------------------------------------
-@pytest.mark.parametrize("name,env_id", [("capo_discrete", "CartPole-v1"), ("capo_continuous", "MountainCarContinuous-v0")])
+@pytest.mark.parametrize(
+    "name,env_id", [("capo_discrete", "CartPole-v1"), ("capo_continuous", "MountainCarContinuous-v0")]
+)
 def test_estimators_equal_the_training_scripts_bit_for_bit(name, env_id):
     module, ppo = script(name), script(name.replace("capo", "ppo"))
     policy = fresh_policy(module, env_id, seed=1)
     sims = [omega_mc.make_sim(env_id) for _ in range(4)]
-    batch, _, _ = omega_mc.collect(policy, sims, 64, [0, 30, 960, 990], set(), seed=2)  # two columns meet the time limit of 999
+    # two columns meet the time limit of 999
+    batch, _, _ = omega_mc.collect(policy, sims, 64, [0, 30, 960, 990], set(), seed=2)
     args = module.Args()
-    est = omega_mc.estimators(omega_mc.load_script(f"{name}.py"), batch, args.gamma, args.lambda_s, args.lambda_l, args.window)
+    est = omega_mc.estimators(
+        omega_mc.load_script(f"{name}.py"), batch, args.gamma, args.lambda_s, args.lambda_l, args.window
+    )
     # main()'s lines, on the same batch
-    deltas = module.td_residuals(batch["rewards"], batch["values"], batch["next_values"], batch["terminated"], args.gamma)
+    deltas = module.td_residuals(
+        batch["rewards"], batch["values"], batch["next_values"], batch["terminated"], args.gamma
+    )
     adv_s, adv_l = module.dual_gae(deltas, batch["episode_ends"], args.gamma, args.lambda_s, args.lambda_l)
     omega = module.temporal_coherence(deltas, batch["episode_ends"], args.window)
     fused = module.fuse_advantages(adv_s, adv_l, omega)
     ppo_gae = ppo.gae(deltas, batch["episode_ends"], ppo.Args().gamma, ppo.Args().gae_lambda)
     assert ppo.Args().gae_lambda == 0.95
-    for key, theirs in [("delta", deltas), ("omega", omega), ("A_s", adv_s), ("A_l", adv_l), ("A", fused), ("GAE(0.95)", ppo_gae)]:
+    for key, theirs in [
+        ("delta", deltas),
+        ("omega", omega),
+        ("A_s", adv_s),
+        ("A_l", adv_l),
+        ("A", fused),
+        ("GAE(0.95)", ppo_gae),
+    ]:
         assert est[key].dtype == theirs.dtype and torch.equal(est[key], theirs), key
     assert batch["episode_ends"].sum() > 0  # the batch crosses episode ends, so the cuts are exercised
     # and the SPEC's equations written out in float64, as an independent check of the wiring
-    d = (batch["rewards"].double() + args.gamma * (1 - batch["terminated"].double()) * batch["next_values"].double()
-         - batch["values"].double())
+    d = (
+        batch["rewards"].double()
+        + args.gamma * (1 - batch["terminated"].double()) * batch["next_values"].double()
+        - batch["values"].double()
+    )
     ends = batch["episode_ends"].double()
     T = d.shape[0]
     ref_s, ref_l, ref_w = torch.zeros_like(d), torch.zeros_like(d), torch.zeros_like(d)
@@ -237,7 +267,9 @@ def test_estimators_equal_the_training_scripts_bit_for_bit(name, env_id):
                     break
             ref_w[t, i] = min(abs(sum(window)) / (sum(abs(x) for x in window) + 1e-8), 1.0)
     assert torch.allclose(est["delta"].double(), d, atol=1e-5)
-    assert torch.allclose(est["A_s"].double(), ref_s, atol=1e-4) and torch.allclose(est["A_l"].double(), ref_l, atol=1e-4)
+    assert torch.allclose(est["A_s"].double(), ref_s, atol=1e-4) and torch.allclose(
+        est["A_l"].double(), ref_l, atol=1e-4
+    )
     assert torch.allclose(est["omega"].double(), ref_w, atol=1e-4)
 
 
@@ -283,16 +315,28 @@ def test_frozen_normalisation_is_trainings_formula_per_set_of_statistics():
     stats = {"mean": torch.tensor([[1.0, -2.0], [0.0, 5.0]]), "var": torch.tensor([[4.0, 0.25], [1.0, 1e-6]])}
     policy = omega_mc.Policy(agent, stats, {"var": torch.tensor([3.0, 0.01])}, (2,))
     raw = np.array([[3.0, -1.0], [3.0, 100.0]], np.float32)
-    expected = np.clip((raw - stats["mean"].numpy().astype(np.float64)) / np.sqrt(stats["var"].numpy().astype(np.float64) + 1e-8), -10, 10)
-    assert torch.equal(policy.obs(raw, [0, 1]), torch.from_numpy(expected.astype(np.float32)))  # row i with set i; 100 clipped to 10
+    expected = np.clip(
+        (raw - stats["mean"].numpy().astype(np.float64)) / np.sqrt(stats["var"].numpy().astype(np.float64) + 1e-8),
+        -10,
+        10,
+    )
+    # row i with set i; 100 clipped to 10
+    assert torch.equal(policy.obs(raw, [0, 1]), torch.from_numpy(expected.astype(np.float32)))
     assert np.allclose(policy.reward(np.array([1.0, 1.0]), [0, 1]), [1 / np.sqrt(3.0 + 1e-8), 10.0])
     single = omega_mc.Policy(agent, {"mean": stats["mean"][:1], "var": stats["var"][:1]}, None, (2,))
-    assert torch.equal(single.obs(raw), torch.from_numpy(np.clip((raw - [1.0, -2.0]) / np.sqrt(np.array([4.0, 0.25]) + 1e-8), -10, 10).astype(np.float32)))
+    assert torch.equal(
+        single.obs(raw),
+        torch.from_numpy(
+            np.clip((raw - [1.0, -2.0]) / np.sqrt(np.array([4.0, 0.25]) + 1e-8), -10, 10).astype(np.float32)
+        ),
+    )
     assert single.reward(2.5) == 2.5  # no --norm-reward: rewards as they are
 
 
 # --- refusal ------------------------------------------------------------------------------------------------------
-@pytest.mark.parametrize("env_id,why", [("OmegaGlobalRandom-v0", "does not repeat its steps"), ("OmegaUnpicklable-v0", "raises")])
+@pytest.mark.parametrize(
+    "env_id,why", [("OmegaGlobalRandom-v0", "does not repeat its steps"), ("OmegaUnpicklable-v0", "raises")]
+)
 def test_an_environment_whose_state_cannot_be_restored_is_refused_in_one_sentence(env_id, why):
     with pytest.raises(SystemExit) as e:
         omega_mc.check_restorable(env_id)
@@ -366,7 +410,9 @@ def test_a_point_is_written_whole_or_not_at_all(tmp_path, monkeypatch):
     path = tmp_path / "mc" / "CartPole-v1__1__0100.npz"
     path.parent.mkdir()
     omega_mc.save_point(path, {"omega": np.arange(3.0)})
-    assert np.array_equal(np.load(path)["omega"], np.arange(3.0)) and sorted(p.name for p in path.parent.iterdir()) == [path.name]
+    assert np.array_equal(np.load(path)["omega"], np.arange(3.0)) and sorted(p.name for p in path.parent.iterdir()) == [
+        path.name
+    ]
 
     def killed(file, **arrays):  # the process dies half way through the write
         Path(file).write_bytes(b"PK half")
@@ -380,12 +426,26 @@ def test_a_point_is_written_whole_or_not_at_all(tmp_path, monkeypatch):
 
 
 # --- the report, end to end at toy size ---------------------------------------------------------------------------
-@pytest.mark.parametrize("env_id,seeds,budget,h", [("CartPole-v1", (1, 2), 2048, "| 299 | 500 |"),
-                                                   ("MountainCarContinuous-v0", (1,), 4096, "(> the time limit: to the episode's end) | 999 |")])
+@pytest.mark.parametrize(
+    "env_id,seeds,budget,h",
+    [
+        ("CartPole-v1", (1, 2), 2048, "| 299 | 500 |"),
+        ("MountainCarContinuous-v0", (1,), 4096, "(> the time limit: to the episode's end) | 999 |"),
+    ],
+)
 def test_report_end_to_end(tmp_path, monkeypatch, env_id, seeds, budget, h):
     monkeypatch.setattr(sys, "argv", ["omega_mc.py"])
-    args = omega_mc.Args(envs=(env_id,), seeds=seeds, budget=budget, points=(0.5, 1.0), samples=8, rollouts=2,
-                         work_dir=tmp_path / "w", report=tmp_path / "OMEGA.md", figure=tmp_path / "omega_error.png")
+    args = omega_mc.Args(
+        envs=(env_id,),
+        seeds=seeds,
+        budget=budget,
+        points=(0.5, 1.0),
+        samples=8,
+        rollouts=2,
+        work_dir=tmp_path / "w",
+        report=tmp_path / "OMEGA.md",
+        figure=tmp_path / "omega_error.png",
+    )
     omega_mc.main(args)
     text = args.report.read_text()
     assert args.figure.stat().st_size > 0
@@ -400,14 +460,22 @@ def test_report_end_to_end(tmp_path, monkeypatch, env_id, seeds, budget, h):
 def test_report_compares_locomotion_with_classic_control_and_says_which_counts_were_reduced(tmp_path, monkeypatch):
     monkeypatch.setattr(sys, "argv", ["omega_mc.py"])
     monkeypatch.setattr(omega_mc, "MUJOCO_COUNTS", (6, 2))  # toy size; CartPole-v1 keeps the default 256 samples
-    args = omega_mc.Args(envs=("CartPole-v1", "Hopper-v4"), seeds=(1,), budget=2048, points=(1.0,), rollouts=2,
-                         work_dir=tmp_path / "w", report=tmp_path / "OMEGA.md", figure=tmp_path / "omega_error.png")
+    args = omega_mc.Args(
+        envs=("CartPole-v1", "Hopper-v4"),
+        seeds=(1,),
+        budget=2048,
+        points=(1.0,),
+        rollouts=2,
+        work_dir=tmp_path / "w",
+        report=tmp_path / "OMEGA.md",
+        figure=tmp_path / "omega_error.png",
+    )
     omega_mc.main(args)
     text = args.report.read_text()
     assert "| Hopper-v4 | capo_continuous.py | 2,048 (1,000,000) |" in text and "| 299 | 1000 | 6 | 2 + 2 |" in text
     assert "| CartPole-v1 | capo_discrete.py | 2,048 (500,000) |" in text and "| 299 | 500 | 256 | 2 + 2 |" in text
     assert "**not** met everywhere" in text
-    part = text[text.index("## Locomotion against classic control"):text.index("## In plain words")]
+    part = text[text.index("## Locomotion against classic control") : text.index("## In plain words")]
     assert "| classic control | CartPole-v1 |" in part and "| locomotion (MuJoCo) | Hopper-v4 |" in part
     # one point: ten deciles of CartPole's 256 samples; Hopper's 6 samples make 6 groups of one
     assert part.count(" of 10 | ") == 2 and part.count(" of 6 | ") == 2
@@ -429,9 +497,34 @@ def test_the_study_reruns_bit_for_bit_at_toy_size_on_the_scripts_before_the_shar
     stored = {}
     for name, tree in (("old", old), ("new", root)):
         work = tmp_path / f"work-{name}"
-        r = subprocess.run([sys.executable, str(tree / "scripts" / "omega_mc.py"), "--envs", "CartPole-v1", "--seeds", "1", "--budget", "2048",
-                            "--points", "1.0", "--samples", "8", "--rollouts", "2", "--work-dir", str(work), "--report", str(tmp_path / f"{name}.md"),
-                            "--figure", str(tmp_path / f"{name}.png")], capture_output=True, text=True, timeout=600, cwd=tmp_path)
+        r = subprocess.run(
+            [
+                sys.executable,
+                str(tree / "scripts" / "omega_mc.py"),
+                "--envs",
+                "CartPole-v1",
+                "--seeds",
+                "1",
+                "--budget",
+                "2048",
+                "--points",
+                "1.0",
+                "--samples",
+                "8",
+                "--rollouts",
+                "2",
+                "--work-dir",
+                str(work),
+                "--report",
+                str(tmp_path / f"{name}.md"),
+                "--figure",
+                str(tmp_path / f"{name}.png"),
+            ],
+            capture_output=True,
+            text=True,
+            timeout=600,
+            cwd=tmp_path,
+        )
         assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
         (sample,) = sorted((work / "mc").glob("*.npz"))
         with np.load(sample) as f:

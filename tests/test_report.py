@@ -1,6 +1,7 @@
 """scripts/report.py: its statistics by hand (equal-weight IQM, sample-std bands, one seeded bootstrap per
 comparison, the final stage cut at the recorded budget), the verdict, the evaluation column, completeness against
 issue 17's grid, and the figures."""
+
 import json
 import math
 import sys
@@ -17,8 +18,16 @@ import report  # noqa: E402
 def write_run(results_dir, env_id, arm, seed, returns, total=1000, evaluation=None, run_args=None, **meta):
     path = results_dir / env_id / arm / f"seed{seed}.json"
     path.parent.mkdir(parents=True, exist_ok=True)
-    result = {"returns": returns, "meta": {"args": {"total_timesteps": total, **(run_args or {})}, "wall_time_s": 1.0, "sps": 1000,
-                                           "git_commit": "abcdef1234", **meta}}
+    result = {
+        "returns": returns,
+        "meta": {
+            "args": {"total_timesteps": total, **(run_args or {})},
+            "wall_time_s": 1.0,
+            "sps": 1000,
+            "git_commit": "abcdef1234",
+            **meta,
+        },
+    }
     if evaluation is not None:
         result["evaluation"] = evaluation
     path.write_text(json.dumps(result))
@@ -31,8 +40,15 @@ def write_scores(results_dir, env_id, arm, scores, first_seed=1, **kw):
 
 
 def run_report(tmp_path, **kw) -> str:
-    base = dict(results_dir=tmp_path / "results", out=tmp_path / "out" / "R.md", figures_dir=tmp_path / "out" / "fig",
-                continuous_reference_dir=tmp_path / "cleanrl_continuous", envs=("CartPole-v1",), algos=("capo", "ppo"), bootstrap=200)
+    base = dict(
+        results_dir=tmp_path / "results",
+        out=tmp_path / "out" / "R.md",
+        figures_dir=tmp_path / "out" / "fig",
+        continuous_reference_dir=tmp_path / "cleanrl_continuous",
+        envs=("CartPole-v1",),
+        algos=("capo", "ppo"),
+        bootstrap=200,
+    )
     report.main(report.Args(**{**base, **kw}))
     return (tmp_path / "out" / "R.md").read_text()
 
@@ -48,10 +64,18 @@ def test_final_stage_is_cut_at_the_recorded_budget_not_the_steps_trained(tmp_pat
     # budget 1000 in batches of 300: 900 steps trained. 0.7 x budget = 700: only the episode at 750 (return 20) counts;
     # 0.7 x trained steps = 630 would also count the one at 650 (return 10) and give 15.
     for seed in (1, 2):
-        write_run(tmp_path / "results", "CartPole-v1", "capo", seed, [[650, 10.0], [750, 20.0]], run_args={"num_envs": 1, "num_steps": 300})
+        write_run(
+            tmp_path / "results",
+            "CartPole-v1",
+            "capo",
+            seed,
+            [[650, 10.0], [750, 20.0]],
+            run_args={"num_envs": 1, "num_steps": 300},
+        )
     text = run_report(tmp_path, algos=("capo",))
     assert "| CartPole-v1 | capo | 20.00, 20.00 | 20.00 ± 0.00 (n=2) |" in text
-    assert "0.7 x the run's budget, the total_timesteps it\n  records in meta.args" in text  # the definition, written down
+    # the definition, written down
+    assert "0.7 x the run's budget, the total_timesteps it\n  records in meta.args" in text
 
 
 def test_iqm_weighs_every_environment_the_same():
@@ -117,18 +141,25 @@ def test_one_comparison_prints_one_interval_in_every_table(tmp_path):
         row = next(line for line in verdict.splitlines() if line.startswith(f"| CartPole-v1 | {setting} |"))
         poi = row.split(" | ")[6]
         assert poi.count("[") == 1 and not poi.endswith("[1.00, 1.00]")  # a real interval, not a degenerate one
-        assert next(line for line in sensitivity.splitlines() if line.startswith(f"| CartPole-v1 | {cell} |")).endswith(f"| {poi} |")
+        assert next(line for line in sensitivity.splitlines() if line.startswith(f"| CartPole-v1 | {cell} |")).endswith(
+            f"| {poi} |"
+        )
     # the generator is the comparison's own: the same name draws the same, another name other resamples
     a, b = report.comparison_rng("P(capo > ppo) on CartPole-v1"), report.comparison_rng("P(capo > ppo) on CartPole-v1")
     assert a.integers(0, 10**9, 5).tolist() == b.integers(0, 10**9, 5).tolist()
-    assert report.comparison_rng("P(capo > ppo) on Acrobot-v1").integers(0, 10**9) != report.comparison_rng("x").integers(0, 10**9)
+    assert report.comparison_rng("P(capo > ppo) on Acrobot-v1").integers(0, 10**9) != report.comparison_rng(
+        "x"
+    ).integers(0, 10**9)
 
 
 def test_without_seeds_every_seed_in_the_store_is_reported(tmp_path):
     write_scores(tmp_path / "results", "CartPole-v1", "capo", [10, 20])
     write_scores(tmp_path / "results", "CartPole-v1", "capo", [60], first_seed=7)
     text = run_report(tmp_path, algos=("capo",))
-    assert "| CartPole-v1 | capo | 10.00, 20.00, 60.00 | 30.00 ± 26.46 (n=3) | 394.58 ± 4.90 | — | 1-2, 7 (stale: 1-2, 7) |" in text
+    assert (
+        "| CartPole-v1 | capo | 10.00, 20.00, 60.00 | 30.00 ± 26.46 (n=3) | 394.58 ± 4.90 | — | 1-2, 7 (stale: 1-2, 7) |"
+        in text
+    )
     text = run_report(tmp_path, algos=("capo",), seeds=(1, 2))
     assert "| CartPole-v1 | capo | 10.00, 20.00 | 15.00 ± 7.07 (n=2) |" in text
 
@@ -141,18 +172,28 @@ def test_verdict_table_and_paragraph_by_hand(tmp_path, monkeypatch):
     write_scores(res, "CartPole-v1", "capo", [20, 22, 24])
     write_scores(res, "CartPole-v1", "ppo", [10, 12, 14])
     write_scores(res, "CartPole-v1", "capo-batch-mean", [18, 20, 22])
-    monkeypatch.setattr(benchmark, "staleness", lambda run, path: None)  # current runs; a stale one is marked in its row
+    # current runs; a stale one is marked in its row
+    monkeypatch.setattr(benchmark, "staleness", lambda run, path: None)
     text = run_report(tmp_path, envs=("CartPole-v1", "LunarLander-v3"))
     verdict = section(text, "## Verdict")
     # CAPO - PPO = 10, se^2 = 4/3 + 4/3, df = 4, t = 2.776445: [5.47, 14.53]; CAPO - batch-mean = 2 [-2.53, 6.53];
     # the paper's 22.85 [8.37, 37.33] (test_welch_from_the_papers_mean_and_std)
-    assert ("| CartPole-v1 | paper's settings | 22.85 [8.37, 37.33] | 10.00 | [5.47, 14.53] | 3, 3 | 1.00 [1.00, 1.00] | "
-            "2.00 [-2.53, 6.53] (n=3, 3) |") in verdict
+    assert (
+        "| CartPole-v1 | paper's settings | 22.85 [8.37, 37.33] | 10.00 | [5.47, 14.53] | 3, 3 | 1.00 [1.00, 1.00] | "
+        "2.00 [-2.53, 6.53] (n=3, 3) |"
+    ) in verdict
     assert "| CartPole-v1 | reference PPO | 22.85 [8.37, 37.33] | not run | | 0, 0 | | |" in verdict
-    assert "| LunarLander-v3 | paper's settings | -46.25 [" in verdict and "| LunarLander-v3 | reference PPO |" in verdict
-    assert ("At the paper's settings we measure +10.00 [5.47, 14.53] (n = 3, 3): CAPO is higher beyond noise, as in the "
-            "paper; under the reference PPO it is not run.") in verdict
-    assert "CAPO − `capo-batch-mean` is +2.00 [-2.53, 6.53] (n = 3, 3): the batch-mean control cannot be told from CAPO" in verdict
+    assert (
+        "| LunarLander-v3 | paper's settings | -46.25 [" in verdict and "| LunarLander-v3 | reference PPO |" in verdict
+    )
+    assert (
+        "At the paper's settings we measure +10.00 [5.47, 14.53] (n = 3, 3): CAPO is higher beyond noise, as in the "
+        "paper; under the reference PPO it is not run."
+    ) in verdict
+    assert (
+        "CAPO − `capo-batch-mean` is +2.00 [-2.53, 6.53] (n = 3, 3): the batch-mean control cannot be told from CAPO"
+        in verdict
+    )
     assert "**LunarLander-v3.** The paper reports CAPO 83.79 against PPO 130.04, CAPO − PPO -46.25 [" in verdict
     assert "Of this 1 comparison, 1 excludes 0 (1 with CAPO higher, 0 lower)." in verdict  # the one cell measured
     (res / "CartPole-v1" / "capo-batch-mean").rename(tmp_path / "elsewhere")
@@ -171,14 +212,23 @@ def test_tables_3_4_and_figure_4_cover_all_six_environments(tmp_path):
     assert len([line for line in tables.splitlines() if line.startswith("| ") and "threshold" not in line]) == 6
     assert "| BipedalWalker-v3 | capo | not run | – | 289.55 ± 12.71 | — |  |" in text  # Table 2 keeps the row
     figures = section(text, "## Figures")
-    assert ("Figure 4 has no panel for Acrobot-v1, LunarLander-v3, MountainCarContinuous-v0, LunarLanderContinuous-v3, "
-            "BipedalWalker-v3: no runs of capo, ppo there.") in figures
+    assert (
+        "Figure 4 has no panel for Acrobot-v1, LunarLander-v3, MountainCarContinuous-v0, LunarLanderContinuous-v3, "
+        "BipedalWalker-v3: no runs of capo, ppo there."
+    ) in figures
     assert "![figure4_returns](fig/figure4_returns.png)" in figures  # linked relative to the report, wherever --out is
 
 
 # --- the evaluation column --------------------------------------------------------------------------------
 def evaluation(mean, episodes=10):
-    return {"episodes": episodes, "mean": mean, "std": 1.0, "returns": [mean] * episodes, "deterministic": True, "env_seed": 7}
+    return {
+        "episodes": episodes,
+        "mean": mean,
+        "std": 1.0,
+        "returns": [mean] * episodes,
+        "deterministic": True,
+        "env_seed": 7,
+    }
 
 
 def test_table_2_shows_the_stored_evaluation_beside_the_final_stage_return(tmp_path):
@@ -189,7 +239,10 @@ def test_table_2_shows_the_stored_evaluation_beside_the_final_stage_return(tmp_p
     write_scores(res, "CartPole-v1", "ppo", [50, 60])
     text = run_report(tmp_path)
     # evaluation: mean(200, 210) = 205, sample std 7.07, over the 2 seeds that have one
-    assert "| CartPole-v1 | capo | 100.00, 110.00, 120.00 | 110.00 ± 10.00 (n=3) | 394.58 ± 4.90 | 205.00 ± 7.07 (n=2 × 10 episodes) |" in text
+    assert (
+        "| CartPole-v1 | capo | 100.00, 110.00, 120.00 | 110.00 ± 10.00 (n=3) | 394.58 ± 4.90 | 205.00 ± 7.07 (n=2 × 10 episodes) |"
+        in text
+    )
     assert "| CartPole-v1 | ppo | 50.00, 60.00 | 55.00 ± 7.07 (n=2) | 371.73 ± 13.79 | — |" in text
     text = run_report(tmp_path, envs=("CartPole-v1", "BipedalWalker-v3"))
     assert "BipedalWalker-v3 213.3 ± 129.5 at 5M steps" in text  # RL Zoo's PPO, cited beside it
@@ -208,8 +261,15 @@ def test_continuous_reference_check_is_reported_from_its_own_store(tmp_path):
     # Welch 95% 4 -+ 4.303 (t at 2 df) x sqrt(2/2 + 2/2) = [-2.08, 10.08].
     ref = tmp_path / "cleanrl_continuous"
     for seed, v in ((1, 10.0), (2, 12.0)):
-        write_run(ref, "BipedalWalker-v3", "cleanrl-ppo-continuous", seed, [[1300, 0.0], [1500, v]], total=2000,
-                  external={"source": "CleanRL ppo_continuous_action.py"})
+        write_run(
+            ref,
+            "BipedalWalker-v3",
+            "cleanrl-ppo-continuous",
+            seed,
+            [[1300, 0.0], [1500, v]],
+            total=2000,
+            external={"source": "CleanRL ppo_continuous_action.py"},
+        )
     for seed, v in ((1, 14.0), (2, 16.0)):
         write_run(ref, "BipedalWalker-v3", "ppo+ref", seed, [[1300, 0.0], [1500, v]], total=2000)
     write_scores(tmp_path / "results", "BipedalWalker-v3", "capo", [1, 2])
@@ -217,22 +277,36 @@ def test_continuous_reference_check_is_reported_from_its_own_store(tmp_path):
     part = section(text, "## Reference PPO for continuous actions")
     assert "Both at 2,000 steps" in part
     assert "| BipedalWalker-v3 | cleanrl-ppo-continuous | 10.00, 12.00 | 11.00 ± 1.41 (n=2) |  |  |  |" in part
-    assert "| BipedalWalker-v3 | ppo+ref | 14.00, 16.00 | 15.00 ± 1.41 (n=2) | 4.00 | [-2.08, 10.08] (n=2, 2) | no |" in part
+    assert (
+        "| BipedalWalker-v3 | ppo+ref | 14.00, 16.00 | 15.00 ± 1.41 (n=2) | 4.00 | [-2.08, 10.08] (n=2, 2) | no |"
+        in part
+    )
     assert "| BipedalWalker-v3 | ppo |" not in part  # the check's store holds the reference and ppo+ref only
 
 
 def test_chance_line_counts_the_cells_that_exclude_0_against_binomial_chance():
-    up, down, none = report.Difference(5, 1, 9, 10, 10), report.Difference(-5, -9, -1, 10, 10), report.Difference(0, -1, 1, 10, 10)
+    up, down, none = (
+        report.Difference(5, 1, 9, 10, 10),
+        report.Difference(-5, -9, -1, 10, 10),
+        report.Difference(0, -1, 1, 10, 10),
+    )
     # 3 cells, 2 exclude 0: P(X >= 2) for X ~ Binomial(3, 0.05) = 3 x 0.05^2 x 0.95 + 0.05^3 = 0.00725
     assert report.chance_line([up, down, none]) == (
         "Of these 3 comparisons, 2 exclude 0 (1 with CAPO higher, 1 lower). Each is a 5% test, so were CAPO and PPO alike "
-        "everywhere about 0.15 would exclude 0 by chance, and 2 or more would with probability 0.01.")
+        "everywhere about 0.15 would exclude 0 by chance, and 2 or more would with probability 0.01."
+    )
     # 12 cells, 2 exclude 0: 1 - 0.95^12 - 12 x 0.05 x 0.95^11 = 0.118
-    assert report.chance_line([up, down] + [none] * 10).endswith("about 0.60 would exclude 0 by chance, and 2 or more would with probability 0.12.")
+    assert report.chance_line([up, down] + [none] * 10).endswith(
+        "about 0.60 would exclude 0 by chance, and 2 or more would with probability 0.12."
+    )
     # 20 cells, 1 excludes 0: P(X >= 1) = 1 - 0.95^20 = 0.64 (P(X = 1) alone would be 0.38)
-    assert report.chance_line([up] + [none] * 19).endswith("about 1.00 would exclude 0 by chance, and 1 or more would with probability 0.64.")
-    assert report.chance_line([none] * 4).endswith("0 exclude 0 (0 with CAPO higher, 0 lower). Each is a 5% test, so were CAPO "
-                                                   "and PPO alike everywhere about 0.20 would exclude 0 by chance.")
+    assert report.chance_line([up] + [none] * 19).endswith(
+        "about 1.00 would exclude 0 by chance, and 1 or more would with probability 0.64."
+    )
+    assert report.chance_line([none] * 4).endswith(
+        "0 exclude 0 (0 with CAPO higher, 0 lower). Each is a 5% test, so were CAPO "
+        "and PPO alike everywhere about 0.20 would exclude 0 by chance."
+    )
 
 
 def test_readme_gets_the_short_verdict_between_its_markers(tmp_path, monkeypatch):
@@ -261,10 +335,12 @@ def test_readme_gets_the_short_verdict_between_its_markers(tmp_path, monkeypatch
         "no difference in either setting |\n\n"
         "Over every CAPO − PPO cell held (3: the paper's grid in both settings and MuJoCo): CAPO above PPO beyond noise in 1, "
         "within noise in 2, below in 0; chance alone would put about 0.2 outside noise, half each way (RESULTS.md, "
-        "\"Every CAPO − PPO cell, counted\").\n"
-        f"{report.README_END}\nafter\n")
+        '"Every CAPO − PPO cell, counted").\n'
+        f"{report.README_END}\nafter\n"
+    )
     project_readme = (ROOT / "README.md").read_bytes()
-    run_report(tmp_path, envs=("CartPole-v1", "Acrobot-v1"))  # a report written elsewhere leaves the project's README alone
+    # a report written elsewhere leaves the project's README alone
+    run_report(tmp_path, envs=("CartPole-v1", "Acrobot-v1"))
     assert (ROOT / "README.md").read_bytes() == project_readme
     readme.write_text("# no markers\n")
     with pytest.raises(SystemExit, match=r"has no block between"):
@@ -276,13 +352,37 @@ def test_wall_time_counts_each_process_once_and_stale_ones_apart(tmp_path, monke
 
     # seeds 1 and 2 shared one process of an hour; seed 3 ran alone for half an hour, resumed: 2 processes, 1.5 h;
     # ppo's seed 1 (a process of 2 h) is stale: counted apart
-    monkeypatch.setattr(benchmark, "staleness", lambda run, path: "made by another version" if run.algo == "ppo" else None)
+    monkeypatch.setattr(
+        benchmark, "staleness", lambda run, path: "made by another version" if run.algo == "ppo" else None
+    )
     res = tmp_path / "results"
     for seed in (1, 2):
-        write_run(res, "CartPole-v1", "capo", seed, [[900, 1.0]], process={"seeds": [1, 2], "wall_time_s": 3600.0, "resumed_from_step": None})
-    write_run(res, "CartPole-v1", "capo", 3, [[900, 1.0]], process={"seeds": [3], "wall_time_s": 1800.0, "resumed_from_step": 500})
-    write_run(res, "CartPole-v1", "ppo", 1, [[900, 1.0]], process={"seeds": [1], "wall_time_s": 7200.0, "resumed_from_step": None})
-    write_run(res, "CartPole-v1", "cleanrl-ppo", 1, [[900, 1.0]], external={"source": "CleanRL ppo.py"})  # not ours: not counted
+        write_run(
+            res,
+            "CartPole-v1",
+            "capo",
+            seed,
+            [[900, 1.0]],
+            process={"seeds": [1, 2], "wall_time_s": 3600.0, "resumed_from_step": None},
+        )
+    write_run(
+        res,
+        "CartPole-v1",
+        "capo",
+        3,
+        [[900, 1.0]],
+        process={"seeds": [3], "wall_time_s": 1800.0, "resumed_from_step": 500},
+    )
+    write_run(
+        res,
+        "CartPole-v1",
+        "ppo",
+        1,
+        [[900, 1.0]],
+        process={"seeds": [1], "wall_time_s": 7200.0, "resumed_from_step": None},
+    )
+    # not ours: not counted
+    write_run(res, "CartPole-v1", "cleanrl-ppo", 1, [[900, 1.0]], external={"source": "CleanRL ppo.py"})
     assert "| CartPole-v1 | 2 | 3 | 1.50 | 1 | 1, 2.00 |" in section(run_report(tmp_path), "## Wall time")
 
 
@@ -302,20 +402,25 @@ def test_completeness_against_issue_17s_grid(tmp_path, monkeypatch):
     text = run_report(tmp_path, envs=("CartPole-v1", "Acrobot-v1", "BipedalWalker-v3"), algos=report.Args.algos)
     grid = section(text, "## Completeness against the grid")
     # a cell with current runs averages those only: seed 2 is stale, named, not averaged
-    for row in ["| CartPole-v1 | capo | 1-10 | 1, 3 | 2 | 4-10 | 1000 (presets: 500000) |",
-                "| CartPole-v1 | ppo | 1-10 | 1, 3 | 2 | 4-10 | 1000 (presets: 500000) |",
-                "| CartPole-v1 | capo-shuffled | 1-10 | 1 | 2 | 3-10 | 1000 (presets: 500000) |",  # CartPole's extra arms
-                "| CartPole-v1 | capo-batch-mean | 1-10 | none | none | 1-10 |  |",  # CAPO - PPO excludes 0: its control
-                "| CartPole-v1 | cleanrl-ppo | imported | 1-2 | none | none | 1000 (presets: 500000) |",
-                "| Acrobot-v1 | capo-shuffled | 1-10 | 1 | 2 | 3-10 | 1000 (presets: 500000) |",  # issue 26: FOLLOW_UPS
-                "| Acrobot-v1 | capo-adv-only | 1-10 | none | none | 1-10 |  |",
-                "| Acrobot-v1 | ppo+lam85+ref | 1-10 | none | none | 1-10 |  |",
-                "| Acrobot-v1 | ppo+term | outside the grid | 1 | 2 | none | 1000 (presets: 500000) |",
-                "| Acrobot-v1 | capo | 1-10 | none | none | 1-10 |  |",
-                "| BipedalWalker-v3 | capo | 1-10 | none | none | 1-10 |  |",
-                "| BipedalWalker-v3 | ppo+ref | 1-6 | none | none | 1-6 |  |"]:
+    # CartPole's extra arms
+    # CAPO - PPO excludes 0: its control
+    for row in [
+        "| CartPole-v1 | capo | 1-10 | 1, 3 | 2 | 4-10 | 1000 (presets: 500000) |",
+        "| CartPole-v1 | ppo | 1-10 | 1, 3 | 2 | 4-10 | 1000 (presets: 500000) |",
+        "| CartPole-v1 | capo-shuffled | 1-10 | 1 | 2 | 3-10 | 1000 (presets: 500000) |",
+        "| CartPole-v1 | capo-batch-mean | 1-10 | none | none | 1-10 |  |",
+        "| CartPole-v1 | cleanrl-ppo | imported | 1-2 | none | none | 1000 (presets: 500000) |",
+        "| Acrobot-v1 | capo-shuffled | 1-10 | 1 | 2 | 3-10 | 1000 (presets: 500000) |",  # issue 26: FOLLOW_UPS
+        "| Acrobot-v1 | capo-adv-only | 1-10 | none | none | 1-10 |  |",
+        "| Acrobot-v1 | ppo+lam85+ref | 1-10 | none | none | 1-10 |  |",
+        "| Acrobot-v1 | ppo+term | outside the grid | 1 | 2 | none | 1000 (presets: 500000) |",
+        "| Acrobot-v1 | capo | 1-10 | none | none | 1-10 |  |",
+        "| BipedalWalker-v3 | capo | 1-10 | none | none | 1-10 |  |",
+        "| BipedalWalker-v3 | ppo+ref | 1-6 | none | none | 1-6 |  |",
+    ]:
         assert row in grid, grid
-    assert "| BipedalWalker-v3 | ppo+lam85" not in grid and "| LunarLander-v3 |" not in grid  # follow-ups of envs reported only
+    # follow-ups of envs reported only
+    assert "| BipedalWalker-v3 | ppo+lam85" not in grid and "| LunarLander-v3 |" not in grid
     assert "| CartPole-v1 | capo-batch-mean | 1-10 |" in section(text, "### Missing runs")
     assert "| CartPole-v1 | capo | 2 | made by another version |" in section(text, "### Stale runs")
     assert "| CartPole-v1 | capo | 20.00, 22.00 | 21.00 ± 1.41 (n=2) | 394.58 ± 4.90 | — | 1, 3 (stale: 2) |" in text
@@ -338,8 +443,9 @@ def test_runs_of_another_script_version_are_named_stale_not_refused(tmp_path):
 
 # --- figures ----------------------------------------------------------------------------------------------
 def test_step_axis_labels():
-    assert [report.step_label(x) for x in (0, 500, 1000, 100_000, 250_000, 1_000_000, 1_500_000, 300000.00000000006)] == \
-        ["0", "500", "1k", "100k", "250k", "1M", "1.5M", "300k"]
+    assert [
+        report.step_label(x) for x in (0, 500, 1000, 100_000, 250_000, 1_000_000, 1_500_000, 300000.00000000006)
+    ] == ["0", "500", "1k", "100k", "250k", "1M", "1.5M", "300k"]
 
 
 def test_figures_one_colour_per_algorithm_n_in_every_legend_no_empty_panel(tmp_path):
@@ -349,14 +455,28 @@ def test_figures_one_colour_per_algorithm_n_in_every_legend_no_empty_panel(tmp_p
     import matplotlib.pyplot as plt
 
     res = tmp_path / "results"
-    for arm, values in {"capo": [10, 20], "ppo": [5, 5], "capo+ref": [10, 12], "ppo+ref": [8, 9], "capo-batch-mean+ref": [7, 7]}.items():
+    for arm, values in {
+        "capo": [10, 20],
+        "ppo": [5, 5],
+        "capo+ref": [10, 12],
+        "ppo+ref": [8, 9],
+        "capo-batch-mean+ref": [7, 7],
+    }.items():
         for seed, v in enumerate(values, 1):
             write_run(res, "CartPole-v1", arm, seed, [[50 * k, float(v)] for k in range(1, 21)])
     write_scores(res, "Acrobot-v1", "ppo", [1, 2])
-    args = report.Args(results_dir=res, envs=("CartPole-v1", "Acrobot-v1", "LunarLander-v3"),
-                       algos=("capo", "ppo", "capo+ref", "ppo+ref"), grid_points=20, window_fraction=0.05)
-    runs = {(e, a, seed): report.read_result(res / e / a / f"seed{seed}.json")
-            for (e, a), seeds in report.scan_store(res, args.envs).items() for seed in seeds}
+    args = report.Args(
+        results_dir=res,
+        envs=("CartPole-v1", "Acrobot-v1", "LunarLander-v3"),
+        algos=("capo", "ppo", "capo+ref", "ppo+ref"),
+        grid_points=20,
+        window_fraction=0.05,
+    )
+    runs = {
+        (e, a, seed): report.read_result(res / e / a / f"seed{seed}.json")
+        for (e, a), seeds in report.scan_store(res, args.envs).items()
+        for seed in seeds
+    }
     s = report.score(args, runs)
     fig4, skipped = report.figure4(args, s, plt)
     sens = report.sensitivity_figure(args, s, plt)
@@ -398,40 +518,72 @@ def test_mujoco_part_by_hand_apart_from_the_papers_tables(tmp_path):
     for arm, shift in (("ppo+ref", 0.0), ("capo+ref", 1000.0)):
         for seed, extra in ((1, 0.0), (2, 10.0), (3, 20.0)):
             returns = [[600 + i, float(i) + shift + extra] for i in range(150)]
-            write_run(res, "Hopper-v4", arm, seed, returns, evaluation=dict(episodes=1, mean=shift + extra, std=0.0, returns=[shift + extra],
-                                                                            env_seed=1, deterministic=True))
+            write_run(
+                res,
+                "Hopper-v4",
+                arm,
+                seed,
+                returns,
+                evaluation=dict(
+                    episodes=1, mean=shift + extra, std=0.0, returns=[shift + extra], env_seed=1, deterministic=True
+                ),
+            )
     (tmp_path / "README.md").write_text(f"{report.README_START}\n{report.README_END}\n")
     text = run_report(tmp_path, readme=tmp_path / "README.md")
     part = section(text, "## Beyond the paper: MuJoCo locomotion")
     # final stage: episodes 101..149 (steps 701..749): mean 125 + shift + extra
-    assert "| Hopper-v4 | ppo+ref | 125.00, 135.00, 145.00 | 135.00 ± 10.00 (n=3) | 10.00 ± 10.00 (n=3 × 1 episodes) |" in part
+    assert (
+        "| Hopper-v4 | ppo+ref | 125.00, 135.00, 145.00 | 135.00 ± 10.00 (n=3) | 10.00 ± 10.00 (n=3 × 1 episodes) |"
+        in part
+    )
     assert "| Hopper-v4 | +1000.00 | [" in part  # CAPO − PPO, beyond noise: the batch-mean control is then expected
-    assert "Of this 1 comparison, 1 excludes 0 (1 with CAPO higher, 0 lower)." in part  # Walker2d-v4, HalfCheetah-v4 not run
+    # Walker2d-v4, HalfCheetah-v4 not run
+    assert "Of this 1 comparison, 1 excludes 0 (1 with CAPO higher, 0 lower)." in part
     assert "Hopper-v4 capo-batch-mean+ref seeds 1-10" in part and "Walker2d-v4 ppo+ref seeds 1-10" in part
     mean, std = report.CLEANRL_MUJOCO["Hopper-v4"]
     ours = np.array([99.5, 109.5, 119.5])
     lo, hi = report.welch_from_stats(ours.mean(), ours.std(ddof=1), 3, mean, std * math.sqrt(1.5), 3)
-    assert f"| Hopper-v4 | 2382.86 ± 271.74 | 109.50 ± {ours.std():.2f} (n=3) | {109.5 - mean:+.2f} | [{lo:.2f}, {hi:.2f}] (n=3, 3) | yes, lower |" in part
+    assert (
+        f"| Hopper-v4 | 2382.86 ± 271.74 | 109.50 ± {ours.std():.2f} (n=3) | {109.5 - mean:+.2f} | [{lo:.2f}, {hi:.2f}] (n=3, 3) | yes, lower |"
+        in part
+    )
     assert "| Walker2d-v4 | 2287.95 ± 571.78 | not run |" in part and "**Walker2d-v4.** Not run yet." in part
     # never in the paper's tables: Table 2 and the IQM list CartPole-v1 only
-    assert "Hopper-v4" not in section(text, "## Table 2: final-stage return") and "Hopper-v4" not in section(text, "## IQM")
+    assert "Hopper-v4" not in section(text, "## Table 2: final-stage return") and "Hopper-v4" not in section(
+        text, "## IQM"
+    )
     readme = (tmp_path / "README.md").read_text()
-    assert "| *beyond the paper: MuJoCo, reference PPO only* | | | | |\n| Hopper-v4 | none (not in the paper) | – (the paper sets none) | +1000.00 [" in readme
+    assert (
+        "| *beyond the paper: MuJoCo, reference PPO only* | | | | |\n| Hopper-v4 | none (not in the paper) | – (the paper sets none) | +1000.00 ["
+        in readme
+    )
     assert "CAPO higher under the reference PPO (batch-mean control not run yet) |" in readme
     assert "| Walker2d-v4 | none (not in the paper) | – (the paper sets none) | not run | not measured yet |" in readme
     # every CAPO - PPO cell counted: CartPole-v1 at the paper's settings (alike: within noise) and Hopper-v4 (above)
     count = section(text, "## Every CAPO − PPO cell, counted")
     assert "| above PPO beyond noise | 1 | Hopper-v4 (reference PPO) |" in count and "| within noise | 1 |  |" in count
-    assert "| below PPO beyond noise | 0 |  |" in count and "CAPO matches or beats PPO (within noise or above) in 2 of 2 cells" in count
-    assert ("Over every CAPO − PPO cell held (2: the paper's grid in both settings and MuJoCo): CAPO above PPO beyond noise in 1, "
-            "within noise in 1, below in 0; chance alone would put about 0.1 outside noise") in readme
+    assert (
+        "| below PPO beyond noise | 0 |  |" in count
+        and "CAPO matches or beats PPO (within noise or above) in 2 of 2 cells" in count
+    )
+    assert (
+        "Over every CAPO − PPO cell held (2: the paper's grid in both settings and MuJoCo): CAPO above PPO beyond noise in 1, "
+        "within noise in 1, below in 0; chance alone would put about 0.1 outside noise"
+    ) in readme
     # the batch-mean control, as high as CAPO: said in the paragraph and the README row
     for seed, extra in ((1, 0.0), (2, 10.0), (3, 20.0)):
-        write_run(res, "Hopper-v4", "capo-batch-mean+ref", seed, [[600 + i, float(i) + 1000.0 + extra] for i in range(150)])
+        write_run(
+            res, "Hopper-v4", "capo-batch-mean+ref", seed, [[600 + i, float(i) + 1000.0 + extra] for i in range(150)]
+        )
     text = run_report(tmp_path, readme=tmp_path / "README.md")
-    assert ("CAPO − `capo-batch-mean+ref` is 0.00 [-22.67, 22.67] (n=3, 3): the batch-mean control cannot be told from CAPO, "
-            "so these seeds do not show that the per-sample signal") in section(text, "## Beyond the paper: MuJoCo locomotion")
-    assert "CAPO higher under the reference PPO, not told from its batch-mean control |" in (tmp_path / "README.md").read_text()
+    assert (
+        "CAPO − `capo-batch-mean+ref` is 0.00 [-22.67, 22.67] (n=3, 3): the batch-mean control cannot be told from CAPO, "
+        "so these seeds do not show that the per-sample signal"
+    ) in section(text, "## Beyond the paper: MuJoCo locomotion")
+    assert (
+        "CAPO higher under the reference PPO, not told from its batch-mean control |"
+        in (tmp_path / "README.md").read_text()
+    )
 
 
 def test_ablations_under_the_reference_ppo_get_their_own_table_and_a_sentence_per_arm(tmp_path, monkeypatch):
@@ -441,17 +593,24 @@ def test_ablations_under_the_reference_ppo_get_their_own_table_and_a_sentence_pe
     res = tmp_path / "results"
     write_scores(res, "LunarLander-v3", "capo+ref", [10, 12])
     write_scores(res, "LunarLander-v3", "ppo+ref", [20, 22])
-    write_scores(res, "LunarLander-v3", "capo-adv-only+ref", [10, 12])   # CAPO's score: the clip is not the cost
+    write_scores(res, "LunarLander-v3", "capo-adv-only+ref", [10, 12])  # CAPO's score: the clip is not the cost
     write_scores(res, "LunarLander-v3", "capo-clip-only+ref", [20, 22])  # PPO's: the fused advantage is
     text = run_report(tmp_path, envs=("LunarLander-v3",), algos=("capo+ref", "ppo+ref"))
     part = section(text, "## Ablations")
     assert "### LunarLander-v3, reference PPO" in part and "### LunarLander-v3, paper's settings" not in part
-    assert "| LunarLander-v3 | capo-clip-only+ref | 20.00, 22.00 | 21.00 ± 1.41 (n=2) | 10.00 | [3.92, 16.08] (n=2, 2) | yes, higher |" in part
-    assert ("`capo-clip-only+ref` switches off the fused advantage (GAE(0.95), the per-sample clip kept): +10.00 [3.92, 16.08] "
-            "against CAPO (n = 2, 2); against PPO +0.00 [-6.08, 6.08]: without it CAPO does better, so the fused advantage costs "
-            "CAPO here, and switching it off brings CAPO level with PPO.") in part
-    assert ("`capo-adv-only+ref` switches off the per-sample clip (fixed clip 0.2, the fused advantage kept): +0.00 [-6.08, 6.08] "
-            "against CAPO (n = 2, 2); against PPO -10.00 [-16.08, -3.92]: the seeds cannot tell it from CAPO") in part
+    assert (
+        "| LunarLander-v3 | capo-clip-only+ref | 20.00, 22.00 | 21.00 ± 1.41 (n=2) | 10.00 | [3.92, 16.08] (n=2, 2) | yes, higher |"
+        in part
+    )
+    assert (
+        "`capo-clip-only+ref` switches off the fused advantage (GAE(0.95), the per-sample clip kept): +10.00 [3.92, 16.08] "
+        "against CAPO (n = 2, 2); against PPO +0.00 [-6.08, 6.08]: without it CAPO does better, so the fused advantage costs "
+        "CAPO here, and switching it off brings CAPO level with PPO."
+    ) in part
+    assert (
+        "`capo-adv-only+ref` switches off the per-sample clip (fixed clip 0.2, the fused advantage kept): +0.00 [-6.08, 6.08] "
+        "against CAPO (n = 2, 2); against PPO -10.00 [-16.08, -3.92]: the seeds cannot tell it from CAPO"
+    ) in part
     assert "| LunarLander-v3 | capo-shuffled+ref | not run |" in part
 
 
@@ -467,13 +626,22 @@ def test_ppo_at_capos_own_lambda_against_the_best_of_three(tmp_path, monkeypatch
     text = run_report(tmp_path)
     part = section(text, "## PPO at CAPO's own λ")
     assert "### reference PPO" not in part  # no +ref lambda arms: no table for that setting
-    assert ("| CartPole-v1 | 31.00 ± 1.41 (n=2) | 11.00 ± 1.41 (n=2) | 1.00 ± 1.41 (n=2) | 21.00 ± 1.41 (n=2) | λ 0.85 | "
-            "-10.00 [-16.08, -3.92] (n=2, 2) |") in part
-    assert ("**CartPole-v1** (paper's settings): PPO's best λ is 0.85 (31.00; the others λ 0.95 11.00, λ 0.97 1.00); CAPO − it "
-            "is -10.00 [-16.08, -3.92] (n = 2, 2): CAPO is below the best single λ beyond noise.") in part
+    assert (
+        "| CartPole-v1 | 31.00 ± 1.41 (n=2) | 11.00 ± 1.41 (n=2) | 1.00 ± 1.41 (n=2) | 21.00 ± 1.41 (n=2) | λ 0.85 | "
+        "-10.00 [-16.08, -3.92] (n=2, 2) |"
+    ) in part
+    assert (
+        "**CartPole-v1** (paper's settings): PPO's best λ is 0.85 (31.00; the others λ 0.95 11.00, λ 0.97 1.00); CAPO − it "
+        "is -10.00 [-16.08, -3.92] (n = 2, 2): CAPO is below the best single λ beyond noise."
+    ) in part
     # an environment of issue 26's lambda grid without lambda arms yet keeps its row; one outside the grid is left out
     write_scores(res, "Acrobot-v1", "capo", [-80, -82])
     write_scores(res, "BipedalWalker-v3", "capo", [200, 220])
-    part = section(run_report(tmp_path, envs=("CartPole-v1", "Acrobot-v1", "BipedalWalker-v3")), "## PPO at CAPO's own λ")
+    part = section(
+        run_report(tmp_path, envs=("CartPole-v1", "Acrobot-v1", "BipedalWalker-v3")), "## PPO at CAPO's own λ"
+    )
     assert "| Acrobot-v1 | – | – | – | -81.00 ± 1.41 (n=2) |  |  |" in part
-    assert "| BipedalWalker-v3 |" not in part and "BipedalWalker-v3: no λ arms (outside issue 26's grid), left out." in part
+    assert (
+        "| BipedalWalker-v3 |" not in part
+        and "BipedalWalker-v3: no λ arms (outside issue 26's grid), left out." in part
+    )

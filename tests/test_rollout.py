@@ -1,14 +1,15 @@
 """Rollout semantics on a purpose-built env: every batch step is a real step, truncation bootstraps from the final
 observation, termination does not bootstrap, both kinds of end cut GAE and the coherence window."""
+
 import gymnasium as gym
 import numpy as np
 import pytest
 import torch
 from conftest import StubAgent, script
+from gymnasium.wrappers.utils import RunningMeanStd
 
 # collect is the same source in every script (tests/test_math.py) and Rollout is machinery.py's: one script per action kind
 KINDS = [("capo_discrete", "Discrete"), ("a2c", "Continuous")]
-from gymnasium.wrappers.utils import RunningMeanStd
 
 
 def collect(name, env_id, num_steps=8, num_envs=2):
@@ -62,8 +63,15 @@ def test_truncation_cuts_the_coherence_window(name, kind):
 def test_truncation_as_terminal_does_not_bootstrap(name, kind):
     """--truncation terminal (CleanRL, the paper's d_t): the time limit ends the episode as a termination does."""
     m = script(name)
-    rollout = m.Rollout(m.make_envs(f"CountTrunc{kind}-v0", 2), 8, 0.9, norm_obs=False, norm_reward=False, seed=0,
-                        bootstrap_truncation=False)
+    rollout = m.Rollout(
+        m.make_envs(f"CountTrunc{kind}-v0", 2),
+        8,
+        0.9,
+        norm_obs=False,
+        norm_reward=False,
+        seed=0,
+        bootstrap_truncation=False,
+    )
     batch, episodes = m.collect(rollout, StubAgent(kind == "Continuous"))
     assert batch["terminated"][:, 0].tolist() == [0, 0, 1, 0, 0, 1, 0, 0]
     assert torch.equal(batch["episode_ends"], batch["terminated"])
@@ -76,7 +84,9 @@ def test_truncation_as_terminal_does_not_bootstrap(name, kind):
 def gymnasium_normalized_stream(env_id, num_envs, steps, gamma, continuous):
     """The same action stream (all zeros) through gymnasium's own vector NormalizeObservation and NormalizeReward,
     clipped to 10 as CleanRL's TransformObservation / TransformReward do."""
-    envs = gym.vector.SyncVectorEnv([lambda: gym.make(env_id) for _ in range(num_envs)], autoreset_mode=gym.vector.AutoresetMode.NEXT_STEP)
+    envs = gym.vector.SyncVectorEnv(
+        [lambda: gym.make(env_id) for _ in range(num_envs)], autoreset_mode=gym.vector.AutoresetMode.NEXT_STEP
+    )
     envs = gym.wrappers.vector.NormalizeReward(gym.wrappers.vector.NormalizeObservation(envs), gamma=gamma)
     obs, _ = envs.reset(seed=0)
     all_obs, all_rewards = [], []

@@ -1,6 +1,7 @@
 """--num-seeds K: K full, independent runs in one process. Each seed starts as its single run would, keeps its own
 statistics, normalisation, clipping and optimizer, and gets its own folder and model; a K-seed update on fixed data
 equals K single-seed updates."""
+
 import dataclasses
 
 import pytest
@@ -85,7 +86,9 @@ def test_k_seed_training_equals_k_single_seed_runs_on_the_same_data(name, overri
             replaying(m, mp, batches, perms)
             [alone] = m.main(dataclasses.replace(args, num_seeds=1, seed=4 + k, run_dir=str(tmp_path / f"alone{k}")))
         moved = False
-        for (key, a), b, first in zip(alone.state_dict().items(), together[k].state_dict().values(), rec["initial"][k].values()):
+        for (key, a), b, first in zip(
+            alone.state_dict().items(), together[k].state_dict().values(), rec["initial"][k].values()
+        ):
             torch.testing.assert_close(b, a, rtol=1e-4, atol=1e-6, msg=f"seed {k}: {key}")
             moved |= not torch.equal(a, first)
         assert moved  # the comparison is of trained parameters
@@ -97,7 +100,9 @@ def test_seed_s_starts_as_its_single_run(name, backend, tmp_path, monkeypatch):
     """Initial parameters and first observations of seed 5 + k in a 3-seed run are those of the single run with seed 5 + k."""
     if backend == "envpool":
         pytest.importorskip("envpool")
-    m, args = make_args(name, tmp_path, seed=5, env_backend=backend, **({"env_id": "Pendulum-v1"} if backend == "envpool" else {}))
+    m, args = make_args(
+        name, tmp_path, seed=5, env_backend=backend, **({"env_id": "Pendulum-v1"} if backend == "envpool" else {})
+    )
     if backend == "envpool" and name != "ppo_continuous":
         args = dataclasses.replace(args, env_id="CartPole-v1")
     with monkeypatch.context() as mp:
@@ -107,7 +112,11 @@ def test_seed_s_starts_as_its_single_run(name, backend, tmp_path, monkeypatch):
     for k in range(3):
         with monkeypatch.context() as mp:
             rec = recording(m, mp)
-            m.main(dataclasses.replace(args, seed=5 + k, total_timesteps=args.num_envs * args.num_steps, run_dir=str(tmp_path / str(k))))
+            m.main(
+                dataclasses.replace(
+                    args, seed=5 + k, total_timesteps=args.num_envs * args.num_steps, run_dir=str(tmp_path / str(k))
+                )
+            )
         for key, v in rec["initial"][0].items():
             assert torch.equal(together["initial"][k][key], v), (k, key)
         first, alone = together["batches"][0]["obs"][0], rec["batches"][0]["obs"][0]
@@ -119,7 +128,9 @@ def test_seed_s_starts_as_its_single_run(name, backend, tmp_path, monkeypatch):
 def test_one_seeds_huge_rewards_leave_the_others_untouched(name, norm, tmp_path, monkeypatch):
     """Seed 0's env columns get rewards x 1e4 (and, with normalisation on, observations x 100): seed 1's logged
     scalars and parameters are those of the run without it, so no statistic, normalisation or clip is shared."""
-    m, args = make_args(name, tmp_path, num_seeds=2, total_timesteps=(128 if name != "a2c" else 40), norm_obs=norm, norm_reward=norm)
+    m, args = make_args(
+        name, tmp_path, num_seeds=2, total_timesteps=(128 if name != "a2c" else 40), norm_obs=norm, norm_reward=norm
+    )
     make_envs = m.make_envs
 
     def scaled_make_envs(*a, **k):
@@ -166,9 +177,14 @@ def test_one_folder_and_one_model_per_seed(name, tmp_path):
         for key, v in agents[k].state_dict().items():
             assert torch.equal(saved["model"][key], v), (seed, key)
         steps = [s for s, _ in read_scalars(tmp_path / f"run{seed}")["charts/learning_rate"]]
-        assert steps == [args.num_envs * args.num_steps * (i + 1) for i in range(len(steps))] and steps[-1] == args.total_timesteps
+        assert (
+            steps == [args.num_envs * args.num_steps * (i + 1) for i in range(len(steps))]
+            and steps[-1] == args.total_timesteps
+        )
     if name.endswith("continuous"):  # each seed's own observation statistics
-        means = [torch.load(tmp_path / f"run{s}" / f"{name}.pt", weights_only=True)["obs_rms"]["mean"] for s in (7, 8, 9)]
+        means = [
+            torch.load(tmp_path / f"run{s}" / f"{name}.pt", weights_only=True)["obs_rms"]["mean"] for s in (7, 8, 9)
+        ]
         assert means[0].shape == (3,) and not torch.equal(means[0], means[1])
 
 
@@ -183,7 +199,7 @@ def test_clip_grad_norm_is_torchs_for_each_seed():
     torch.manual_seed(0)
     agents = [m.Agent(4, 2) for _ in range(3)]
     seeds = m.Seeds(agents)
-    for i, p in enumerate(seeds.parameters()):
+    for p in seeds.parameters():
         p.grad = torch.randn_like(p) * torch.tensor([0.001, 1.0, 100.0]).view((3,) + (1,) * (p.dim() - 1))
     expected = []
     for k, agent in enumerate(agents):

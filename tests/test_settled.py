@@ -1,5 +1,6 @@
 """Issue 16: the scripts read in order, recording has a fallback, one seed's failure is its own, W&B tracking,
 the learning rate across a resume with a new budget, envpool's resume seeds, CleanRL's per-env normalisation."""
+
 import ast
 import dataclasses
 import glob
@@ -11,8 +12,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-import machinery
 from conftest import SCRIPTS, read_scalars, script
+
+import machinery
 
 ROOT = Path(__file__).resolve().parent.parent
 SMALL = dict(env_id="CartPole-v1", num_envs=2, num_steps=32, total_timesteps=256, num_minibatches=2, update_epochs=2)
@@ -33,9 +35,19 @@ def test_reading_order(name):
     top = {n.name: n for n in tree.body if isinstance(n, (ast.FunctionDef, ast.ClassDef))}
     assert top["main"].end_lineno - top["main"].lineno + 1 <= 110 and len(source.splitlines()) <= 560
     order = [n.name for n in tree.body if isinstance(n, (ast.FunctionDef, ast.ClassDef))]
-    assert order.index("Args") < order.index("td_residuals") < order.index("collect") < order.index("main") < order.index("check_args")
+    assert (
+        order.index("Args")
+        < order.index("td_residuals")
+        < order.index("collect")
+        < order.index("main")
+        < order.index("check_args")
+    )
     assert not {"Seeds", "Experiment", "Rollout", "RunningMeanStd", "EnvpoolVecEnv"} & set(order)
-    assert [n.target.id for n in top["Args"].body if isinstance(n, ast.AnnAssign)][:3] == ["env_id", "total_timesteps", "seed"]
+    assert [n.target.id for n in top["Args"].body if isinstance(n, ast.AnnAssign)][:3] == [
+        "env_id",
+        "total_timesteps",
+        "seed",
+    ]
     names = [t.id for n in tree.body if isinstance(n, ast.Assign) for t in n.targets if isinstance(t, ast.Name)]
     assert len(names) == len(set(names)), "a module constant is defined twice"
 
@@ -100,7 +112,12 @@ def test_one_seeds_failure_stops_only_that_seed(name, tmp_path, monkeypatch, cap
     err = capsys.readouterr().err
     assert "seed 2 (run2): the loss became non-finite at iteration 2" in err and "seed(s) 2 failed" in err
     failed = json.loads((tmp_path / "faulty" / "run2" / "failed.json").read_text())
-    assert failed == {"seed": 2, "iteration": 2, "global_step": 2 * args.num_envs * args.num_steps, "reason": "the loss became non-finite"}
+    assert failed == {
+        "seed": 2,
+        "iteration": 2,
+        "global_step": 2 * args.num_envs * args.num_steps,
+        "reason": "the loss became non-finite",
+    }
     assert not (tmp_path / "faulty" / "run2" / f"{args.exp_name}.pt").exists()
     for k, seed in ((0, 1), (2, 3)):
         saved = torch.load(tmp_path / "faulty" / f"run{seed}" / f"{args.exp_name}.pt", weights_only=False)["model"]
@@ -135,7 +152,9 @@ def test_a_frozen_seed_keeps_the_parameters_it_had_before_its_failing_iteration(
     with pytest.raises(SystemExit):
         m.main(args)
     last = torch.load(tmp_path / "a" / "run1" / "checkpoint.pt", weights_only=True)
-    assert last["failed"] == {0: {"seed": 1, "iteration": 2, "global_step": 128, "reason": "the loss became non-finite"}}
+    assert last["failed"] == {
+        0: {"seed": 1, "iteration": 2, "global_step": 128, "reason": "the loss became non-finite"}
+    }
     for key, p in last["params"].items():
         assert torch.equal(p[0], first[1]["params"][key][0]), key  # seed 1 as after iteration 1
         assert not torch.equal(p[1], first[1]["params"][key][1]) or "logstd" in key  # seed 2 trained on
@@ -207,8 +226,16 @@ def test_a_larger_budget_on_resume_anneals_on_from_the_last_rate(name, tmp_path)
     """1024 -> 2048 steps at 256 per iteration: 1, 0.75, 0.5, 0.25, then from 0.25 down to 0 over 4 more iterations,
     never up (restarting the schedule would give 0.5 at iteration 5)."""
     m = script(name)
-    base = dict(env_id="CartPole-v1", num_envs=2, num_steps=128, run_dir=str(tmp_path), run_name="run", checkpoint_every=256,
-                learning_rate=1.0 if name == "a2c" else 1.0, anneal_lr=True)
+    base = dict(
+        env_id="CartPole-v1",
+        num_envs=2,
+        num_steps=128,
+        run_dir=str(tmp_path),
+        run_name="run",
+        checkpoint_every=256,
+        learning_rate=1.0 if name == "a2c" else 1.0,
+        anneal_lr=True,
+    )
     if name != "a2c":
         base.update(num_minibatches=2, update_epochs=1)
     m.main(m.Args(**base, total_timesteps=1024))
@@ -243,8 +270,14 @@ def test_norm_stats_env_keeps_one_set_per_env_that_sees_final_observations(name,
     from conftest import StubAgent
 
     for stats, count, mean in (("env", 11, 15 / 11), ("run", 18, 9 / 9)):
-        envs = m.make_envs(f"CountTerm{kind}-v0", 2) if kind == "Discrete" else m.gym.vector.SyncVectorEnv(
-            [machinery.make_env(f"CountTerm{kind}-v0") for _ in range(2)], autoreset_mode=m.gym.vector.AutoresetMode.SAME_STEP)
+        envs = (
+            m.make_envs(f"CountTerm{kind}-v0", 2)
+            if kind == "Discrete"
+            else m.gym.vector.SyncVectorEnv(
+                [machinery.make_env(f"CountTerm{kind}-v0") for _ in range(2)],
+                autoreset_mode=m.gym.vector.AutoresetMode.SAME_STEP,
+            )
+        )
         rollout = m.Rollout(envs, 8, 0.99, True, False, 1, True, stats)
         m.collect(rollout, StubAgent(kind == "Continuous"))
         assert rollout.obs_rms.count == pytest.approx([1e-4 + count] * (2 if stats == "env" else 1))
@@ -273,7 +306,11 @@ def test_a_seeds_first_observations_follow_its_environment_seeds(name):
     import gymnasium as gym
 
     m = script(name)
-    envs = m.make_envs("CartPole-v1", 3, seeds=[4, 5]) if name.startswith(("ppo_discrete", "capo_discrete", "a2c")) else None
+    envs = (
+        m.make_envs("CartPole-v1", 3, seeds=[4, 5])
+        if name.startswith(("ppo_discrete", "capo_discrete", "a2c"))
+        else None
+    )
     if envs is None:
         pytest.skip("a continuous-action script")
     rollout = m.Rollout(envs, 4, 0.99, False, False, [4, 5])
@@ -299,7 +336,8 @@ def test_a_resume_undoes_a_failure_of_the_killed_attempt_after_its_checkpoint(tm
         killed_after_checkpoint(m, mp, 1)
         with pytest.raises(KeyboardInterrupt):
             m.main(args)
-    (tmp_path / "run2" / "failed.json").write_text('{"seed": 2, "iteration": 2}')  # what the killed attempt left after it
+    # what the killed attempt left after it
+    (tmp_path / "run2" / "failed.json").write_text('{"seed": 2, "iteration": 2}')
     m.main(dataclasses.replace(args, resume=True))
     assert not (tmp_path / "run2" / "failed.json").exists() and (tmp_path / "run2" / f"{args.exp_name}.pt").exists()
 

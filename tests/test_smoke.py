@@ -1,20 +1,38 @@
 """Smoke tests: each script runs two iterations on each paper environment of its kind and writes its scalars.
 They prove the scripts run end to end from the command line; the numbers are checked elsewhere."""
+
 import math
 import subprocess
 import sys
 
 import pytest
-from conftest import read_scalars, CONTINUOUS_ENVS, DISCRETE_ENVS
+from conftest import CONTINUOUS_ENVS, DISCRETE_ENVS, read_scalars
 
-CASES = [(s, e) for s in ("capo_discrete", "ppo_discrete") for e in DISCRETE_ENVS] + \
-        [(s, e) for s in ("capo_continuous", "ppo_continuous") for e in CONTINUOUS_ENVS]
+CASES = [(s, e) for s in ("capo_discrete", "ppo_discrete") for e in DISCRETE_ENVS] + [
+    (s, e) for s in ("capo_continuous", "ppo_continuous") for e in CONTINUOUS_ENVS
+]
 
 
 @pytest.mark.parametrize("name,env_id", CASES)
 def test_smoke_two_iterations(name, env_id, tmp_path):
-    flags = ["--env-id", env_id, "--total-timesteps", "256", "--num-envs", "2", "--num-steps", "64",
-             "--num-minibatches", "2", "--update-epochs", "1", "--run-dir", str(tmp_path), "--run-name", "smoke"]
+    flags = [
+        "--env-id",
+        env_id,
+        "--total-timesteps",
+        "256",
+        "--num-envs",
+        "2",
+        "--num-steps",
+        "64",
+        "--num-minibatches",
+        "2",
+        "--update-epochs",
+        "1",
+        "--run-dir",
+        str(tmp_path),
+        "--run-name",
+        "smoke",
+    ]
     result = subprocess.run([sys.executable, f"{name}.py", *flags], capture_output=True, text=True, timeout=300)
     assert result.returncode == 0, result.stderr
     assert "256/256 steps" in result.stdout

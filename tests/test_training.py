@@ -1,4 +1,5 @@
 """Whole runs in-process: CAPO reduces to PPO, seeded runs repeat exactly, models save and load."""
+
 import dataclasses
 import json
 

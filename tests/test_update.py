@@ -2,6 +2,7 @@
 value target A + V_old, coefficients and signs, advantage normalisation (batch or minibatch scope) and --adv-clip,
 CleanRL's clipped value loss, gradient-norm clipping, the optimizer step, the learning-rate schedule. The CAPO = PPO
 test cannot catch a mistake shared by both; this one recomputes everything the scripts do after the rollout."""
+
 import copy
 import dataclasses
 
@@ -54,7 +55,9 @@ def capture(name, tmp_path, monkeypatch, **overrides):
 
         monkeypatch.setattr(torch.optim, opt_name, type(opt_name, (base,), {"step": step}))
     kind = "continuous" if name.endswith("continuous") or overrides.pop("continuous", False) else "discrete"
-    args = dataclasses.replace(m.Args(env_id=ENV[kind], run_dir=str(tmp_path), run_name="run"), **{**SMALL, **overrides})
+    args = dataclasses.replace(
+        m.Args(env_id=ENV[kind], run_dir=str(tmp_path), run_name="run"), **{**SMALL, **overrides}
+    )
     [rec["final"]], rec["args"] = m.main(args), args
     return rec
 
@@ -85,7 +88,9 @@ def reference_advantages(b, args, capo):
                     break
             s, a = sum(window), sum(abs(x) for x in window)
             omega[t, j] = min(max(abs(s) / (a + 1e-8), 0.0), 1.0)
-    return omega * gae(args.lambda_l) + (1 - omega) * gae(args.lambda_s), args.eps_min + omega * (args.eps_max - args.eps_min)
+    return omega * gae(args.lambda_l) + (1 - omega) * gae(args.lambda_s), args.eps_min + omega * (
+        args.eps_max - args.eps_min
+    )
 
 
 def normalise(a, clip):
@@ -107,7 +112,13 @@ def reference_update(rec, capo=False, a2c=False):
     scope = getattr(args, "norm_adv_scope", "batch")
     if args.norm_adv and scope == "batch":
         adv = normalise(adv, getattr(args, "adv_clip", None))
-    minibatches = [torch.arange(n)] if a2c else [p[i : i + n // args.num_minibatches] for p in rec["perms"] for i in range(0, n, n // args.num_minibatches)]
+    minibatches = (
+        [torch.arange(n)]
+        if a2c
+        else [
+            p[i : i + n // args.num_minibatches] for p in rec["perms"] for i in range(0, n, n // args.num_minibatches)
+        ]
+    )
     grads, norms = [], []
     state = [dict(m=torch.zeros_like(p), v=torch.zeros_like(p)) for p in params]
     for k, mb in enumerate(minibatches, 1):
@@ -143,11 +154,34 @@ def reference_update(rec, capo=False, a2c=False):
 
 CASES = [  # (script, overrides): coefficients chosen apart so that a swapped or mis-signed one shows
     ("ppo_discrete", dict(ent_coef=0.3, vf_coef=0.7, max_grad_norm=0.05)),
-    ("ppo_discrete", dict(clip_vloss=True, norm_adv_scope="minibatch", adv_clip=0.5, max_grad_norm=1e3, update_epochs=2, learning_rate=0.02)),
+    (
+        "ppo_discrete",
+        dict(
+            clip_vloss=True,
+            norm_adv_scope="minibatch",
+            adv_clip=0.5,
+            max_grad_norm=1e3,
+            update_epochs=2,
+            learning_rate=0.02,
+        ),
+    ),
     ("ppo_continuous", dict(ent_coef=0.2, vf_coef=0.3, max_grad_norm=0.1, adv_clip=1.0)),
     ("capo_discrete", dict(ent_coef=0.3, vf_coef=0.7, max_grad_norm=0.05, update_epochs=2)),
-    ("capo_continuous", dict(clip_vloss=True, norm_adv_scope="minibatch", max_grad_norm=1e3, update_epochs=2, learning_rate=0.02)),
-    ("capo_discrete", dict(truncation="terminal", clip_vloss=True, vf_coef=0.25, norm_adv_scope="minibatch", update_epochs=3, learning_rate=0.02)),
+    (
+        "capo_continuous",
+        dict(clip_vloss=True, norm_adv_scope="minibatch", max_grad_norm=1e3, update_epochs=2, learning_rate=0.02),
+    ),
+    (
+        "capo_discrete",
+        dict(
+            truncation="terminal",
+            clip_vloss=True,
+            vf_coef=0.25,
+            norm_adv_scope="minibatch",
+            update_epochs=3,
+            learning_rate=0.02,
+        ),
+    ),
     ("a2c", dict(ent_coef=0.3, vf_coef=0.7, max_grad_norm=0.05, num_steps=5, total_timesteps=10)),
     ("a2c", dict(continuous=True, norm_adv=True, ent_coef=0.2, max_grad_norm=1e3, num_steps=5, total_timesteps=10)),
 ]
@@ -177,8 +211,14 @@ def test_one_update_equals_the_float64_reference(name, overrides, tmp_path, monk
 @pytest.mark.parametrize("name", ["ppo_discrete", "capo_continuous", "a2c"])
 def test_learning_rate_schedule(name, tmp_path):
     m = script(name)
-    args = m.Args(env_id=ENV["continuous" if name.endswith("continuous") else "discrete"], run_dir=str(tmp_path), run_name="r",
-                  **dict(SMALL, total_timesteps=128), anneal_lr=True, learning_rate=1e-3)
+    args = m.Args(
+        env_id=ENV["continuous" if name.endswith("continuous") else "discrete"],
+        run_dir=str(tmp_path),
+        run_name="r",
+        **dict(SMALL, total_timesteps=128),
+        anneal_lr=True,
+        learning_rate=1e-3,
+    )
     if name != "a2c":
         args = dataclasses.replace(args, num_minibatches=2)
     m.main(args)
