@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import tyro
-from report import final_stage_return
+from report_stats import final_stage_return
 
 
 @dataclass

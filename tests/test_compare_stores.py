@@ -10,7 +10,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "scripts"))
 import compare_stores  # noqa: E402
-import report  # noqa: E402
+import report_stats  # noqa: E402
 
 SETTINGS = {"total_timesteps": 1000, "gamma": 0.99}
 
@@ -75,7 +75,9 @@ def test_two_stores_that_differ_in_one_cell(tmp_path):
     cell = results["CartPole-v1 / capo"]
     a, b = np.array([20, 21, 19, 20.0]), np.array([30, 31, 29, 30.0])
     assert (
-        cell["difference"] == -10.0 and cell["interval"] == list(report.welch_ci(a, b)) and cell["beyond_noise"] is True
+        cell["difference"] == -10.0
+        and cell["interval"] == list(report_stats.welch_ci(a, b))
+        and cell["beyond_noise"] is True
     )
     assert cell["identical_seeds"] == 0 and cell["n_theirs"] == cell["n_ours"] == 4
     assert [c["beyond_noise"] for k, c in results.items() if k != "CartPole-v1 / capo"] == [
@@ -178,7 +180,7 @@ def test_shared_seeds_compares_only_the_seeds_both_stores_hold(tmp_path):
         11.0,
         0.0,
     )
-    assert cell["interval"] == list(report.welch_ci(same, same)) and cell["beyond_noise"] is False
+    assert cell["interval"] == list(report_stats.welch_ci(same, same)) and cell["beyond_noise"] is False
     assert list(results) == ["CartPole-v1 / ppo"] and skipped == [
         "Acrobot-v1 / ppo: no seed in both stores (--shared-seeds); not compared"
     ]

@@ -13,6 +13,13 @@ import pytest
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "scripts"))
 import report  # noqa: E402
+import report_beyond  # noqa: E402
+import report_cells  # noqa: E402
+import report_figures  # noqa: E402
+import report_sections  # noqa: E402
+import report_stats  # noqa: E402
+import report_store  # noqa: E402
+import report_verdict  # noqa: E402
 
 
 def write_run(results_dir, env_id, arm, seed, returns, total=1000, evaluation=None, run_args=None, **meta):
@@ -81,9 +88,9 @@ def test_final_stage_is_cut_at_the_recorded_budget_not_the_steps_trained(tmp_pat
 def test_iqm_weighs_every_environment_the_same():
     # 8 seeds at 0 in one environment, 4 at 1 in another: per environment 0 and 1, mean 0.5. Pooling the 12 scores
     # (the old way) gives the middle six of [0 x 8, 1 x 4] = 1/6.
-    point, lo, hi = report.stratified_bootstrap_iqm([np.zeros(8), np.ones(4)], 500, np.random.default_rng(0))
+    point, lo, hi = report_stats.stratified_bootstrap_iqm([np.zeros(8), np.ones(4)], 500, np.random.default_rng(0))
     assert (point, lo, hi) == (0.5, 0.5, 0.5)
-    assert report.iqm(np.array([1, 2, 3, 4, 5, 6, 7, 100])) == 4.5
+    assert report_stats.iqm(np.array([1, 2, 3, 4, 5, 6, 7, 100])) == 4.5
 
 
 def test_iqm_table_on_environments_with_different_seed_counts(tmp_path):
@@ -100,18 +107,20 @@ def test_iqm_table_on_environments_with_different_seed_counts(tmp_path):
 
 
 def test_seed_mean_curve_band_is_the_sample_std():
-    mean, std = report.seed_mean_curve([np.array([1.0, 2.0]), np.array([3.0, 6.0])])
+    mean, std = report_stats.seed_mean_curve([np.array([1.0, 2.0]), np.array([3.0, 6.0])])
     assert mean.tolist() == [2.0, 4.0]
     assert std == pytest.approx([math.sqrt(2), math.sqrt(8)])  # ddof 1; the population std would be [1, 2]
-    assert np.isnan(report.seed_mean_curve([np.array([1.0, 2.0])])[1]).all()  # one seed: no band
+    assert np.isnan(report_stats.seed_mean_curve([np.array([1.0, 2.0])])[1]).all()  # one seed: no band
 
 
 def test_welch_from_the_papers_mean_and_std():
     # the paper's CartPole-v1: 394.58 ± 4.90 and 371.73 ± 13.79 at 6 seeds; se^2 = (4.90^2 + 13.79^2) / 6 = 35.6957,
     # df = 6.2428, t(0.975, 6.2428) = 2.42356: 22.85 ± 14.480
-    lo, hi = report.welch_from_stats(394.58, 4.90, 6, 371.73, 13.79, 6)
+    lo, hi = report_stats.welch_from_stats(394.58, 4.90, 6, 371.73, 13.79, 6)
     assert (lo, hi) == pytest.approx((8.3674, 37.3326), abs=1e-3)
-    assert report.welch_from_stats(2.0, 1.0, 3, 0.0, 0.0, 3) == report.welch_ci(np.array([1.0, 2, 3]), np.zeros(3))
+    assert report_stats.welch_from_stats(2.0, 1.0, 3, 0.0, 0.0, 3) == report_stats.welch_ci(
+        np.array([1.0, 2, 3]), np.zeros(3)
+    )
 
 
 def test_every_bootstrap_draws_the_resamples_the_flag_asks(tmp_path, monkeypatch):
@@ -121,9 +130,9 @@ def test_every_bootstrap_draws_the_resamples_the_flag_asks(tmp_path, monkeypatch
     write_scores(res, "CartPole-v1", "capo+ref", [20, 22, 25])
     write_scores(res, "CartPole-v1", "ppo+ref", [19, 22, 24])
     asked = []
-    for name in ("aggregate_poi", "stratified_bootstrap_iqm"):
-        real = getattr(report, name)
-        monkeypatch.setattr(report, name, lambda x, n, rng, real=real: asked.append(n) or real(x, n, rng))
+    for module, name in ((report_cells, "aggregate_poi"), (report_sections, "stratified_bootstrap_iqm")):  # where used
+        real = getattr(module, name)
+        monkeypatch.setattr(module, name, lambda x, n, rng, real=real: asked.append(n) or real(x, n, rng))
     run_report(tmp_path, bootstrap=3000)
     assert len(asked) > 4 and set(asked) == {3000}  # no hidden cap at 2,000
 
@@ -145,9 +154,12 @@ def test_one_comparison_prints_one_interval_in_every_table(tmp_path):
             f"| {poi} |"
         )
     # the generator is the comparison's own: the same name draws the same, another name other resamples
-    a, b = report.comparison_rng("P(capo > ppo) on CartPole-v1"), report.comparison_rng("P(capo > ppo) on CartPole-v1")
+    a, b = (
+        report_stats.comparison_rng("P(capo > ppo) on CartPole-v1"),
+        report_stats.comparison_rng("P(capo > ppo) on CartPole-v1"),
+    )
     assert a.integers(0, 10**9, 5).tolist() == b.integers(0, 10**9, 5).tolist()
-    assert report.comparison_rng("P(capo > ppo) on Acrobot-v1").integers(0, 10**9) != report.comparison_rng(
+    assert report_stats.comparison_rng("P(capo > ppo) on Acrobot-v1").integers(0, 10**9) != report_stats.comparison_rng(
         "x"
     ).integers(0, 10**9)
 
@@ -205,7 +217,7 @@ def test_verdict_table_and_paragraph_by_hand(tmp_path, monkeypatch):
 def test_tables_3_4_and_figure_4_cover_all_six_environments(tmp_path):
     for seed, v in ((1, 390.0), (2, 400.0)):
         write_run(tmp_path / "results", "CartPole-v1", "capo", seed, [[100, 0.0], [800, v], [1000, v]])
-    text = run_report(tmp_path, envs=report.PAPER_ENVS, grid_points=10, window_fraction=0.1)
+    text = run_report(tmp_path, envs=report_store.PAPER_ENVS, grid_points=10, window_fraction=0.1)
     tables = section(text, "## Tables 3–4")
     assert "| CartPole-v1 | 380 | 1k | not run | 63k | 72k |" in tables
     assert "| BipedalWalker-v3 | 200 | not run | not run | 714k | 1524k |" in tables
@@ -286,24 +298,24 @@ def test_continuous_reference_check_is_reported_from_its_own_store(tmp_path):
 
 def test_chance_line_counts_the_cells_that_exclude_0_against_binomial_chance():
     up, down, none = (
-        report.Difference(5, 1, 9, 10, 10),
-        report.Difference(-5, -9, -1, 10, 10),
-        report.Difference(0, -1, 1, 10, 10),
+        report_cells.Difference(5, 1, 9, 10, 10),
+        report_cells.Difference(-5, -9, -1, 10, 10),
+        report_cells.Difference(0, -1, 1, 10, 10),
     )
     # 3 cells, 2 exclude 0: P(X >= 2) for X ~ Binomial(3, 0.05) = 3 x 0.05^2 x 0.95 + 0.05^3 = 0.00725
-    assert report.chance_line([up, down, none]) == (
+    assert report_cells.chance_line([up, down, none]) == (
         "Of these 3 comparisons, 2 exclude 0 (1 with CAPO higher, 1 lower). Each is a 5% test, so were CAPO and PPO alike "
         "everywhere about 0.15 would exclude 0 by chance, and 2 or more would with probability 0.01."
     )
     # 12 cells, 2 exclude 0: 1 - 0.95^12 - 12 x 0.05 x 0.95^11 = 0.118
-    assert report.chance_line([up, down] + [none] * 10).endswith(
+    assert report_cells.chance_line([up, down] + [none] * 10).endswith(
         "about 0.60 would exclude 0 by chance, and 2 or more would with probability 0.12."
     )
     # 20 cells, 1 excludes 0: P(X >= 1) = 1 - 0.95^20 = 0.64 (P(X = 1) alone would be 0.38)
-    assert report.chance_line([up] + [none] * 19).endswith(
+    assert report_cells.chance_line([up] + [none] * 19).endswith(
         "about 1.00 would exclude 0 by chance, and 1 or more would with probability 0.64."
     )
-    assert report.chance_line([none] * 4).endswith(
+    assert report_cells.chance_line([none] * 4).endswith(
         "0 exclude 0 (0 with CAPO higher, 0 lower). Each is a 5% test, so were CAPO "
         "and PPO alike everywhere about 0.20 would exclude 0 by chance."
     )
@@ -324,10 +336,10 @@ def test_readme_gets_the_short_verdict_between_its_markers(tmp_path, monkeypatch
     for arm in ("capo", "ppo", "capo+ref", "ppo+ref"):  # Acrobot: 0 -+ 4.303 x sqrt(2/2 + 2/2) in both settings
         write_scores(res, "Acrobot-v1", arm, [1, 3])
     readme = tmp_path / "README.md"
-    readme.write_text(f"# title\n{report.README_START}\nold table\n{report.README_END}\nafter\n")
+    readme.write_text(f"# title\n{report_verdict.README_START}\nold table\n{report_verdict.README_END}\nafter\n")
     run_report(tmp_path, readme=readme, envs=("CartPole-v1", "Acrobot-v1"))
     assert readme.read_text() == (
-        f"# title\n{report.README_START}\n"
+        f"# title\n{report_verdict.README_START}\n"
         "| environment | paper: CAPO − PPO | ours, paper's settings | ours, reference PPO | in short |\n|---|---|---|---|---|\n"
         "| CartPole-v1 | +22.85 [8.37, 37.33] | +10.00 [3.92, 16.08] (n = 2, 2) | not run | "
         "CAPO higher at the paper's settings, not told from its batch-mean control |\n"
@@ -336,7 +348,7 @@ def test_readme_gets_the_short_verdict_between_its_markers(tmp_path, monkeypatch
         "Over every CAPO − PPO cell held (3: the paper's grid in both settings and MuJoCo): CAPO above PPO beyond noise in 1, "
         "within noise in 2, below in 0; chance alone would put about 0.2 outside noise, half each way (RESULTS.md, "
         '"Every CAPO − PPO cell, counted").\n'
-        f"{report.README_END}\nafter\n"
+        f"{report_verdict.README_END}\nafter\n"
     )
     project_readme = (ROOT / "README.md").read_bytes()
     # a report written elsewhere leaves the project's README alone
@@ -444,7 +456,7 @@ def test_runs_of_another_script_version_are_named_stale_not_refused(tmp_path):
 # --- figures ----------------------------------------------------------------------------------------------
 def test_step_axis_labels():
     assert [
-        report.step_label(x) for x in (0, 500, 1000, 100_000, 250_000, 1_000_000, 1_500_000, 300000.00000000006)
+        report_figures.step_label(x) for x in (0, 500, 1000, 100_000, 250_000, 1_000_000, 1_500_000, 300000.00000000006)
     ] == ["0", "500", "1k", "100k", "250k", "1M", "1.5M", "300k"]
 
 
@@ -473,13 +485,13 @@ def test_figures_one_colour_per_algorithm_n_in_every_legend_no_empty_panel(tmp_p
         window_fraction=0.05,
     )
     runs = {
-        (e, a, seed): report.read_result(res / e / a / f"seed{seed}.json")
-        for (e, a), seeds in report.scan_store(res, args.envs).items()
+        (e, a, seed): report_store.read_result(res / e / a / f"seed{seed}.json")
+        for (e, a), seeds in report_store.scan_store(res, args.envs).items()
         for seed in seeds
     }
-    s = report.score(args, runs)
-    fig4, skipped = report.figure4(args, s, plt)
-    sens = report.sensitivity_figure(args, s, plt)
+    s = report_cells.score(args, runs)
+    fig4, skipped = report_figures.figure4(args, s, plt)
+    sens = report_figures.sensitivity_figure(args, s, plt)
     assert skipped == ["LunarLander-v3"] and len(fig4.axes) == 2  # a panel per environment with runs, none empty
     assert len(sens.axes) == 2  # CartPole defaults and ref; Acrobot has no CAPO: no row, no empty panel
     for fig in (fig4, sens):
@@ -492,7 +504,9 @@ def test_figures_one_colour_per_algorithm_n_in_every_legend_no_empty_panel(tmp_p
             for line in ax.lines:
                 arm = line.get_label().split(" (n=")[0]
                 colours.setdefault(arm.split("+")[0], set()).add(matplotlib.colors.to_hex(line.get_color()))
-    assert colours == {a: {matplotlib.colors.to_hex(report.COLOURS[a])} for a in ("capo", "ppo", "capo-batch-mean")}
+    assert colours == {
+        a: {matplotlib.colors.to_hex(report_figures.COLOURS[a])} for a in ("capo", "ppo", "capo-batch-mean")
+    }
     # the band: capo's two seeds at 10 and 20 -> mean 15 ± 7.071 (sample std), not ± 5
     band = fig4.axes[0].collections[0].get_paths()[0].vertices[:, 1]
     assert band.max() == pytest.approx(15 + math.sqrt(50)) and band.min() == pytest.approx(15 - math.sqrt(50))
@@ -528,7 +542,7 @@ def test_mujoco_part_by_hand_apart_from_the_papers_tables(tmp_path):
                     episodes=1, mean=shift + extra, std=0.0, returns=[shift + extra], env_seed=1, deterministic=True
                 ),
             )
-    (tmp_path / "README.md").write_text(f"{report.README_START}\n{report.README_END}\n")
+    (tmp_path / "README.md").write_text(f"{report_verdict.README_START}\n{report_verdict.README_END}\n")
     text = run_report(tmp_path, readme=tmp_path / "README.md")
     part = section(text, "## Beyond the paper: MuJoCo locomotion")
     # final stage: episodes 101..149 (steps 701..749): mean 125 + shift + extra
@@ -540,9 +554,9 @@ def test_mujoco_part_by_hand_apart_from_the_papers_tables(tmp_path):
     # Walker2d-v4, HalfCheetah-v4 not run
     assert "Of this 1 comparison, 1 excludes 0 (1 with CAPO higher, 0 lower)." in part
     assert "Hopper-v4 capo-batch-mean+ref seeds 1-10" in part and "Walker2d-v4 ppo+ref seeds 1-10" in part
-    mean, std = report.CLEANRL_MUJOCO["Hopper-v4"]
+    mean, std = report_beyond.CLEANRL_MUJOCO["Hopper-v4"]
     ours = np.array([99.5, 109.5, 119.5])
-    lo, hi = report.welch_from_stats(ours.mean(), ours.std(ddof=1), 3, mean, std * math.sqrt(1.5), 3)
+    lo, hi = report_stats.welch_from_stats(ours.mean(), ours.std(ddof=1), 3, mean, std * math.sqrt(1.5), 3)
     assert (
         f"| Hopper-v4 | 2382.86 ± 271.74 | 109.50 ± {ours.std():.2f} (n=3) | {109.5 - mean:+.2f} | [{lo:.2f}, {hi:.2f}] (n=3, 3) | yes, lower |"
         in part

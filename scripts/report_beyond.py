@@ -1,0 +1,267 @@
+"""Beyond the paper: MuJoCo locomotion under the reference PPO, beside CleanRL's published numbers; its section, its
+README rows and its figure."""
+
+from __future__ import annotations
+
+import math
+import os
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+from report_cells import (
+    CONTROL_MEANING,
+    Difference,
+    Scored,
+    chance_line,
+    control_needed,
+    difference,
+    fmt,
+    interval,
+    mean_std,
+    outcome,
+    poi_text,
+    seed_list,
+)
+from report_figures import draw_curves, panels
+from report_sections import evaluation_text, wall_time_section
+from report_stats import finite, welch_from_stats
+from report_store import BEYOND_ARMS
+from report_verdict import short_outcome, stale_arms
+
+if TYPE_CHECKING:
+    from report import Args
+
+
+# CleanRL's published ppo_continuous_action.py on MuJoCo v4 (docs/benchmark/ppo_continuous_action.md, included in
+# docs/rl-algorithms/ppo.md; tag pr-424, 3 seeds, 1M steps). Open RL Benchmark (openrlbenchmark/rlops.py) scores a run
+# by the plain mean of its last 100 logged charts/episodic_return values (training episodes), and prints mean ± np.std
+# over seeds: the population std (ddof 0), turned into the sample std before Welch's interval.
+CLEANRL_MUJOCO = {
+    "Hopper-v4": (2382.86, 271.74),
+    "Walker2d-v4": (2287.95, 571.78),
+    "HalfCheetah-v4": (1442.64, 46.03),
+    "InvertedPendulum-v4": (963.09, 22.20),
+    "Humanoid-v4": (716.11, 49.08),
+    "Pusher-v5": (-40.38, 7.15),
+}
+
+
+# CleanRL's Pusher figure is Pusher-v4's under mujoco 2.x; gymnasium refuses Pusher-v4 under mujoco 3, so ours is Pusher-v5
+CLEANRL_OTHER_VERSION = {"Pusher-v5": "Pusher-v4, mujoco 2.x"}
+
+
+CLEANRL_SEEDS, CLEANRL_LAST_EPISODES = 3, 100
+
+
+def last_episodes_mean(r: dict, last: int = CLEANRL_LAST_EPISODES) -> float:
+    """Open RL Benchmark's score of a run: the mean of its last `last` episodic returns (all of them if fewer)."""
+    returns = [v for _, v in r["returns"]]
+    return float(np.mean(returns[-last:])) if returns else float("nan")
+
+
+def beyond_anchor(s: Scored, env_id: str) -> tuple[np.ndarray, Difference | None]:
+    """ppo+ref by CleanRL's table metric, and ours − CleanRL's published mean with Welch's interval (its population std
+    made a sample std at n = 3)."""
+    ours = finite([last_episodes_mean(s.runs[env_id, "ppo+ref", seed]) for seed in s.seeds(env_id, "ppo+ref")])
+    if len(ours) < 2:
+        return ours, None
+    mean, pop_std = CLEANRL_MUJOCO[env_id]
+    std = pop_std * math.sqrt(CLEANRL_SEEDS / (CLEANRL_SEEDS - 1))
+    lo, hi = welch_from_stats(ours.mean(), ours.std(ddof=1), len(ours), mean, std, CLEANRL_SEEDS)
+    return ours, Difference(float(ours.mean() - mean), lo, hi, len(ours), CLEANRL_SEEDS)
+
+
+def beyond_paragraph(args: Args, s: Scored, env_id: str) -> str:
+    d = s.difference(env_id, "capo+ref", "ppo+ref")
+    if d is None:
+        why = s.why_not_compared(env_id, "capo+ref", "ppo+ref")
+        return f"**{env_id}.** {'Not run yet' if why == 'not run' else f'CAPO − PPO has {why} so far'}."
+    text = [
+        f"**{env_id}.** Under the reference PPO, CAPO scores {s.scores(env_id, 'capo+ref').mean():.2f} and PPO "
+        f"{s.scores(env_id, 'ppo+ref').mean():.2f} in final-stage return: CAPO − PPO {d.diff:+.2f} {interval(d.lo, d.hi)} "
+        f"(n = {d.n_a}, {d.n_b}), {outcome(d)}; P(CAPO > PPO) {poi_text(s, 'capo+ref', 'ppo+ref', [env_id], args.bootstrap)}."
+    ]
+    ev = {a: [e["mean"] for e in s.evaluations(env_id, a)] for a in BEYOND_ARMS}
+    if all(len(v) > 1 for v in ev.values()):
+        e = difference(ev["capo+ref"], ev["ppo+ref"])
+        agree = (
+            "cannot tell them apart either"
+            if e.direction == d.direction == 0
+            else "agree"
+            if e.direction == d.direction
+            else "say otherwise"
+        )
+        text.append(
+            f"The deterministic evaluations {agree}: CAPO − PPO {e.diff:+.2f} {interval(e.lo, e.hi)} (n = {e.n_a}, {e.n_b})."
+        )
+    if d.direction != 0:
+        control = s.difference(env_id, "capo+ref", "capo-batch-mean+ref")
+        meaning = f": {CONTROL_MEANING[control.direction]}" if control and d.direction == 1 else ""
+        text.append(
+            f"CAPO − `capo-batch-mean+ref` is {control if control else s.why_not_compared(env_id, 'capo+ref', 'capo-batch-mean+ref')}{meaning}."
+        )
+    ours, anchor = beyond_anchor(s, env_id)
+    if anchor is not None:
+        text.append(
+            f"Our PPO by CleanRL's metric is {ours.mean():.2f} against CleanRL's published {CLEANRL_MUJOCO[env_id][0]:.2f}"
+            f"{f' (for {CLEANRL_OTHER_VERSION[env_id]}, another version)' if env_id in CLEANRL_OTHER_VERSION else ''}: "
+            f"{anchor.diff:+.2f} {interval(anchor.lo, anchor.hi)}, "
+            f"{'within noise' if anchor.direction == 0 else 'higher beyond noise' if anchor.direction == 1 else 'lower beyond noise'}."
+        )
+    return " ".join(text)
+
+
+def beyond_section(args: Args, s: Scored, stale: dict) -> list[str]:
+    """Issue 25's part: Table 2 rows, the verdict, a paragraph per environment, CleanRL's anchor, completeness and cost."""
+    arms = [*BEYOND_ARMS, *(a for a in ("capo-batch-mean+ref",) if any(s.seeds(e, a) for e in args.beyond_envs))]
+    lines = [
+        "",
+        "## Beyond the paper: MuJoCo locomotion",
+        "",
+        "The paper says CAPO's advantage is largest in high-dimensional locomotion; it reports no MuJoCo result. Here "
+        f"{', '.join(args.beyond_envs)} (gymnasium's -v4, the versions of CleanRL's published table, but Pusher-v5: gymnasium refuses Pusher-v4 under "
+        "mujoco 3, and CleanRL's Pusher-v4 figure, made under mujoco 2.x, is set beside it as another version; "
+        '`pip install -e ".[mujoco]"`) '
+        "at 1M steps under the reference PPO only (`ppo+ref`, `capo+ref`: CleanRL's `ppo_continuous_action.py` "
+        "settings for both, `[env.ref]` of the presets), same seeds. These environments never enter the paper's "
+        "tables, its IQM or the sections above.",
+        "",
+        "### Table 2 rows: final-stage return and deterministic evaluation",
+        "",
+        "| environment | arm | per seed | final-stage mean ± std | deterministic evaluation | seeds |",
+        "|---|---|---|---|---|---|",
+    ]
+    for env_id in args.beyond_envs:
+        for arm in arms:
+            vals, old = s.scores(env_id, arm), stale.get((env_id, arm), {})
+            lines.append(
+                f"| {env_id} | {arm} | {', '.join(fmt(v) for v in vals) or 'not run'} | {mean_std(vals)} | "
+                f"{evaluation_text(s.evaluations(env_id, arm))} | {seed_list(s.seeds(env_id, arm))}"
+                f"{f' (stale: {seed_list(old)})' if old else ''} |"
+            )
+    lines += [
+        "",
+        "### Verdict: CAPO − PPO under the reference PPO",
+        "",
+        "| environment | CAPO − PPO | 95% CI | n (CAPO, PPO) | P(CAPO > PPO) [95% CI] | CAPO − batch-mean [95% CI] (n) |",
+        "|---|---|---|---|---|---|",
+    ]
+    for env_id in args.beyond_envs:
+        d = s.difference(env_id, "capo+ref", "ppo+ref")
+        if d is None:
+            lines.append(f"| {env_id} | {s.why_not_compared(env_id, 'capo+ref', 'ppo+ref')} | | | | |")
+            continue
+        control = (
+            ""
+            if d.direction == 0
+            else str(
+                s.difference(env_id, "capo+ref", "capo-batch-mean+ref")
+                or s.why_not_compared(env_id, "capo+ref", "capo-batch-mean+ref")
+            )
+        )
+        lines.append(
+            f"| {env_id} | {d.diff:+.2f} | {interval(d.lo, d.hi)} | {d.n_a}, {d.n_b} | "
+            f"{poi_text(s, 'capo+ref', 'ppo+ref', [env_id], args.bootstrap)} | {control} |"
+        )
+    if diffs := [d for e in args.beyond_envs if (d := s.difference(e, "capo+ref", "ppo+ref"))]:
+        lines += ["", chance_line(diffs)]
+    lines += [""] + [x for env_id in args.beyond_envs for x in (beyond_paragraph(args, s, env_id), "")]
+    lines += [
+        "### Anchor: our PPO beside CleanRL's published `ppo_continuous_action.py`",
+        "",
+        "CleanRL's MuJoCo v4 table (its docs, `docs/rl-algorithms/ppo.md`, from `docs/benchmark/ppo_continuous_action.md`: "
+        "3 seeds, 1M steps) is made by Open RL Benchmark (`openrlbenchmark/rlops.py`), which scores a run by the plain "
+        f"mean of its last {CLEANRL_LAST_EPISODES} logged `charts/episodic_return` values (training episodes, sampled "
+        "actions; with one env the last 100 episodes) and prints mean ± the population std (ddof 0) over seeds. Ours "
+        "below is `ppo+ref` scored the same way from the stored episodes and printed the same way, mean ± population "
+        "std; Welch's interval uses both as sample stds (CleanRL's × √(3/2) at n = 3).",
+        "",
+        "| environment | CleanRL, mean ± population std (n = 3) | ours, same metric, mean ± population std | ours − CleanRL | "
+        "95% CI (n) | beyond noise? |",
+        "|---|---|---|---|---|---|",
+    ]
+    for env_id in args.beyond_envs:
+        ours, anchor = beyond_anchor(s, env_id)
+        mean, std = CLEANRL_MUJOCO[env_id]
+        verdict = "" if anchor is None else {1: "yes, higher", -1: "yes, lower", 0: "no"}[anchor.direction]
+        # np.std: ddof 0, as CleanRL's
+        ours_text = f"{ours.mean():.2f} ± {ours.std():.2f} (n={len(ours)})" if len(ours) else "not run"
+        other = f" ({CLEANRL_OTHER_VERSION[env_id]}: another version)" if env_id in CLEANRL_OTHER_VERSION else ""
+        lines.append(
+            f"| {env_id} | {mean:.2f} ± {std:.2f}{other} | {ours_text} | "
+            f"{'' if anchor is None else f'{anchor.diff:+.2f}'} | {'' if anchor is None else f'{interval(anchor.lo, anchor.hi)} (n={anchor.n_a}, 3)'} | {verdict} |"
+        )
+    expected = {(e, a): tuple(range(1, 11)) for e in args.beyond_envs for a in BEYOND_ARMS}
+    expected |= {
+        (e, "capo-batch-mean+ref"): tuple(range(1, 11)) for e in args.beyond_envs if control_needed(s, e, "+ref")
+    }
+    missing = [
+        f"{e} {a} seeds {seed_list(m)}"
+        for (e, a), want in expected.items()
+        if (m := sorted(set(want) - set(s.seeds(e, a)) - set(stale.get((e, a), {}))))
+    ]
+    old = [f"{e} {a} seeds {seed_list(seeds)}" for (e, a), seeds in stale.items()]
+    lines += [
+        "",
+        "### Completeness",
+        "",
+        f"Expected: seeds 1-10 of {', '.join(BEYOND_ARMS)} on each, and of `capo-batch-mean+ref` where CAPO − PPO "
+        f"excludes 0. Missing: {'; '.join(missing) or 'none'}. Stale: {'; '.join(old) or 'none'}.",
+    ]
+    lines += wall_time_section(args, s, stale, "### Wall time")
+    lines += [
+        "",
+        "![mujoco_returns]("
+        + Path(os.path.relpath(args.figures_dir, args.out.parent)).as_posix()
+        + "/mujoco_returns.png)"
+        if any(s.curves)
+        else "No learning curves yet: no runs.",
+    ]
+    return lines
+
+
+def beyond_readme_rows(args: Args, s: Scored, stale: dict) -> list[str]:
+    """The README verdict's rows for the environments beyond the paper, under a row that says so; none before any run."""
+    if not s.cells:
+        return []
+    rows = ["| *beyond the paper: MuJoCo, reference PPO only* | | | | |"]
+    for env_id in args.beyond_envs:
+        d = s.difference(env_id, "capo+ref", "ppo+ref")
+        old = " stale" if stale_arms(s, stale, env_id, BEYOND_ARMS) else ""
+        if d is None:
+            rows.append(
+                f"| {env_id} | none (not in the paper) | – (the paper sets none) | {s.why_not_compared(env_id, 'capo+ref', 'ppo+ref')} | not measured yet |"
+            )
+            continue
+        rows.append(
+            f"| {env_id} | none (not in the paper) | – (the paper sets none) | {d.diff:+.2f} {interval(d.lo, d.hi)} (n = {d.n_a}, {d.n_b}){old} | "
+            "{} under the reference PPO{} |".format(*short_outcome(s, env_id, "+ref", d))
+        )
+    return rows
+
+
+def beyond_figure(args: Args, s: Scored) -> Path | None:
+    """Learning curves of the MuJoCo arms, one panel per environment with runs: benchmark/figures/mujoco_returns.png."""
+    envs = [e for e in args.beyond_envs if any((e, a) in s.curves for a in (*BEYOND_ARMS, "capo-batch-mean+ref"))]
+    if not envs:
+        return None
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = panels(plt, len(envs), 3)
+    for ax, env_id in zip(axes, envs):
+        draw_curves(
+            ax,
+            s.grids[env_id],
+            [(a, s.curves[env_id, a]) for a in (*BEYOND_ARMS, "capo-batch-mean+ref") if (env_id, a) in s.curves],
+        )
+        ax.set(title=f"{env_id} (beyond the paper)", ylabel="episodic return")
+    fig.tight_layout()
+    args.figures_dir.mkdir(parents=True, exist_ok=True)
+    path = args.figures_dir / "mujoco_returns.png"
+    fig.savefig(path, dpi=80)
+    plt.close(fig)
+    return path
