@@ -1,6 +1,6 @@
-"""scripts/omega_mc.py: the Monte Carlo advantage against known answers, the estimators against the training scripts'
-own functions on the same batch, the batch's bookkeeping, and the refusal of an environment whose state cannot be
-restored."""
+"""scripts/omega_mc.py and the modules beside it (omega_estimator.py, omega_measures.py, omega_report.py): the Monte
+Carlo advantage against known answers, the estimators against the training scripts' own functions on the same batch,
+the batch's bookkeeping, and the refusal of an environment whose state cannot be restored."""
 
 import math
 import sys
@@ -15,6 +15,7 @@ from conftest import StubAgent, needs_mujoco, script
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "scripts"))
+import omega_estimator  # noqa: E402
 import omega_mc  # noqa: E402
 
 
@@ -92,20 +93,20 @@ gym.register("OmegaUnpicklable-v0", entry_point=Unpicklable, max_episode_steps=1
 
 
 def fresh_policy(module, env_id, seed=0):
-    sim = omega_mc.make_sim(env_id)
+    sim = omega_estimator.make_sim(env_id)
     space = sim.core.action_space
     torch.manual_seed(seed)
     agent = module.Agent(
         int(np.prod(sim.core.observation_space.shape)), int(space.n) if sim.discrete else int(np.prod(space.shape))
     )
-    return omega_mc.Policy(agent, None, None, sim.core.observation_space.shape)
+    return omega_estimator.Policy(agent, None, None, sim.core.observation_space.shape)
 
 
 def snapshots_of(policy, env_id, num_envs=4, num_steps=6, seed=0):
     """Every sample of one batch of env_id, as the tool collects it (no burn-in)."""
-    sims = [omega_mc.make_sim(env_id) for _ in range(num_envs)]
+    sims = [omega_estimator.make_sim(env_id) for _ in range(num_envs)]
     picks = {(t, i) for t in range(num_steps) for i in range(num_envs)}
-    batch, snaps, _ = omega_mc.collect(policy, sims, num_steps, [0] * num_envs, picks, seed)
+    batch, snaps, _ = omega_estimator.collect(policy, sims, num_steps, [0] * num_envs, picks, seed)
     return batch, [snaps[p] for p in sorted(picks)]
 
 
@@ -116,8 +117,8 @@ def test_mc_advantage_is_zero_when_the_reward_ignores_the_action(kind):
     env_id = f"OmegaBlind{kind}-v0"
     policy = fresh_policy(module, env_id)
     _, snaps = snapshots_of(policy, env_id)
-    omega_mc.verify(snaps, env_id)
-    a_star, se, q, v = omega_mc.mc_advantages(
+    omega_estimator.verify(snaps, env_id)
+    a_star, se, q, v = omega_estimator.mc_advantages(
         policy, snaps, gamma=0.9, h=omega_mc.horizon(0.9, 0.05), rollouts=64, seed=3
     )
     assert (se > 0).mean() > 0.9  # a real estimate with noise, not pairs that cancel by construction
@@ -135,12 +136,12 @@ def test_mc_in_chunks_draws_what_one_pass_draws(env_id):
     module = script("capo_discrete" if env_id == "CartPole-v1" else "capo_continuous")
     policy = fresh_policy(module, env_id)
     _, snaps = snapshots_of(policy, env_id, num_envs=2, num_steps=3)
-    whole = omega_mc.mc_advantages(policy, snaps, gamma=0.99, h=40, rollouts=4, seed=7)
+    whole = omega_estimator.mc_advantages(policy, snaps, gamma=0.99, h=40, rollouts=4, seed=7)
     for cap in (8, 20):  # one sample a chunk; two a chunk, the last chunk short (6 samples)
-        split = omega_mc.mc_advantages(policy, snaps, gamma=0.99, h=40, rollouts=4, seed=7, max_copies=cap)
+        split = omega_estimator.mc_advantages(policy, snaps, gamma=0.99, h=40, rollouts=4, seed=7, max_copies=cap)
         for a, b in zip(whole, split):
             np.testing.assert_allclose(b, a, rtol=1e-6, atol=1e-6)
-    other = omega_mc.mc_advantages(policy, snaps, gamma=0.99, h=40, rollouts=4, seed=8, max_copies=8)
+    other = omega_estimator.mc_advantages(policy, snaps, gamma=0.99, h=40, rollouts=4, seed=8, max_copies=8)
     assert not np.allclose(other[2], whole[2])  # the returns do depend on the random numbers drawn
     assert whole[2].shape == (6, 4) and np.ptp(whole[2]) > 0
 
@@ -178,7 +179,9 @@ def test_mc_advantage_matches_the_analytic_two_step_mdp(case):
         critic = lambda a: 10.0 * a + 1.0  # noqa: E731
     batch, snaps = snapshots_of(policy, env_id, num_envs=8, num_steps=2)
     snaps = [s for s in snaps if case == "played" or s.raw_obs[0] == 0]  # after a time limit of 1 there is no s1
-    a_star, se, _, _ = omega_mc.mc_advantages(policy, snaps, gamma, h=1 if case == "cut" else 50, rollouts=2000, seed=5)
+    a_star, se, _, _ = omega_estimator.mc_advantages(
+        policy, snaps, gamma, h=1 if case == "cut" else 50, rollouts=2000, seed=5
+    )
     first, second = two_step_truth(pi, gamma, critic)
     for snap, a, s in zip(snaps, a_star, se):
         act = int(snap.action)
@@ -219,11 +222,11 @@ def test_a_points_random_seed_follows_the_environments_name_not_its_place_in_env
 def test_estimators_equal_the_training_scripts_bit_for_bit(name, env_id):
     module, ppo = script(name), script(name.replace("capo", "ppo"))
     policy = fresh_policy(module, env_id, seed=1)
-    sims = [omega_mc.make_sim(env_id) for _ in range(4)]
+    sims = [omega_estimator.make_sim(env_id) for _ in range(4)]
     # two columns meet the time limit of 999
-    batch, _, _ = omega_mc.collect(policy, sims, 64, [0, 30, 960, 990], set(), seed=2)
+    batch, _, _ = omega_estimator.collect(policy, sims, 64, [0, 30, 960, 990], set(), seed=2)
     args = module.Args()
-    est = omega_mc.estimators(
+    est = omega_estimator.estimators(
         omega_mc.load_script(f"{name}.py"), batch, args.gamma, args.lambda_s, args.lambda_l, args.window
     )
     # main()'s lines, on the same batch
@@ -275,9 +278,9 @@ def test_estimators_equal_the_training_scripts_bit_for_bit(name, env_id):
 
 @pytest.mark.parametrize("kind", ["Discrete", "Continuous"])
 def test_batch_bootstraps_a_time_limit_from_the_final_observation(kind):
-    policy = omega_mc.Policy(StubAgent(kind == "Continuous"), None, None, (1,))  # acts 0; V(s) = 10 s + 1
-    sims = [omega_mc.make_sim(f"CountTrunc{kind}-v0") for _ in range(2)]
-    batch, _, returns = omega_mc.collect(policy, sims, 8, [0, 0], set(), seed=0)
+    policy = omega_estimator.Policy(StubAgent(kind == "Continuous"), None, None, (1,))  # acts 0; V(s) = 10 s + 1
+    sims = [omega_estimator.make_sim(f"CountTrunc{kind}-v0") for _ in range(2)]
+    batch, _, returns = omega_estimator.collect(policy, sims, 8, [0, 0], set(), seed=0)
     assert batch["obs"][:, 0, 0].tolist() == [0, 1, 2, 0, 1, 2, 0, 1]
     assert batch["episode_ends"][:, 0].tolist() == [0, 0, 1, 0, 0, 1, 0, 0]
     assert batch["terminated"].eq(0).all() and batch["rewards"].eq(1).all()
@@ -287,9 +290,9 @@ def test_batch_bootstraps_a_time_limit_from_the_final_observation(kind):
 
 @pytest.mark.parametrize("kind", ["Discrete", "Continuous"])
 def test_batch_does_not_bootstrap_a_termination(kind):
-    policy = omega_mc.Policy(StubAgent(kind == "Continuous"), None, None, (1,))
-    sims = [omega_mc.make_sim(f"CountTerm{kind}-v0") for _ in range(2)]
-    batch, _, _ = omega_mc.collect(policy, sims, 8, [0, 0], set(), seed=0)
+    policy = omega_estimator.Policy(StubAgent(kind == "Continuous"), None, None, (1,))
+    sims = [omega_estimator.make_sim(f"CountTerm{kind}-v0") for _ in range(2)]
+    batch, _, _ = omega_estimator.collect(policy, sims, 8, [0, 0], set(), seed=0)
     assert batch["terminated"][:, 1].tolist() == [0, 0, 1, 0, 0, 1, 0, 0]
     assert torch.equal(batch["episode_ends"], batch["terminated"])
     module = script("capo_discrete")
@@ -301,19 +304,19 @@ def test_batch_does_not_bootstrap_a_termination(kind):
 def test_snapshots_repeat_the_batch_step_and_mc_uses_the_batch_action():
     module = script("capo_discrete")
     policy = fresh_policy(module, "CartPole-v1")
-    sims = [omega_mc.make_sim("CartPole-v1") for _ in range(2)]
+    sims = [omega_estimator.make_sim("CartPole-v1") for _ in range(2)]
     picks = {(3, 0), (10, 1), (20, 0)}
-    batch, snaps, _ = omega_mc.collect(policy, sims, 24, [5, 17], picks, seed=4)
+    batch, snaps, _ = omega_estimator.collect(policy, sims, 24, [5, 17], picks, seed=4)
     for (t, i), snap in snaps.items():
         assert torch.equal(policy.obs(snap.raw_obs[None])[0], batch["obs"][t, i])
         assert int(snap.action) == int(batch["actions"][t, i])
-    omega_mc.verify(list(snaps.values()), "CartPole-v1")
+    omega_estimator.verify(list(snaps.values()), "CartPole-v1")
 
 
 def test_frozen_normalisation_is_trainings_formula_per_set_of_statistics():
     agent = script("capo_continuous").Agent(2, 1)
     stats = {"mean": torch.tensor([[1.0, -2.0], [0.0, 5.0]]), "var": torch.tensor([[4.0, 0.25], [1.0, 1e-6]])}
-    policy = omega_mc.Policy(agent, stats, {"var": torch.tensor([3.0, 0.01])}, (2,))
+    policy = omega_estimator.Policy(agent, stats, {"var": torch.tensor([3.0, 0.01])}, (2,))
     raw = np.array([[3.0, -1.0], [3.0, 100.0]], np.float32)
     expected = np.clip(
         (raw - stats["mean"].numpy().astype(np.float64)) / np.sqrt(stats["var"].numpy().astype(np.float64) + 1e-8),
@@ -323,7 +326,7 @@ def test_frozen_normalisation_is_trainings_formula_per_set_of_statistics():
     # row i with set i; 100 clipped to 10
     assert torch.equal(policy.obs(raw, [0, 1]), torch.from_numpy(expected.astype(np.float32)))
     assert np.allclose(policy.reward(np.array([1.0, 1.0]), [0, 1]), [1 / np.sqrt(3.0 + 1e-8), 10.0])
-    single = omega_mc.Policy(agent, {"mean": stats["mean"][:1], "var": stats["var"][:1]}, None, (2,))
+    single = omega_estimator.Policy(agent, {"mean": stats["mean"][:1], "var": stats["var"][:1]}, None, (2,))
     assert torch.equal(
         single.obs(raw),
         torch.from_numpy(
@@ -339,7 +342,7 @@ def test_frozen_normalisation_is_trainings_formula_per_set_of_statistics():
 )
 def test_an_environment_whose_state_cannot_be_restored_is_refused_in_one_sentence(env_id, why):
     with pytest.raises(SystemExit) as e:
-        omega_mc.check_restorable(env_id)
+        omega_estimator.check_restorable(env_id)
     message = str(e.value)
     assert message.startswith(f"error: {env_id}: its state cannot be restored exactly") and why in message
     assert message.endswith(".") and ". " not in message.removeprefix("error: ") and "\n" not in message
@@ -347,15 +350,15 @@ def test_an_environment_whose_state_cannot_be_restored_is_refused_in_one_sentenc
 
 @pytest.mark.parametrize("env_id", ["CartPole-v1", "Acrobot-v1", "MountainCarContinuous-v0"])
 def test_the_classic_control_environments_are_restorable(env_id):
-    assert omega_mc.check_restorable(env_id) is None  # a refusal raises SystemExit
-    sim = omega_mc.make_sim(env_id)
+    assert omega_estimator.check_restorable(env_id) is None  # a refusal raises SystemExit
+    sim = omega_estimator.make_sim(env_id)
     sim.reset(seed=3)
     space = sim.core.action_space
     space.seed(3)
     copy = sim.copy()
     for action in [space.sample() for _ in range(50)]:  # the copy repeats the original's steps exactly
         action = action - sim.start if sim.discrete else action
-        assert omega_mc.same_step(sim.step(action), copy.step(action))
+        assert omega_estimator.same_step(sim.step(action), copy.step(action))
 
 
 @needs_mujoco
@@ -363,8 +366,8 @@ def test_the_classic_control_environments_are_restorable(env_id):
 def test_mujoco_locomotion_is_restorable_and_a_batch_state_repeats_its_step(env_id):
     import copy as copying
 
-    assert omega_mc.check_restorable(env_id) is None
-    sim = omega_mc.make_sim(env_id)
+    assert omega_estimator.check_restorable(env_id) is None
+    sim = omega_estimator.make_sim(env_id)
     sim.reset(seed=3)
     for _ in range(20):
         sim.step(np.full(sim.core.action_space.shape, 0.5, np.float32))
@@ -376,17 +379,17 @@ def test_mujoco_locomotion_is_restorable_and_a_batch_state_repeats_its_step(env_
     assert twin.elapsed == sim.elapsed == 20
     # the tool's own check on a batch: a copy of each picked state, stepped with the batch's action, repeats its step
     policy = fresh_policy(script("capo_continuous"), env_id)
-    sims = [omega_mc.make_sim(env_id) for _ in range(2)]
-    batch, snaps, _ = omega_mc.collect(policy, sims, 40, [7, 30], {(3, 0), (25, 1), (39, 0)}, seed=2)
+    sims = [omega_estimator.make_sim(env_id) for _ in range(2)]
+    batch, snaps, _ = omega_estimator.collect(policy, sims, 40, [7, 30], {(3, 0), (25, 1), (39, 0)}, seed=2)
     assert len(snaps) == 3
-    omega_mc.verify(list(snaps.values()), env_id)  # refuses (SystemExit) if any copy parts from the batch
+    omega_estimator.verify(list(snaps.values()), env_id)  # refuses (SystemExit) if any copy parts from the batch
 
 
 @needs_mujoco
 def test_a_released_mujoco_core_is_reused_and_keeps_nothing_of_its_last_state():
     # building MuJoCo envs leaks native memory, so copies reuse released cores: a reused one must be the new state only
-    omega_mc.SPARE_CORES.clear()
-    sim = omega_mc.make_sim("Hopper-v4")
+    omega_estimator.SPARE_CORES.clear()
+    sim = omega_estimator.make_sim("Hopper-v4")
     sim.reset(seed=4)
     push = np.full(sim.core.action_space.shape, 0.4, np.float32)
     for _ in range(10):
@@ -396,14 +399,16 @@ def test_a_released_mujoco_core_is_reused_and_keeps_nothing_of_its_last_state():
         first.step(-push)
     core = first.core
     first.release()
-    assert first.core is None and omega_mc.SPARE_CORES["Hopper-v4"] == [core]
+    assert first.core is None and omega_estimator.SPARE_CORES["Hopper-v4"] == [core]
     sim.step(push)
     second = sim.copy()
-    assert second.core is core and omega_mc.SPARE_CORES["Hopper-v4"] == [] and second.elapsed == sim.elapsed == 11
+    assert (
+        second.core is core and omega_estimator.SPARE_CORES["Hopper-v4"] == [] and second.elapsed == sim.elapsed == 11
+    )
     rng = np.random.default_rng(0)
     for action in rng.uniform(-1, 1, size=(60,) + push.shape).astype(np.float32):
-        assert omega_mc.same_step(sim.step(action), second.step(action))
-    omega_mc.SPARE_CORES.clear()
+        assert omega_estimator.same_step(sim.step(action), second.step(action))
+    omega_estimator.SPARE_CORES.clear()
 
 
 def test_a_point_is_written_whole_or_not_at_all(tmp_path, monkeypatch):
