@@ -38,14 +38,16 @@ from pathlib import Path
 import tyro
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from code_hash import canonical, local_modules, normalised_tree, tree_sha256  # noqa: E402
+import benchmark_plan  # noqa: E402
+import benchmark_store  # noqa: E402
+from code_hash import CODE_HASH_SCHEME, canonical, local_modules, normalised_tree, tree_sha256  # noqa: E402
 
 import benchmark  # noqa: E402
 
-ROOT = benchmark.ROOT
+ROOT = benchmark_plan.ROOT
 SCRIPTS = ("capo_discrete.py", "capo_continuous.py", "ppo_discrete.py", "ppo_continuous.py", "a2c.py")
 # the seed, the budget, folders, threads, checkpoints: not what trains
-NOT_SETTINGS = benchmark.SET_BY_RUNNER - {"env_id"}
+NOT_SETTINGS = benchmark_plan.SET_BY_RUNNER - {"env_id"}
 EVAL_EPISODES = 3
 
 
@@ -155,8 +157,8 @@ def strip_annotations(node, name):
 def cell_settings(cell: str) -> tuple[dict, list[str]]:
     """The settings of an ENV:ARM cell at the presets, and the flags of its seed-1 run at the full budget."""
     env_id, _, arm = cell.partition(":")
-    run = benchmark.build_grid(benchmark.Args(envs=(env_id,), algos=(arm,), seeds=(1,)))[0]
-    return settings({"script": run.script, "args": benchmark.full_args(run)}), [
+    run = benchmark_plan.build_grid(benchmark.Args(envs=(env_id,), algos=(arm,), seeds=(1,)))[0]
+    return settings({"script": run.script, "args": benchmark_store.full_args(run)}), [
         "--env-id",
         run.env_id,
         "--seed",
@@ -195,9 +197,9 @@ def train_both_ways(version: Path, config: dict, out: Path) -> None:
                 "params": [a.state_dict() for a in agents],
                 "scalars": scalars(Path(tmp), f"K{K}__"),
                 "evaluations": [
-                    benchmark.evaluate_model(
+                    benchmark_store.evaluate_model(
                         Path(tmp) / f"K{K}__{1 + k}" / f"{args.exp_name}.pt",
-                        benchmark.EVAL_SEED_OFFSET + 1 + k,
+                        benchmark_store.EVAL_SEED_OFFSET + 1 + k,
                         EVAL_EPISODES,
                         module,
                     )["returns"]
@@ -391,7 +393,7 @@ def apply(args: Apply) -> None:
                 "old_code_hash_scheme": meta.get("code_hash_scheme"),
             },
         ]
-        meta["script_code_sha256"], meta["code_hash_scheme"] = now[meta["script"]], benchmark.CODE_HASH_SCHEME
+        meta["script_code_sha256"], meta["code_hash_scheme"] = now[meta["script"]], CODE_HASH_SCHEME
         todo.append((path, r))
     for line in left:
         print(line)

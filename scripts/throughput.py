@@ -31,9 +31,8 @@ import torch
 import tyro
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+from benchmark_plan import PAPER_ENVS, ROOT, preset_flags, script_for  # noqa: E402
 from evaluate import load_script  # noqa: E402
-
-from benchmark import PAPER_ENVS, ROOT, preset_flags, script_for  # noqa: E402
 
 PHASES = ("env", "inference", "rollout_other", "advantages", "update")
 

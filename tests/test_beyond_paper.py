@@ -11,6 +11,9 @@ from conftest import needs_mujoco
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "scripts"))
+import benchmark_plan  # noqa: E402
+import benchmark_store  # noqa: E402
+
 import benchmark  # noqa: E402
 
 MUJOCO = ("Hopper-v4", "Walker2d-v4", "HalfCheetah-v4", "InvertedPendulum-v4", "Humanoid-v4", "Pusher-v5")
@@ -56,9 +59,9 @@ def test_a_mujoco_env_trains_two_iterations_and_is_evaluated(script, tmp_path):
 
 def test_the_mujoco_presets_are_cleanrls_continuous_ppo():
     path = ROOT / "scripts" / "presets.toml"
-    presets = benchmark.read_presets(path)
-    benchmark.validate_presets(presets, MUJOCO, path)  # every key a setting of the scripts it reaches, of its type
-    grid = benchmark.build_grid(benchmark.Args(envs=MUJOCO, algos=("ppo+ref", "capo+ref"), seeds=(1,)))
+    presets = benchmark_plan.read_presets(path)
+    benchmark_plan.validate_presets(presets, MUJOCO, path)  # every key a setting of the scripts it reaches, of its type
+    grid = benchmark_plan.build_grid(benchmark.Args(envs=MUJOCO, algos=("ppo+ref", "capo+ref"), seeds=(1,)))
     assert [(r.env_id, r.script) for r in grid] == [
         (e, s) for e in MUJOCO for s in ("ppo_continuous.py", "capo_continuous.py")
     ]
@@ -87,13 +90,13 @@ def test_the_mujoco_presets_are_cleanrls_continuous_ppo():
         truncation="terminal",
     )
     for run in grid:
-        args = benchmark.full_args(run)
+        args = benchmark_store.full_args(run)
         assert {k: args[k] for k in cleanrl} == cleanrl, run.name
         assert benchmark.checkpoint_every(run.env_id, benchmark.Args()) == (
             100_000 if run.env_id == "Humanoid-v4" else 200_000
         )
-    assert benchmark.MUJOCO_ENVS == MUJOCO
-    capo = benchmark.full_args(grid[1])
+    assert benchmark_plan.MUJOCO_ENVS == MUJOCO
+    capo = benchmark_store.full_args(grid[1])
     assert (capo["lambda_s"], capo["lambda_l"], capo["eps_min"], capo["eps_max"]) == (0.85, 0.97, 0.08, 0.25)
 
 

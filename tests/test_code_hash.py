@@ -13,10 +13,10 @@ import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "scripts"))
+import benchmark_plan  # noqa: E402
+import benchmark_store  # noqa: E402
 import code_hash  # noqa: E402
 import migrate_code_hash  # noqa: E402
-
-import benchmark  # noqa: E402
 
 SCRIPTS = ["capo_discrete.py", "capo_continuous.py", "ppo_discrete.py", "ppo_continuous.py", "a2c.py"]
 # Syntax the scripts use and more: decorators, annotations, defaults, f-strings with specs and conversions, comprehensions,
@@ -105,7 +105,7 @@ def test_the_fingerprint_is_the_same_under_every_python_found(tmp_path):
     # pinned: a change of the scheme would make every stored run stale, so it must be seen here first
     assert first["snippet.py"] == "ed9bad23c6291d7e1517308975c7c120de7799f8f4d230a866a2901c4ac7b4cf"
     for s in SCRIPTS:
-        assert first[s] == benchmark.script_code_sha256(s)
+        assert first[s] == benchmark_store.script_code_sha256(s)
 
 
 def test_comments_docstrings_and_definition_order_are_not_code_one_token_is():
@@ -208,14 +208,14 @@ def test_the_migration_refuses_a_run_it_cannot_check_and_changes_nothing(tmp_pat
 
 
 def test_a_run_with_the_old_hash_is_stale_and_says_how_to_convert_it(tmp_path):
-    run = benchmark.Run("CartPole-v1", "ppo", 1, "ppo_discrete.py", ())
-    meta = {**benchmark.fingerprint(run)}
+    run = benchmark_plan.Run("CartPole-v1", "ppo", 1, "ppo_discrete.py", ())
+    meta = {**benchmark_store.fingerprint(run)}
     path = tmp_path / "seed1.json"
     path.write_text(json.dumps({"meta": meta}))
-    assert benchmark.staleness(run, path) is None
+    assert benchmark_store.staleness(run, path) is None
     del meta["code_hash_scheme"]
     path.write_text(json.dumps({"meta": meta}))
-    assert "python scripts/migrate_code_hash.py" in benchmark.staleness(run, path)
+    assert "python scripts/migrate_code_hash.py" in benchmark_store.staleness(run, path)
 
 
 def test_scheme_3_covers_the_local_modules_a_script_imports_and_their_own(tmp_path):
@@ -237,11 +237,11 @@ def test_scheme_3_covers_the_local_modules_a_script_imports_and_their_own(tmp_pa
 
 
 def test_a_run_of_other_code_says_that_a_proof_can_rekey_it(tmp_path):
-    run = benchmark.Run("CartPole-v1", "ppo", 1, "ppo_discrete.py", ())
-    meta = {**benchmark.fingerprint(run), "script_code_sha256": "ab" * 32, "code_hash_scheme": 2}
+    run = benchmark_plan.Run("CartPole-v1", "ppo", 1, "ppo_discrete.py", ())
+    meta = {**benchmark_store.fingerprint(run), "script_code_sha256": "ab" * 32, "code_hash_scheme": 2}
     path = tmp_path / "seed1.json"
     path.write_text(json.dumps({"meta": meta}))
-    assert benchmark.staleness(run, path) == (
+    assert benchmark_store.staleness(run, path) == (
         "made by another version of ppo_discrete.py (its code differs; scripts/rekey.py "
         "re-keys the runs of a version proven to train alike)"
     )

@@ -12,9 +12,9 @@ import torch
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "scripts"))
+import benchmark_plan  # noqa: E402
+import benchmark_store  # noqa: E402
 import rekey  # noqa: E402
-
-import benchmark  # noqa: E402
 
 
 def test_same_means_bit_for_bit_with_nan_equal_to_nan():
@@ -65,8 +65,8 @@ def test_each_old_definition_is_found_in_the_script_or_its_module(tmp_path):
 
 def proof_and_store(tmp_path, outcome="same"):
     """A store of two runs of ppo_discrete.py (one made by the proof's old code, one by yet another) and a proof."""
-    run = benchmark.Run("CartPole-v1", "ppo", 1, "ppo_discrete.py", ("--total-timesteps", "500000"))
-    meta = {**benchmark.fingerprint(run), "script_code_sha256": "ab" * 32, "code_hash_scheme": 2}
+    run = benchmark_plan.Run("CartPole-v1", "ppo", 1, "ppo_discrete.py", ("--total-timesteps", "500000"))
+    meta = {**benchmark_store.fingerprint(run), "script_code_sha256": "ab" * 32, "code_hash_scheme": 2}
     store = tmp_path / "store"
     for seed, digest in ((1, "ab" * 32), (2, "cd" * 32)):
         path = store / "CartPole-v1" / "ppo" / f"seed{seed}.json"
@@ -113,8 +113,8 @@ def test_apply_rekeys_the_runs_of_the_old_code_the_proof_covers_and_leaves_the_r
     assert (store / "CartPole-v1" / "ppo" / "seed2.json").read_bytes() == before[
         store / "CartPole-v1" / "ppo" / "seed2.json"
     ]
-    run = benchmark.Run("CartPole-v1", "ppo", 1, "ppo_discrete.py", ("--total-timesteps", "500000"))
-    assert benchmark.staleness(run, store / "CartPole-v1" / "ppo" / "seed1.json") is None  # current now
+    run = benchmark_plan.Run("CartPole-v1", "ppo", 1, "ppo_discrete.py", ("--total-timesteps", "500000"))
+    assert benchmark_store.staleness(run, store / "CartPole-v1" / "ppo" / "seed1.json") is None  # current now
 
 
 @pytest.mark.parametrize(

@@ -15,6 +15,9 @@ import torch
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "scripts"))
+import benchmark_estimate  # noqa: E402
+import benchmark_plan  # noqa: E402
+import benchmark_store  # noqa: E402
 import code_hash  # noqa: E402
 import evaluate  # noqa: E402
 
@@ -81,7 +84,16 @@ def code_tree(tmp_path) -> Path:
         "machinery.py",
     ):
         shutil.copy(ROOT / name, root / name)
-    for name in ("benchmark.py", "code_hash.py", "evaluate.py", "presets.toml"):
+    for name in (
+        "benchmark.py",
+        "benchmark_estimate.py",
+        "benchmark_plan.py",
+        "benchmark_slurm.py",
+        "benchmark_store.py",
+        "code_hash.py",
+        "evaluate.py",
+        "presets.toml",
+    ):
         shutil.copy(ROOT / "scripts" / name, root / "scripts" / name)
     return root
 
@@ -139,8 +151,8 @@ def test_a_comment_or_a_reordering_keeps_results_current_a_changed_default_makes
 # --- 3. a checkpoint is removed only when it is not this group's ------------------------------------------------
 def test_checkpoint_is_removed_only_on_a_mismatch_and_kept_on_an_unexpected_error(tmp_path, monkeypatch):
     args = tiny_args(tmp_path)
-    group = tuple(benchmark.build_grid(args))
-    made = [benchmark.fingerprint(run) for run in group]
+    group = tuple(benchmark_plan.build_grid(args))
+    made = [benchmark_store.fingerprint(run) for run in group]
     folder = tmp_path / "runs" / group[0].name
     folder.mkdir(parents=True)
     checkpoint, started = folder / "checkpoint.pt", folder / "process.json"
@@ -238,7 +250,7 @@ def test_a_failed_seed_loses_only_itself_and_a_restart_trains_only_it(tmp_path, 
     assert first["returns"] == [[512, 10.0]] and first["meta"]["process"]["failed_seeds"] == [2]
     assert first["evaluation"] == {
         "episodes": 10,
-        "env_seed": benchmark.EVAL_SEED_OFFSET + 1,
+        "env_seed": benchmark_store.EVAL_SEED_OFFSET + 1,
         "model": str(runs / "CartPole-v1__ppo__seed1/ppo_discrete.pt"),
     }
     assert "--save-model" in first["meta"]["command"]
@@ -273,10 +285,14 @@ def test_result_records_a_deterministic_evaluation_that_evaluate_py_reproduces(t
     assert r.returncode == 0, r.stdout + r.stderr
     data = json.loads((tmp_path / "results/CartPole-v1/ppo/seed1.json").read_text())
     ev = data["evaluation"]
-    assert ev["episodes"] == benchmark.EVAL_EPISODES == 10 and len(ev["returns"]) == 10 and ev["deterministic"] is True
+    assert (
+        ev["episodes"] == benchmark_store.EVAL_EPISODES == 10
+        and len(ev["returns"]) == 10
+        and ev["deterministic"] is True
+    )
     assert ev["mean"] == pytest.approx(np.mean(ev["returns"])) and ev["std"] == pytest.approx(np.std(ev["returns"]))
     # CartPole's shortest episode is 8+ steps
-    assert ev["env_seed"] == benchmark.EVAL_SEED_OFFSET + 1 and all(r >= 8 for r in ev["returns"])
+    assert ev["env_seed"] == benchmark_store.EVAL_SEED_OFFSET + 1 and all(r >= 8 for r in ev["returns"])
     assert "evaluation" not in data["meta"] and "episodes" not in data["meta"]["args"]  # not a setting of the run
     model = tmp_path / "runs/CartPole-v1__ppo__seed1/ppo_discrete.pt"
     again = evaluate.main(evaluate.Args(model=model, episodes=10, seed=ev["env_seed"]))
@@ -341,11 +357,11 @@ def test_wall_time_estimate_by_hand(tmp_path):
 
     def group(env_id, algo, seeds, steps):
         return tuple(
-            benchmark.Run(
+            benchmark_plan.Run(
                 env_id,
                 algo,
                 s,
-                benchmark.script_for(algo, env_id),
+                benchmark_plan.script_for(algo, env_id),
                 ("--total-timesteps", str(steps), "--gamma", "0.99"),
             )
             for s in seeds
@@ -360,7 +376,7 @@ def test_wall_time_estimate_by_hand(tmp_path):
         group("LunarLander-v3", "capo", (1, 2, 3), 30_000),
         group("MountainCarContinuous-v0", "ppo", (1,), 10_000),
     ]  # no speed anywhere
-    est = benchmark.wall_estimate(groups, res, workers=2, throughput_dir=bench)
+    est = benchmark_estimate.wall_estimate(groups, res, workers=2, throughput_dir=bench)
     # in order on 2 slots: 40 | 20, then 100 takes the slot free at 20 (ends 120), 90 the one free at 40 (ends 130)
     assert est["total"] == pytest.approx(130.0)
     # each alone
@@ -370,7 +386,7 @@ def test_wall_time_estimate_by_hand(tmp_path):
         (groups[3], "benchmark/throughput.json at 1 seed(s) per process, x 0.67 for 3"),
     ]
     # beyond the largest size measured the gain is held: 7 seeds share 3.0
-    assert benchmark.per_seed_factor(7, benchmark.packing_gains(bench)) == pytest.approx(3 / 7)
+    assert benchmark_estimate.per_seed_factor(7, benchmark_estimate.packing_gains(bench)) == pytest.approx(3 / 7)
     assert est["unknown"] == [groups[4]]
 
 
@@ -379,19 +395,23 @@ def test_a_lambda_arm_is_estimated_from_its_arm_without_the_switch(tmp_path):
     store_result(res, "Acrobot-v1", "ppo+ref", 1, 500.0, seeds=[1, 2])
     store_result(res, "Acrobot-v1", "ppo", 1, 4000.0, seeds=[1, 2])  # another setting: not the same work
     runs = [
-        benchmark.Run("Acrobot-v1", "ppo+lam97+ref", s, "ppo_discrete.py", ("--total-timesteps", "50000"))
+        benchmark_plan.Run("Acrobot-v1", "ppo+lam97+ref", s, "ppo_discrete.py", ("--total-timesteps", "50000"))
         for s in (1, 2)
     ]
-    assert benchmark.group_seconds([tuple(runs)], res, tmp_path) == [(100.0, "the store's ppo+ref")]  # 50000 / 500
+    assert benchmark_estimate.group_seconds([tuple(runs)], res, tmp_path) == [
+        (100.0, "the store's ppo+ref")
+    ]  # 50000 / 500
     # its own runs come first, and are no fallback
     store_result(res, "Acrobot-v1", "ppo+lam97+ref", 3, 250.0, seeds=[1, 2])
-    assert benchmark.group_seconds([tuple(runs)], res, tmp_path) == [(200.0, None)]
+    assert benchmark_estimate.group_seconds([tuple(runs)], res, tmp_path) == [(200.0, None)]
 
 
 def test_makespan_does_not_split_a_process_across_slots():
-    assert benchmark.makespan([60.0, 60.0, 60.0], workers=2) == 120.0  # not 90: the third runs alone after
-    assert benchmark.makespan([10.0, 50.0, 30.0, 20.0], workers=2) == 60.0  # 10 | 50; 30 after 10 (40); 20 after 40
-    assert benchmark.makespan([45.0], workers=2) == 45.0 and benchmark.makespan([], workers=2) == 0.0
+    assert benchmark_estimate.makespan([60.0, 60.0, 60.0], workers=2) == 120.0  # not 90: the third runs alone after
+    assert (
+        benchmark_estimate.makespan([10.0, 50.0, 30.0, 20.0], workers=2) == 60.0
+    )  # 10 | 50; 30 after 10 (40); 20 after 40
+    assert benchmark_estimate.makespan([45.0], workers=2) == 45.0 and benchmark_estimate.makespan([], workers=2) == 0.0
 
 
 def test_dry_run_prints_the_estimate_from_the_store(tmp_path, capsys):
