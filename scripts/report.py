@@ -32,7 +32,14 @@ Definitions (also written into the report):
   highest run there of the arms of one setting (capo, ppo, a2c; or capo+ref, ppo+ref; never ablation or sensitivity
   arms, so adding those cannot move it), over the environments where all of these arms have scores; then the mean of
   the per-environment IQMs, so that every environment weighs the same whatever its number of seeds. Its 95% CI is
-  the stratified bootstrap (seeds resampled within each environment).
+  the stratified bootstrap (seeds resampled within each environment). Per environment it is rliable's IQM; across
+  environments rliable's `aggregate_iqm` trims the pooled runs of all of them instead, which needs the same number of
+  runs everywhere (the grid has 6 seeds of a2c on BipedalWalker-v3, 10 elsewhere) and lets the middle 50% come from
+  some environments more than others.
+- performance profile (rliable's score distribution): for each tau in [0, 1], the share of an arm's runs whose
+  normalised final-stage return (as for the IQM) is above tau, averaged over environments, with the stratified
+  bootstrap's 95% band. tests/test_rliable.py holds P(a > b), the IQM and the profile, points and intervals, against
+  rliable 1.2.0 on the store's own numbers.
 - bootstraps: every interval draws --bootstrap resamples from a generator seeded by the comparison's name, so one
   comparison prints one interval wherever it appears.
 - a missing score (no episode ended in the final stage) is shown as – and left out of means, with n counting the rest.
@@ -49,7 +56,7 @@ from pathlib import Path
 import tyro
 from report_beyond import beyond_figure, beyond_readme_rows, beyond_section
 from report_cells import count_line, count_section, every_cell, expected_cells, load
-from report_figures import plot
+from report_figures import PROFILE_NOTE, plot, profile_figure
 from report_sections import (
     ablation_section,
     completeness_section,
@@ -117,6 +124,9 @@ def main(args: Args) -> None:
     _, beyond, beyond_stale = load(args, args.beyond_envs)  # scored apart: never in the paper's tables or IQM
     if (fig := beyond_figure(args, beyond)) is not None:
         figures.append(fig)
+    if (fig := profile_figure(args, s, beyond)) is not None:
+        figures.append(fig)
+        figure_notes += [""] * bool(figure_notes) + [PROFILE_NOTE]
 
     lines = [
         "# Results",

@@ -312,3 +312,22 @@ def load(args: Args, envs: tuple[str, ...]) -> tuple[dict, Scored, dict]:
 
 def sensitivity_envs(args: Args, s: Scored) -> list[str]:
     return [e for e in args.envs if any(s.seeds(e, f"capo{c}") and s.seeds(e, f"ppo{c}") for c in args.cells if c)]
+
+
+def setting_groups(arms: tuple[str, ...]) -> list[list[str]]:
+    """The arms grouped by setting (capo, ppo, a2c; capo+ref, ppo+ref): the arms an IQM or profile compares."""
+    groups = {}
+    for arm in arms:
+        groups.setdefault(arm.partition("+")[2], []).append(arm)
+    return list(groups.values())
+
+
+def normalised_scores(s: Scored, envs, arms: list[str]) -> tuple[list[str], dict[str, list[np.ndarray]]]:
+    """Final-stage returns normalised per environment to [0, 1] by the lowest and highest run there of `arms`, over
+    the environments where all of them have scores: those environments, and each arm's scores in their order."""
+    envs = [e for e in envs if all(len(finite(s.scores(e, a))) for a in arms)]
+    bounds = {}
+    for env_id in envs:
+        every = np.concatenate([finite(s.scores(env_id, a)) for a in arms])
+        bounds[env_id] = every.min(), max(every.max() - every.min(), 1e-12)
+    return envs, {arm: [(finite(s.scores(e, arm)) - bounds[e][0]) / bounds[e][1] for e in envs] for arm in arms}

@@ -7,7 +7,9 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
-from report_cells import Scored, sensitivity_envs
+from report_cells import Scored, normalised_scores, sensitivity_envs, setting_groups
+from report_stats import comparison_rng, stratified_bootstrap_profile
+from report_store import BEYOND_ARMS, SETTINGS
 
 if TYPE_CHECKING:
     from report import Args
@@ -159,3 +161,51 @@ def plot(args: Args, s: Scored) -> tuple[list[Path], list[str]]:
         else []
     )
     return paths, notes
+
+
+PROFILE_TAUS = np.linspace(0, 1, 101)
+PROFILE_NOTE = (
+    "performance_profiles: rliable's score distributions. Each panel compares the arms of one setting; on the x axis "
+    "a normalised final-stage return tau (per environment, as for the IQM), on the y axis the share of runs above it "
+    "(the mean over environments), with a 95% stratified-bootstrap band. A curve above another at every tau "
+    "dominates it; the area under a curve is the arm's mean normalised score."
+)
+
+
+def profile_figure(args: Args, s: Scored, beyond: Scored) -> Path | None:
+    """Performance profiles of each setting's arms on the paper's grid and of the MuJoCo arms beyond it."""
+    setting = lambda arms: SETTINGS["+" * ("+" in arms[0]) + arms[0].partition("+")[2]]  # noqa: E731
+    panels_ = [(s, args.envs, arms, f"paper's grid, {setting(arms)}") for arms in setting_groups(args.algos)]
+    panels_.append((beyond, args.beyond_envs, list(BEYOND_ARMS), "MuJoCo, reference PPO"))
+    drawn = [(sc, *normalised_scores(sc, envs, arms), arms, where) for sc, envs, arms, where in panels_]
+    drawn = [d for d in drawn if d[1]]
+    if not drawn:
+        return None
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = panels(plt, len(drawn), 3)
+    for ax, (_, envs, normalised, arms, where) in zip(axes, drawn):
+        for arm in arms:
+            name = f"profile of {arm} among {', '.join(arms)} on {', '.join(envs)}"
+            point, lo, hi = stratified_bootstrap_profile(
+                normalised[arm], PROFILE_TAUS, args.bootstrap, comparison_rng(name)
+            )
+            ax.plot(PROFILE_TAUS, point, label=arm, **style(arm))
+            ax.fill_between(PROFILE_TAUS, lo, hi, alpha=0.15, color=style(arm)["color"], linewidth=0)
+        ax.set(
+            title=f"{where}, {len(envs)} environments",
+            xlabel="normalised final-stage return tau",
+            ylabel="share of runs above tau",
+            xlim=(0, 1),
+            ylim=(0, 1.02),
+        )
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    args.figures_dir.mkdir(parents=True, exist_ok=True)
+    path = args.figures_dir / "performance_profiles.png"
+    fig.savefig(path, dpi=80)
+    plt.close(fig)
+    return path

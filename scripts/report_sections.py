@@ -15,10 +15,12 @@ from report_cells import (
     fmt_steps,
     interval,
     mean_std,
+    normalised_scores,
     poi_text,
     score,
     seed_list,
     sensitivity_envs,
+    setting_groups,
 )
 from report_stats import comparison_rng, finite, steps_to_threshold, stratified_bootstrap_iqm
 from report_store import (
@@ -142,20 +144,12 @@ def tables34_section(args: Args, s: Scored) -> list[str]:
 def iqm_section(args: Args, s: Scored) -> list[str]:
     """The IQM of each arm of the report, compared within its setting: the arms of one setting (capo, ppo, a2c; or
     capo+ref, ppo+ref) over the environments where all of them have scores, normalised by their runs there."""
-    groups = {}
-    for arm in args.algos:
-        groups.setdefault(arm.partition("+")[2], []).append(arm)
     rows = []
-    for arms in groups.values():
-        envs = [e for e in args.envs if all(len(finite(s.scores(e, a))) for a in arms)]
-        bounds = {}
-        for env_id in envs:
-            every = np.concatenate([finite(s.scores(env_id, a)) for a in arms])
-            bounds[env_id] = every.min(), max(every.max() - every.min(), 1e-12)
+    for arms in setting_groups(args.algos):
+        envs, normalised = normalised_scores(s, args.envs, arms)
         for arm in arms if envs else []:
-            normalised = [(finite(s.scores(e, arm)) - bounds[e][0]) / bounds[e][1] for e in envs]
             name = f"IQM of {arm} among {', '.join(arms)} on {', '.join(envs)}"
-            point, lo, hi = stratified_bootstrap_iqm(normalised, args.bootstrap, comparison_rng(name))
+            point, lo, hi = stratified_bootstrap_iqm(normalised[arm], args.bootstrap, comparison_rng(name))
             rows.append(f"| {arm} | {point:.3f} | [{lo:.3f}, {hi:.3f}] | {', '.join(arms)} | {', '.join(envs)} |")
     if not rows:
         return []

@@ -103,6 +103,23 @@ def stratified_bootstrap_iqm(groups: list[np.ndarray], n: int, rng: np.random.Ge
     return (point, *percentile_interval(samples))
 
 
+def score_distribution(groups: list[np.ndarray], taus: np.ndarray) -> np.ndarray:
+    """rliable's performance profile (its score distribution): for each tau, the share of an environment's runs whose
+    normalised score is above tau, then the mean over environments (each weighs the same, as in the IQM). Batched over
+    the leading axes of the groups (bootstrap resamples)."""
+    return np.mean([(np.asarray(g)[..., None] > taus).mean(-2) for g in groups], 0)
+
+
+def stratified_bootstrap_profile(
+    groups: list[np.ndarray], taus: np.ndarray, n: int, rng: np.random.Generator
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The score distribution at each tau with its 95% percentile band from n resamples of seeds within each
+    environment, as rliable's create_performance_profile."""
+    samples = score_distribution([resample(g, n, rng) for g in groups], taus)
+    lo, hi = np.percentile(samples, [2.5, 97.5], axis=0)
+    return score_distribution(groups, taus), lo, hi
+
+
 def finite(vals) -> np.ndarray:
     vals = np.asarray(vals, dtype=float)
     return vals[np.isfinite(vals)]

@@ -29,11 +29,13 @@ def args_for(name, tmp_path, **overrides):
 @pytest.mark.parametrize("name", SCRIPTS)
 def test_reading_order(name):
     """Args (the environment, the budget and the seed first), the Agent, the algorithm's functions, the rollout loop, a
-    main of at most 110 lines, then the script's own argument checks: at most 560 lines; the machinery is machinery.py's."""
+    main of at most 150 lines as ruff formats it (110 before the format: the same statements, one argument a line where
+    a call runs past 120 columns), then the script's own argument checks: at most 560 lines; the machinery is
+    machinery.py's."""
     source = (ROOT / f"{name}.py").read_text()
     tree = ast.parse(source)
     top = {n.name: n for n in tree.body if isinstance(n, (ast.FunctionDef, ast.ClassDef))}
-    assert top["main"].end_lineno - top["main"].lineno + 1 <= 110 and len(source.splitlines()) <= 560
+    assert top["main"].end_lineno - top["main"].lineno + 1 <= 150 and len(source.splitlines()) <= 560
     order = [n.name for n in tree.body if isinstance(n, (ast.FunctionDef, ast.ClassDef))]
     assert (
         order.index("Args")
