@@ -3,6 +3,7 @@ README rows and its figure."""
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import os
 from pathlib import Path
@@ -24,9 +25,9 @@ from report_cells import (
     seed_list,
 )
 from report_figures import draw_curves, panels
-from report_sections import evaluation_text, wall_time_section
+from report_sections import ablation_section, evaluation_text, wall_time_section
 from report_stats import finite, welch_from_stats
-from report_store import BEYOND_ARMS
+from report_store import BEYOND_ABLATIONS, BEYOND_ARMS, BEYOND_SEEDS
 from report_verdict import short_outcome, stale_arms
 
 if TYPE_CHECKING:
@@ -167,6 +168,8 @@ def beyond_section(args: Args, s: Scored, stale: dict) -> list[str]:
     if diffs := [d for e in args.beyond_envs if (d := s.difference(e, "capo+ref", "ppo+ref"))]:
         lines += ["", chance_line(diffs)]
     lines += [""] + [x for env_id in args.beyond_envs for x in (beyond_paragraph(args, s, env_id), "")]
+    mujoco = dataclasses.replace(args, envs=args.beyond_envs)
+    lines += ablation_section(mujoco, s, "###", "scripts/beyond_paper.sh")[1:]  # after a blank line already
     lines += [
         "### Anchor: our PPO beside CleanRL's published `ppo_continuous_action.py`",
         "",
@@ -192,22 +195,31 @@ def beyond_section(args: Args, s: Scored, stale: dict) -> list[str]:
             f"| {env_id} | {mean:.2f} ± {std:.2f}{other} | {ours_text} | "
             f"{'' if anchor is None else f'{anchor.diff:+.2f}'} | {'' if anchor is None else f'{interval(anchor.lo, anchor.hi)} (n={anchor.n_a}, 3)'} | {verdict} |"
         )
-    expected = {(e, a): tuple(range(1, 11)) for e in args.beyond_envs for a in BEYOND_ARMS}
+    n = {e: BEYOND_SEEDS.get(e, 10) for e in args.beyond_envs}
+    expected = {(e, a): tuple(range(1, n[e] + 1)) for e in args.beyond_envs for a in BEYOND_ARMS}
     expected |= {
-        (e, "capo-batch-mean+ref"): tuple(range(1, 11)) for e in args.beyond_envs if control_needed(s, e, "+ref")
+        (e, "capo-batch-mean+ref"): tuple(range(1, n[e] + 1))
+        for e in args.beyond_envs
+        if control_needed(s, e, "+ref") or e in BEYOND_SEEDS
     }
+    expected |= {(e, a): tuple(range(1, 11)) for e in args.beyond_envs for a in BEYOND_ABLATIONS.get(e, ())}
     missing = [
         f"{e} {a} seeds {seed_list(m)}"
         for (e, a), want in expected.items()
         if (m := sorted(set(want) - set(s.seeds(e, a)) - set(stale.get((e, a), {}))))
     ]
     old = [f"{e} {a} seeds {seed_list(seeds)}" for (e, a), seeds in stale.items()]
+    more = "".join(
+        f"; on {e} seeds 1-{n[e]} of those and of `capo-batch-mean+ref`, 1-10 of {', '.join(f'`{a}`' for a in arms)}"
+        for e, arms in BEYOND_ABLATIONS.items()
+        if e in args.beyond_envs
+    )
     lines += [
         "",
         "### Completeness",
         "",
         f"Expected: seeds 1-10 of {', '.join(BEYOND_ARMS)} on each, and of `capo-batch-mean+ref` where CAPO − PPO "
-        f"excludes 0. Missing: {'; '.join(missing) or 'none'}. Stale: {'; '.join(old) or 'none'}.",
+        f"excludes 0{more}. Missing: {'; '.join(missing) or 'none'}. Stale: {'; '.join(old) or 'none'}.",
     ]
     lines += wall_time_section(args, s, stale, "### Wall time")
     lines += [

@@ -68,6 +68,10 @@ BEYOND_ENVS = ("Hopper-v4", "Walker2d-v4", "HalfCheetah-v4", "InvertedPendulum-v
 
 
 BEYOND_ARMS = ("ppo+ref", "capo+ref")
+# issue 33: HalfCheetah-v4, the MuJoCo cell whose CAPO - PPO excluded 0 at 10 seeds, at 20 seeds (its batch-mean control
+# too) and CAPO's halves at 10
+BEYOND_SEEDS = {"HalfCheetah-v4": 20}
+BEYOND_ABLATIONS = {"HalfCheetah-v4": ("capo-adv-only+ref", "capo-clip-only+ref", "capo-shuffled+ref")}
 
 
 # The two settings of the verdict: CAPO and PPO at the paper's literal settings, and both under the reference PPO.
