@@ -462,3 +462,69 @@ def mc_returns(policy: Policy, snapshots: list[Snapshot], chunk: range, gamma: f
     for sim in sims:
         sim.release()
     return returns[0::2].reshape(len(snaps), R), returns[1::2].reshape(len(snaps), R)
+
+
+# --- the estimators' conditional means and variances (issue 34) -----------------------------------------------------
+def continuations(
+    policy: Policy,
+    module,
+    snap: Snapshot,
+    remaining: int,
+    M: int,
+    seed: int,
+    args_train,
+    bootstrap_truncation: bool = True,
+    gae_lambda: float = 0.95,
+) -> dict[str, np.ndarray]:
+    """M independent continuations of the batch from one sample: the batch's action first, then the policy, each from
+    a copy of the state with an environment random stream of its own, to the episode's end or the batch's
+    (`remaining` steps, the sample's own included), a time limit and the batch's end bootstrapped with the critic as
+    collect does. Returns each estimator at the sample in each continuation, computed by the training script's own
+    functions over the continuation as a batch column (estimators): M values per name, whose mean is
+    E[estimator | s, a] and whose variance is its conditional variance. Steps after an episode's end are never
+    needed: every estimator is cut there."""
+    sims = []
+    for stream in np.random.SeedSequence(seed).generate_state(M):
+        sim = snap.sim.copy()
+        sim.core.np_random = np.random.Generator(np.random.PCG64(int(stream)))
+        sims.append(sim)
+    raw, group = np.repeat(snap.raw_obs[None], M, axis=0), np.full(M, snap.column)
+    generator = torch.Generator().manual_seed(int(seed))
+    rewards, values, next_values = (np.zeros((remaining, M), dtype=np.float32) for _ in range(3))
+    terminated, ends = np.zeros((remaining, M), dtype=bool), np.ones((remaining, M), dtype=bool)
+    alive = np.ones(M, dtype=bool)
+    values[0] = policy.value(raw, group)
+    for k in range(remaining):
+        live = np.flatnonzero(alive)
+        if not len(live):
+            break
+        if k == 0:
+            actions = np.repeat(snap.action[None], M, axis=0)
+        else:
+            values[k, live] = next_values[k - 1, live]
+            actions = policy.sample(raw, policy.noise(M, generator), group)  # all M drawn: one stream whoever ended
+        for m in live:
+            obs, reward, term, trunc = sims[m].step(actions[m])
+            rewards[k, m] = policy.reward(np.float64(reward), snap.column)
+            if not bootstrap_truncation:
+                term = term or trunc
+            terminated[k, m], ends[k, m], raw[m] = term, term or trunc, obs
+            if term or trunc:
+                alive[m] = False
+                if trunc and not term:  # time limit: the true final observation's value
+                    next_values[k, m] = policy.value(obs[None], group[m : m + 1])[0]
+        if len(on := np.flatnonzero(alive)):
+            next_values[k, on] = policy.value(raw[on], group[on])
+    for sim in sims:
+        sim.release()
+    column = dict(
+        rewards=torch.from_numpy(rewards),
+        values=torch.from_numpy(values),
+        next_values=torch.from_numpy(next_values),
+        terminated=torch.from_numpy(terminated).float(),
+        episode_ends=torch.from_numpy(ends).float(),
+    )
+    est = estimators(
+        module, column, args_train.gamma, args_train.lambda_s, args_train.lambda_l, args_train.window, gae_lambda
+    )
+    return {name: est[name][0].double().numpy() for name in ("delta", "omega", *ESTIMATORS)}

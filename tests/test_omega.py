@@ -537,3 +537,39 @@ def test_the_study_reruns_bit_for_bit_at_toy_size_on_the_scripts_before_the_shar
     assert stored["old"].keys() == stored["new"].keys() and len(stored["old"]) > 5
     for k in (k for k in stored["old"] if not k.startswith("cpu_")):  # cpu_*: the point's measured cost, not a result
         assert np.array_equal(stored["old"][k], stored["new"][k], equal_nan=True), k
+
+
+# --- the estimators' conditional means (issue 34) ------------------------------------------------------------------
+def test_continuations_of_a_deterministic_policy_repeat_the_batchs_own_estimates():
+    # CartPole-v1 pushed right every step falls within the batch: every continuation is the batch's own column from
+    # the sample on, so each estimator (omega's window and both GAE cut at the episode's end) must come out as the
+    # batch's, in every one of the M copies
+    module = script("capo_discrete")
+    policy = biased_policy(module, "CartPole-v1", logits=(0.0, 40.0))
+    batch, snaps = snapshots_of(policy, "CartPole-v1", num_envs=2, num_steps=14)
+    args = module.Args()
+    est = omega_estimator.estimators(module, batch, args.gamma, args.lambda_s, args.lambda_l, args.window)
+    assert batch["episode_ends"].sum() >= 2  # the episodes end inside the batch
+    for snap, (t, i) in zip(snaps, sorted((t, i) for t in range(14) for i in range(2))):
+        got = omega_estimator.continuations(policy, module, snap, 14 - t, 3, seed=t, args_train=args)
+        for name, values in got.items():
+            np.testing.assert_allclose(values, float(est[name][t, i]), rtol=1e-5, atol=1e-6, err_msg=f"{name} {t, i}")
+
+
+def test_the_continuations_mean_of_gae_1_is_the_monte_carlo_q_value():
+    # E[GAE(1) | s, a] = Q(s, a) - V_critic(s) when every continuation ends in a termination: the continuations and
+    # the Monte Carlo estimator, written apart, must agree on Q to within their noise
+    module = script("capo_discrete")
+    policy = biased_policy(module, "CartPole-v1")  # pi = (0.25, 0.75) everywhere: CartPole falls in tens of steps
+    batch, snaps = snapshots_of(policy, "CartPole-v1", num_envs=1, num_steps=3)
+    args = module.Args()
+    _, _, q, _ = omega_estimator.mc_advantages(policy, snaps, gamma=args.gamma, h=2000, rollouts=400, seed=5)
+    for k, snap in enumerate(snaps):
+        got = omega_estimator.continuations(
+            policy, module, snap, 2000, 400, seed=11 + k, args_train=args, gae_lambda=1.0
+        )
+        q_cont = got["GAE(0.95)"] + float(batch["values"][k, 0])  # the name's lambda is gae_lambda's, here 1
+        assert np.ptp(q_cont) > 0  # a real spread, not one trajectory 400 times
+        se = math.hypot(q_cont.std(ddof=1) / 20, q[k].std(ddof=1) / 20)
+        assert abs(q_cont.mean() - q[k].mean()) < 4 * se, (q_cont.mean(), q[k].mean(), se)
+        assert np.all(got["omega"] >= 0) and np.all(got["omega"] <= 1)
