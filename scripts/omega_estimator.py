@@ -31,8 +31,12 @@ def refuse(message: str):
 
 
 # --- one point of one run --------------------------------------------------------------------------------------------
-def measure_point(module, env_id: str, state: dict, args_train, samples: int, rollouts: int, h: int, seed: int) -> dict:
-    """The batch, the estimators and A* at one checkpoint; per-sample arrays of the picked samples."""
+def measure_point(
+    module, env_id: str, state: dict, args_train, samples: int, rollouts: int, h: int, seed: int, continued: int = 0
+) -> dict:
+    """The batch, the estimators and A* at one checkpoint; per-sample arrays of the picked samples. With `continued`
+    M > 0 also each estimator's conditional mean E_<name> and variance Var_<name> (ddof 1) given the sample's state and
+    action, from M continuations of the batch from it (continuations)."""
     policy = load_policy(module, env_id, state)
     N, T = args_train.num_envs, args_train.num_steps
     sims = [make_sim(env_id) for _ in range(N)]
@@ -52,6 +56,13 @@ def measure_point(module, env_id: str, state: dict, args_train, samples: int, ro
     a_star, se, _, _ = mc_advantages(
         policy, snaps, args_train.gamma, h, rollouts, seed + 1, MUJOCO_COPIES if snaps and snaps[0].sim.mujoco else None
     )
+    mc_done = time.process_time()
+    bootstrap = getattr(args_train, "truncation", "bootstrap") == "bootstrap"
+    runs = [
+        continuations(policy, module, snap, T - t, continued, seed + 2 + k, args_train, bootstrap)
+        for k, (snap, (t, _)) in enumerate(zip(snaps, picks))
+        if continued
+    ]
     for snap in snaps:
         snap.sim.release()
     t_idx, i_idx = np.array([p[0] for p in picks]), np.array([p[1] for p in picks])
@@ -66,8 +77,13 @@ def measure_point(module, env_id: str, state: dict, args_train, samples: int, ro
         global_step=np.int64(state["global_step"]),
         episode_returns=np.asarray(episode_returns, dtype=np.float64),
         cpu_collect=np.float64(collected - started),
-        cpu_mc=np.float64(time.process_time() - collected),
+        cpu_mc=np.float64(mc_done - collected),
     )
+    if continued:
+        for name in ("omega", *ESTIMATORS):
+            values = np.stack([run[name] for run in runs])  # (samples, M)
+            out[f"E_{name}"], out[f"Var_{name}"] = values.mean(1), values.var(1, ddof=1)
+        out.update(continued=np.int64(continued), cpu_continued=np.float64(time.process_time() - mc_done))
     return out
 
 

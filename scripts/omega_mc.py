@@ -93,6 +93,10 @@ class Args:
     rollouts: int | None = None
     """Monte Carlo rollouts for Q(s, a) and as many for V(s), per sample (the issue asks for at least 16); default 48
     (32 on MuJoCo: MUJOCO_COUNTS)"""
+    continuations: int = 0
+    """M: continuations of the batch from each sample (the batch's action, then the policy to the episode's or the
+    batch's end), for each estimator's conditional mean and variance given the sample (issue 34: bias and variance
+    apart); 0: none, as the first study"""
     cut: float = 0.05
     """the Monte Carlo horizon h is the smallest with gamma^h <= cut (then the critic bootstraps)"""
     presets: Path = ROOT / "scripts" / "presets.toml"
@@ -123,7 +127,7 @@ def main(args: Args) -> None:
                 results[env_id][p].append(r)
                 cost["train"] += float(r.get("cpu_train", 0.0))
                 cost["collect"] += float(r["cpu_collect"])
-                cost["mc"] += float(r["cpu_mc"])
+                cost["mc"] += float(r["cpu_mc"]) + float(r.get("cpu_continued", 0.0))
     cost["total"] = cost["train"] + cost["collect"] + cost["mc"]
     plot(results, list(results), list(args.points), args.figure)
     text = write_report(args, results, settings, command, cost)
@@ -225,7 +229,9 @@ def compute_points(args: Args, module, env_id: str, seed: int, flags: dict, trai
     for k, p in enumerate(args.points):
         if paths[p].exists():
             continue
-        r = measure_point(module, env_id, states[p], train_args, samples, rollouts, h, point_seed(seed, env_id, k))
+        r = measure_point(
+            module, env_id, states[p], train_args, samples, rollouts, h, point_seed(seed, env_id, k), args.continuations
+        )
         r.update(
             cpu_train=np.float64(train_cpu / len(args.points)),
             budget=np.int64(budget),
@@ -250,9 +256,14 @@ def stored_point(args: Args, path: Path, train_args, setting: dict) -> dict:
         refuse(
             f"{path} holds {len(r['omega'])} samples, not --samples {samples}; remove {args.work_dir / 'mc'} to recompute."
         )
-    made = {"budget": setting["budget"], "rollouts": setting["rollouts"], "h": setting["h"]}
+    made = {
+        "budget": setting["budget"],
+        "rollouts": setting["rollouts"],
+        "h": setting["h"],
+        "continued": args.continuations,
+    }
     for key, value in made.items():
-        if int(r[key]) != value:
+        if int(r.get(key, 0)) != value:
             refuse(
                 f"{path} was computed with {key} {int(r[key])}, not {value}; remove {args.work_dir / 'mc'} to recompute."
             )

@@ -573,3 +573,22 @@ def test_the_continuations_mean_of_gae_1_is_the_monte_carlo_q_value():
         se = math.hypot(q_cont.std(ddof=1) / 20, q[k].std(ddof=1) / 20)
         assert abs(q_cont.mean() - q[k].mean()) < 4 * se, (q_cont.mean(), q[k].mean(), se)
         assert np.all(got["omega"] >= 0) and np.all(got["omega"] <= 1)
+
+
+def test_a_point_with_continuations_keeps_each_estimators_conditional_mean_and_variance(tmp_path, monkeypatch):
+    monkeypatch.setattr(sys, "argv", ["omega_mc.py"])
+    args = omega_mc.Args(
+        envs=("CartPole-v1",), seeds=(1,), budget=2048, points=(1.0,), samples=6, rollouts=2, continuations=5,
+        work_dir=tmp_path / "w", report=tmp_path / "OMEGA.md", figure=tmp_path / "omega_error.png",
+    )  # fmt: skip
+    omega_mc.main(args)
+    with np.load(omega_mc.mc_path(args.work_dir, "CartPole-v1", 1, 1.0)) as z:
+        r = {k: z[k] for k in z.files}
+    assert int(r["continued"]) == 5 and float(r["cpu_continued"]) > 0
+    for name in ("omega", *omega_estimator.ESTIMATORS):
+        assert r[f"E_{name}"].shape == r[f"Var_{name}"].shape == (6,) and np.all(r[f"Var_{name}"] >= 0)
+    assert np.all((r["E_omega"] >= 0) & (r["E_omega"] <= 1))
+    # the long-horizon estimate varies more than the short one given the same sample (its lambda is larger)
+    assert r["Var_A_l"].mean() > r["Var_A_s"].mean() > 0
+    with pytest.raises(SystemExit, match="continued 5, not 0"):  # stored with M = 5, asked for without
+        omega_mc.main(omega_mc.Args(**{**vars(args), "continuations": 0, "report_only": True}))
