@@ -41,8 +41,7 @@ def deciles(runs: list[dict]) -> list[dict]:
     pooled_mean = {
         name: np.concatenate([np.full(len(r["omega"]), r[f"{name}_batch_mean"]) for r in runs]) for name in ESTIMATORS
     }
-    shuffle = np.random.default_rng(0).permutation(len(pooled["omega"]))  # ties (omega = 1 is common) split at random,
-    order = shuffle[np.argsort(pooled["omega"][shuffle], kind="stable")]  # not by their place in the batch
+    order = decile_order(pooled["omega"])
     rows = []
     for idx in np.array_split(order, min(10, len(order))):  # fewer groups only at toy sizes
         a_star, se = pooled["A_star"][idx], pooled["se"][idx]
@@ -65,6 +64,13 @@ def deciles(runs: list[dict]) -> list[dict]:
             )
         rows.append(row)
     return rows
+
+
+def decile_order(omega: np.ndarray) -> np.ndarray:
+    """The samples in the order of their omega, ties (omega = 1 is common) in a fixed random order, not by their
+    place in the batch: split into ten equal parts, the deciles."""
+    shuffle = np.random.default_rng(0).permutation(len(omega))
+    return shuffle[np.argsort(omega[shuffle], kind="stable")]
 
 
 def correlations(omega, d) -> tuple[float, float]:

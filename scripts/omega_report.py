@@ -6,6 +6,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
+import omega_bias
 from omega_estimator import ESTIMATORS
 from omega_measures import deciles, fisher_mean, nanmean, point_measures, r_interval, t_interval, t_quantile
 
@@ -326,7 +327,9 @@ def write_report(args: "Args", results: dict, settings: dict, command: str, cost
         f"(t quantile {t_quantile(len(args.seeds)):.2f}). Per-sample results: `{args.work_dir.relative_to(ROOT) if args.work_dir.is_relative_to(ROOT) else args.work_dir}/mc/*.npz` (not committed).",
         "",
     ]
-    return "\n".join(L)
+    groups = {"classic control": [e for e in envs if not settings[e]["mujoco"]]}
+    groups["locomotion (MuJoCo)"] = [e for e in envs if settings[e]["mujoco"]]
+    return "\n".join(L + omega_bias.section(results, envs, points, groups))
 
 
 def plot(results: dict, envs, points, path: Path) -> None:

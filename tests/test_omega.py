@@ -590,5 +590,33 @@ def test_a_point_with_continuations_keeps_each_estimators_conditional_mean_and_v
     assert np.all((r["E_omega"] >= 0) & (r["E_omega"] <= 1))
     # the long-horizon estimate varies more than the short one given the same sample (its lambda is larger)
     assert r["Var_A_l"].mean() > r["Var_A_s"].mean() > 0
+    text = args.report.read_text()
+    assert "## Bias and variance apart" in text and "| CartPole-v1 | 100% |" in text.split("## Bias and variance")[1]
+    assert "Counted per point: `A_l`'s bias below `A_s`'s in" in text and "of 1 environment × point cells" in text
     with pytest.raises(SystemExit, match="continued 5, not 0"):  # stored with M = 5, asked for without
         omega_mc.main(omega_mc.Args(**{**vars(args), "continuations": 0, "report_only": True}))
+
+
+def test_bias_and_variance_by_hand():
+    # two samples, M = 4 continuations: bias² = mean((E - A*)² - Var/M - SE²), variance = mean(Var), MSE their sum,
+    # direct = mean((estimate - A*)² - SE²)
+    import omega_bias
+
+    r = {
+        "continued": np.int64(4),
+        "A_star": np.array([1.0, -1.0]),
+        "se": np.array([0.1, 0.2]),
+        "omega": np.array([0.2, 0.9]),
+    }
+    for k, name in enumerate(omega_estimator.ESTIMATORS):
+        r[f"E_{name}"] = np.array([1.5, -1.0 + k])
+        r[f"Var_{name}"] = np.array([0.4, 0.8 * (k + 1)])
+        r[name] = np.array([2.0, 0.0])
+    m = omega_bias.bias_variance(r)
+    assert m["bias2 A_s"] == pytest.approx(((0.25 - 0.1 - 0.01) + (0.0 - 0.2 - 0.04)) / 2)
+    assert m["var A_l"] == pytest.approx((0.4 + 1.6) / 2) and m["mse A_l"] == pytest.approx(m["bias2 A_l"] + 1.0)
+    assert m["bias2 A_l"] == pytest.approx(((0.25 - 0.1 - 0.01) + (1.0 - 0.4 - 0.04)) / 2)
+    assert m["direct A"] == pytest.approx(((1.0 - 0.01) + (1.0 - 0.04)) / 2)
+    assert m["signal"] == pytest.approx(((1 - 0.01) + (1 - 0.04)) / 2)
+    # |bias_s| - |bias_l| = (0.5 - 0.5, 0 - 1) falls as omega rises: r = -1
+    assert m["r bias"] == pytest.approx(-1.0)
