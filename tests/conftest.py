@@ -1,7 +1,11 @@
-"""Shared helpers: the scripts as modules, a tiny environment with known rewards, TensorBoard readers."""
+"""Shared helpers: the scripts as modules, small runs of them, the sweep runner run as a command, a tiny environment
+with known rewards, TensorBoard readers."""
 
 import importlib
 import importlib.util
+import subprocess
+import sys
+from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
@@ -19,6 +23,8 @@ KINDS = [(n, "Continuous" if n.endswith("continuous") else "Discrete") for n in 
 ]
 DISCRETE_ENVS = ["CartPole-v1", "Acrobot-v1", "LunarLander-v3"]
 CONTINUOUS_ENVS = ["MountainCarContinuous-v0", "LunarLanderContinuous-v3", "BipedalWalker-v3"]
+ROOT = Path(__file__).resolve().parent.parent
+TINY = ["--envs", "CartPole-v1", "--total-timesteps", "1024"]  # sweep flags: one env, one short budget
 
 
 # MuJoCo's tests run with the mujoco extra (CI installs it) and skip, saying why, without it
@@ -29,6 +35,31 @@ needs_mujoco = pytest.mark.skipif(
 
 def script(name):
     return importlib.import_module(name)
+
+
+SMALL = dict(env_id="CartPole-v1", num_envs=2, num_steps=32, total_timesteps=256, num_minibatches=2, update_epochs=2)
+
+
+def args_for(name, tmp_path, **overrides):
+    m = script(name)
+    small = dict(SMALL) if name != "a2c" else dict(env_id="CartPole-v1", num_envs=2, num_steps=5, total_timesteps=50)
+    return m, m.Args(run_dir=str(tmp_path), run_name="run{seed}", **{**small, **overrides})
+
+
+def sweep(tmp_path, *flags, wait=True, runner=None):
+    """scripts/benchmark.py (or the copy `runner`) with its store and runs under tmp_path: finished, or running."""
+    cmd = [
+        sys.executable,
+        str(runner or ROOT / "scripts" / "benchmark.py"),
+        "--results-dir",
+        str(tmp_path / "results"),
+        "--run-dir",
+        str(tmp_path / "runs"),
+        *flags,
+    ]
+    if not wait:
+        return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    return subprocess.run(cmd, capture_output=True, text=True, timeout=600)
 
 
 class CountingEnv(gym.Env):

@@ -1,13 +1,12 @@
 """a2c.py end to end: the policy head follows the action space, seeded runs repeat, models round-trip, bad input
 stops with a sentence. Its td_residuals / gae and rollout are checked with the others in test_math / test_rollout."""
 
-import math
 import subprocess
 import sys
 
 import pytest
 import torch
-from conftest import CONTINUOUS_ENVS, DISCRETE_ENVS, read_scalars, script
+from conftest import read_scalars, script
 
 a2c = script("a2c")
 
@@ -82,24 +81,3 @@ def test_bad_input(tmp_path):
         result.returncode == 1 and result.stderr == "error: --learning-rate must be positive and finite (got -1.0).\n"
     )
     assert not any(tmp_path.iterdir())
-
-
-@pytest.mark.parametrize("env_id", DISCRETE_ENVS + CONTINUOUS_ENVS)
-def test_smoke_a2c_each_paper_env(env_id, tmp_path):
-    """Smoke test: a few hundred steps from the command line on each paper environment; scalars written."""
-    flags = [
-        "--env-id",
-        env_id,
-        "--total-timesteps",
-        "200",
-        "--num-envs",
-        "4",
-        "--run-dir",
-        str(tmp_path),
-        "--run-name",
-        "smoke",
-    ]
-    result = subprocess.run([sys.executable, "a2c.py", *flags], capture_output=True, text=True, timeout=300)
-    assert result.returncode == 0, result.stderr
-    values = read_scalars(tmp_path / "smoke")["losses/value_loss"]
-    assert len(values) == 10 and all(math.isfinite(v) for _, v in values)

@@ -1,4 +1,5 @@
-"""CAPO's ablation switches: which half matters, and is it the per-sample coherence signal itself."""
+"""CAPO's ablation switches: which half matters, and is it the per-sample coherence signal itself; without the
+adaptive advantage no dual GAE is computed."""
 
 import dataclasses
 import subprocess
@@ -6,7 +7,7 @@ import sys
 
 import pytest
 import torch
-from conftest import CAPO, read_scalars, script
+from conftest import CAPO, args_for, read_scalars, script
 
 SHORT = dict(total_timesteps=512, num_envs=2, num_steps=128, num_minibatches=4, update_epochs=2)
 ENV = {"discrete": "CartPole-v1", "continuous": "Pendulum-v1"}
@@ -66,3 +67,9 @@ def test_bad_omega_source(name, tmp_path):
         text=True,
     )
     assert result.returncode != 0 and "--omega-source" in result.stderr and "Traceback" not in result.stderr
+
+
+def test_no_dual_gae_without_the_adaptive_advantage(tmp_path, monkeypatch):
+    m, args = args_for("capo_discrete", tmp_path, adaptive_advantage=False)
+    monkeypatch.setattr(m, "dual_gae", lambda *a: pytest.fail("dual_gae ran under --no-adaptive-advantage"))
+    assert len(m.main(args)) == 1

@@ -1,6 +1,7 @@
 """--checkpoint-every and --resume: a killed run continues from its checkpoint with the same parameters, optimizer
 state, statistics and random state, its TensorBoard curve continues without a repeated or missing step, and a
-resume exactly at a rollout boundary (where the environments are reset anyway) trains bit for bit as if never stopped."""
+resume exactly at a rollout boundary (where the environments are reset anyway) trains bit for bit as if never stopped.
+A resume with a new budget anneals the learning rate on from where it was, and finishes and saves."""
 
 import copy
 import dataclasses
@@ -11,7 +12,7 @@ import time
 
 import pytest
 import torch
-from conftest import read_scalars, script
+from conftest import args_for, read_scalars, script
 
 import machinery
 
@@ -213,3 +214,62 @@ def test_resume_continues_with_a_larger_budget(tmp_path):
     m.main(args)
     m.main(dataclasses.replace(args, total_timesteps=128, resume=True))
     assert [s for s, _ in read_scalars(tmp_path / "r")["charts/learning_rate"]] == [32, 64, 96, 128]
+
+
+@pytest.mark.parametrize("name", ["ppo_discrete", "a2c"])
+def test_a_larger_budget_on_resume_anneals_on_from_the_last_rate(name, tmp_path):
+    """1024 -> 2048 steps at 256 per iteration: 1, 0.75, 0.5, 0.25, then from 0.25 down to 0 over 4 more iterations,
+    never up (restarting the schedule would give 0.5 at iteration 5)."""
+    m = script(name)
+    base = dict(
+        env_id="CartPole-v1",
+        num_envs=2,
+        num_steps=128,
+        run_dir=str(tmp_path),
+        run_name="run",
+        checkpoint_every=256,
+        learning_rate=1.0 if name == "a2c" else 1.0,
+        anneal_lr=True,
+    )
+    if name != "a2c":
+        base.update(num_minibatches=2, update_epochs=1)
+    m.main(m.Args(**base, total_timesteps=1024))
+    m.main(m.Args(**base, total_timesteps=2048, resume=True))
+    rates = [v for _, v in read_scalars(tmp_path / "run")["charts/learning_rate"]]
+    assert rates == pytest.approx([1, 0.75, 0.5, 0.25, 0.25 * 4 / 5, 0.25 * 3 / 5, 0.25 * 2 / 5, 0.25 / 5])
+
+
+def killed_after_checkpoint(m, monkeypatch, iteration):
+    """The run stops (as if killed) right after the checkpoint of `iteration`."""
+    original = m.Experiment.maybe_checkpoint
+
+    def then_stop(self, it, step):
+        original(self, it, step)
+        if it == iteration:
+            raise KeyboardInterrupt
+
+    monkeypatch.setattr(m.Experiment, "maybe_checkpoint", then_stop)
+
+
+def test_a_resume_undoes_a_failure_of_the_killed_attempt_after_its_checkpoint(tmp_path, monkeypatch):
+    m, args = args_for("ppo_discrete", tmp_path, num_seeds=2, checkpoint_every=64, total_timesteps=192, save_model=True)
+    with monkeypatch.context() as mp:
+        killed_after_checkpoint(m, mp, 1)
+        with pytest.raises(KeyboardInterrupt):
+            m.main(args)
+    # what the killed attempt left after it
+    (tmp_path / "run2" / "failed.json").write_text('{"seed": 2, "iteration": 2}')
+    m.main(dataclasses.replace(args, resume=True))
+    assert not (tmp_path / "run2" / "failed.json").exists() and (tmp_path / "run2" / f"{args.exp_name}.pt").exists()
+
+
+def test_a_resume_with_a_smaller_budget_finishes_and_saves(tmp_path, monkeypatch):
+    m, args = args_for("capo_discrete", tmp_path, checkpoint_every=64, total_timesteps=256, save_model=True)
+    with monkeypatch.context() as mp:
+        killed_after_checkpoint(m, mp, 2)
+        with pytest.raises(KeyboardInterrupt):
+            m.main(args)
+    assert not (tmp_path / "run1" / f"{args.exp_name}.pt").exists()
+    m.main(dataclasses.replace(args, resume=True, total_timesteps=128))
+    assert (tmp_path / "run1" / f"{args.exp_name}.pt").exists()
+    assert torch.load(tmp_path / "run1" / "checkpoint.pt", weights_only=True)["iteration"] == 2

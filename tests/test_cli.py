@@ -1,10 +1,16 @@
-"""Bad input stops before training with one sentence naming the flag, exit code 1, and no traceback."""
+"""Bad input stops before training with one sentence naming the flag, exit code 1, and no traceback; --track logs each
+seed to its own (offline) W&B run, and without wandb installed names the extra to install."""
 
+import glob
+import json
+import struct
 import subprocess
 import sys
+from pathlib import Path
 
+import numpy as np
 import pytest
-from conftest import ALL, CAPO, script
+from conftest import ALL, CAPO, args_for, read_scalars, script
 
 # was ignored
 BAD = [  # (flags, words the message must contain)
@@ -118,3 +124,64 @@ def test_paper_ids_map_to_v3_with_a_notice(tmp_path):
         == "note: LunarLander-v2 is not in gymnasium 1.x; running its successor LunarLander-v3."
     )
     assert [p.name.split("__")[0] for p in tmp_path.iterdir()] == ["LunarLander-v3"]
+
+
+def wandb_records(path):
+    """The records of an offline W&B run file (LevelDB-log framing of protobuf records)."""
+    from wandb.proto import wandb_internal_pb2 as pb
+
+    data, pos, buf = Path(path).read_bytes(), 7, b""
+    assert data[:4] == b":W&B"
+    while pos + 7 <= len(data):
+        left = 32768 - pos % 32768
+        if left < 7:
+            pos += left
+            continue
+        _, length, kind = struct.unpack("<IHB", data[pos : pos + 7])
+        if length == 0 and kind == 0:
+            pos += left
+            continue
+        buf, pos = buf + data[pos + 7 : pos + 7 + length], pos + 7 + length
+        if kind in (1, 4):  # a full record, or the last piece of one
+            record = pb.Record()
+            record.ParseFromString(buf)
+            yield record
+            buf = b""
+
+
+def test_track_logs_each_seed_to_its_own_offline_wandb_run(tmp_path, monkeypatch):
+    wandb = pytest.importorskip("wandb")
+    monkeypatch.setenv("WANDB_MODE", "offline")
+    monkeypatch.setenv("WANDB_DIR", str(tmp_path))
+    monkeypatch.setenv("WANDB_SILENT", "true")
+    m, args = args_for("capo_discrete", tmp_path / "runs", num_seeds=2, track=True)
+    m.main(args)
+    # run.finish() can return before W&B's service has written the run's file (one in ~4 runs, a 7-byte file here);
+    # a real process flushes at exit, and teardown is that exit's flush
+    wandb.teardown()
+    runs = {}
+    for f in glob.glob(str(tmp_path / "wandb" / "offline-run-*" / "run-*.wandb")):
+        name, rows = None, []
+        for r in wandb_records(f):
+            kind = r.WhichOneof("record_type")
+            if kind == "run":
+                name = r.run.display_name
+            elif kind == "history":
+                rows.append({i.key or "/".join(i.nested_key): json.loads(i.value_json) for i in r.history.item})
+        runs[name] = rows
+    assert sorted(runs) == ["run1", "run2"]
+    for name, rows in runs.items():
+        tb = read_scalars(tmp_path / "runs" / name)
+        for tag in ("losses/value_loss", "capo/omega_mean", "charts/episodic_return"):
+            logged = [(row["global_step"], row[tag]) for row in rows if tag in row]
+            assert [s for s, _ in logged] == [s for s, _ in tb[tag]]
+            assert np.allclose([v for _, v in logged], [v for _, v in tb[tag]], rtol=1e-6)
+
+
+def test_track_without_wandb_names_the_extra(tmp_path, monkeypatch):
+    import sys
+
+    monkeypatch.setitem(sys.modules, "wandb", None)
+    m, args = args_for("ppo_discrete", tmp_path, track=True)
+    with pytest.raises(SystemExit, match=r'--track needs the wandb package: pip install -e "\.\[track\]"'):
+        m.main(args)

@@ -1,5 +1,6 @@
 """--env-backend envpool gives the same rollout semantics as gymnasium: every step is a real step, time limits
-bootstrap from the final observation, returns are raw. Skipped where envpool is not installed."""
+bootstrap from the final observation, returns are raw, and a resume's seeds give other start states than the first
+run's. Skipped where envpool is not installed."""
 
 import functools
 import subprocess
@@ -10,6 +11,8 @@ import numpy as np
 import pytest
 import torch
 from conftest import StubAgent, script
+
+import machinery
 
 envpool = pytest.importorskip("envpool")
 gym.register("CartPole3-v1", entry_point="gymnasium.envs.classic_control:CartPoleEnv", max_episode_steps=3)
@@ -77,3 +80,22 @@ def test_envpool_unknown_env():
     m = script("ppo_discrete")
     with pytest.raises(SystemExit, match="--env-id CountTruncDiscrete-v0 is not provided by envpool"):
         m.make_envs("CountTruncDiscrete-v0", 1, backend="envpool")
+
+
+def test_envpool_resume_starts_from_other_states_and_a_seed_gives_back_its_states():
+    pytest.importorskip("envpool")
+    envs = machinery.EnvpoolVecEnv("CartPole-v1", 2, [1, 2])
+    first = envs.reset(seed=[e for s in (1, 2) for e in machinery.env_seeds(s, 2)])[0]
+    resumed = envs.reset(seed=[e for s in (1, 2) for e in machinery.env_seeds(s, 2, 1024)])[0]
+    again = envs.reset(seed=[e for s in (1, 2) for e in machinery.env_seeds(s, 2)])[0]
+    assert not np.array_equal(first, resumed) and np.array_equal(first, again)
+    envs.close()
+
+
+def test_envpool_reset_accepts_an_int_and_replays_the_same_seeds():
+    pytest.importorskip("envpool")
+    envs = machinery.EnvpoolVecEnv("CartPole-v1", 2, [1])
+    seeds = machinery.env_seeds(1, 2)
+    a, b = envs.reset(seed=seeds)[0], envs.reset(seed=seeds)[0]
+    assert np.array_equal(a, b) and envs.reset(seed=0)[0].shape == (2, 4)
+    envs.close()

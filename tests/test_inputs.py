@@ -71,3 +71,14 @@ def test_cli_of_an_unsupported_space_has_no_traceback(tmp_path):
         and r.stderr
         == "error: --env-id custom_envs:DictObs-v0 has Dict observations; these scripts need Box (array) ones.\n"
     )
+
+
+def test_observations_of_more_than_one_dimension_are_refused_in_one_sentence():
+    import gymnasium as gym
+
+    class Image(gym.Env):
+        observation_space, action_space = gym.spaces.Box(0, 1, (2, 3)), gym.spaces.Discrete(2)
+
+    gym.register("ImageObs-v0", entry_point=Image)
+    with pytest.raises(SystemExit, match=r"these scripts need flat Box ones \(one dimension\)"):
+        script("capo_discrete").make_envs("ImageObs-v0", 1)

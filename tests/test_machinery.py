@@ -1,6 +1,8 @@
 """machinery.py, tested once for all five scripts: the checks every script shares, environments gymnasium refuses,
-normalisation statistics updated in place, and one script with the module training alone in an empty folder."""
+normalisation statistics updated in place, one script with the module training alone in an empty folder, and the
+eager fallback where tracing is unavailable, which trains to the parameters of the traced run."""
 
+import dataclasses
 import importlib.util
 import shutil
 import subprocess
@@ -10,6 +12,8 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
+import torch
+from conftest import args_for
 
 import machinery
 
@@ -124,3 +128,21 @@ def test_one_script_and_the_module_train_alone_in_an_empty_folder(tmp_path):
     assert "512/512 steps" in r.stdout and (tmp_path / "runs" / "alone").is_dir()
     # the tests' own is the repository's
     assert importlib.util.find_spec("machinery").origin == str(ROOT / "machinery.py")
+
+
+@pytest.mark.parametrize("name", ["capo_discrete", "a2c"])
+def test_eager_fallback_gives_the_parameters_of_the_recorded_run(name, tmp_path, monkeypatch, capsys):
+    m, args = args_for(name, tmp_path / "traced", num_seeds=3)
+    traced = m.main(args)
+    assert "run eagerly" not in capsys.readouterr().out
+
+    def no_trace(*a, **k):
+        raise RuntimeError("tracing is unavailable")
+
+    monkeypatch.setattr(torch.jit, "trace", no_trace)
+    monkeypatch.setattr(machinery, "NOTED_EAGER", [])
+    eager = m.main(dataclasses.replace(args, run_dir=str(tmp_path / "eager")))
+    assert capsys.readouterr().out.count("run eagerly") == 1  # one note, however many functions fall back
+    for a, b in zip(traced, eager):
+        for (key, p), q in zip(a.state_dict().items(), b.state_dict().values()):
+            torch.testing.assert_close(q, p, rtol=0, atol=1e-6, msg=key)

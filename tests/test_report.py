@@ -1,6 +1,6 @@
-"""scripts/report.py: its statistics by hand (equal-weight IQM, sample-std bands, one seeded bootstrap per
-comparison, the final stage cut at the recorded budget), the verdict, the evaluation column, completeness against
-issue 17's grid, and the figures."""
+"""scripts/report.py: its tables and sections on fixture results, the files it refuses, stale runs, its statistics by
+hand (equal-weight IQM, sample-std bands, one seeded bootstrap per comparison, the final stage cut at the recorded
+budget), the verdict, the evaluation column, completeness against issue 17's grid, and the figures."""
 
 import json
 import math
@@ -20,6 +20,7 @@ import report_sections  # noqa: E402
 import report_stats  # noqa: E402
 import report_store  # noqa: E402
 import report_verdict  # noqa: E402
+from conftest import TINY, sweep  # noqa: E402
 
 
 def write_run(results_dir, env_id, arm, seed, returns, total=1000, evaluation=None, run_args=None, **meta):
@@ -659,3 +660,165 @@ def test_ppo_at_capos_own_lambda_against_the_best_of_three(tmp_path, monkeypatch
         "| BipedalWalker-v3 |" not in part
         and "BipedalWalker-v3: no λ arms (outside issue 26's grid), left out." in part
     )
+
+
+def write_fixture(results_dir, env_id, algo, seed, returns, total=1000):
+    path = results_dir / env_id / algo / f"seed{seed}.json"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    meta = {"args": {"total_timesteps": total}, "wall_time_s": 1.0, "sps": 1000, "git_commit": "abcdef1234"}
+    path.write_text(json.dumps({"returns": returns, "meta": meta}))
+
+
+def test_report_tables_on_fixture_results(tmp_path):
+    res = tmp_path / "results"
+    write_fixture(res, "CartPole-v1", "capo", 1, [[100, 0], [800, 390], [1000, 400]])  # final 395, reaches 380
+    write_fixture(res, "CartPole-v1", "capo", 2, [[100, 0], [800, 380], [1000, 380]])  # final 380
+    write_fixture(res, "CartPole-v1", "ppo", 1, [[500, 10], [900, 20]])  # final 20, never reaches
+    out = tmp_path / "RESULTS.md"
+    report.main(
+        report.Args(
+            results_dir=res,
+            out=out,
+            figures_dir=tmp_path / "fig",
+            envs=("CartPole-v1",),
+            algos=("capo", "ppo"),
+            seeds=(1, 2),
+            grid_points=10,
+            window_fraction=0.1,
+            bootstrap=200,
+        )
+    )
+    text = out.read_text()
+    assert "| CartPole-v1 | capo | 395.00, 380.00 | 387.50 ± 10.61 (n=2) | 394.58 ± 4.90 |" in text
+    assert "| CartPole-v1 | ppo | 20.00 | 20.00 (n=1) | 371.73 ± 13.79 |" in text
+    # seed-mean (390+380)/2 = 385 >= 380 first at step 800 -> 1k
+    assert "| CartPole-v1 | 380 | 1k | – | 63k | 72k |" in text
+    assert "| environment | arm | missing seeds |\n|---|---|---|\n| CartPole-v1 | ppo | 2 |" in text  # missing, tabled
+    assert (tmp_path / "fig" / "figure4_returns.png").stat().st_size > 1000
+
+
+def test_report_ablation_section(tmp_path):
+    res = tmp_path / "results"
+    for seed, (capo_final, shuffled_final) in enumerate([(400, 300), (380, 310)], 1):
+        write_fixture(res, "CartPole-v1", "capo", seed, [[900, capo_final]])
+        write_fixture(res, "CartPole-v1", "capo-shuffled", seed, [[900, shuffled_final]])
+    out = tmp_path / "R.md"
+    args = dict(
+        results_dir=res, out=out, figures_dir=tmp_path / "fig", envs=("CartPole-v1",), seeds=(1, 2), bootstrap=500
+    )
+    report.main(report.Args(algos=("capo",), **args))
+    text = out.read_text()
+    assert "| CartPole-v1 | capo-shuffled | 300.00, 310.00 | 305.00 ± 7.07 (n=2) | -85.00 | [" in text
+    assert "| CartPole-v1 | capo-batch-mean | 1-2 |" not in text  # an arm never run is not a missing run of this report
+    report.main(report.Args(algos=("capo",), ablations=(), **args))
+    assert "## Ablations" not in out.read_text()
+
+
+def report_args(tmp_path, **kw):
+    base = dict(
+        results_dir=tmp_path / "results",
+        out=tmp_path / "R.md",
+        figures_dir=tmp_path / "fig",
+        envs=("CartPole-v1",),
+        algos=("capo", "ppo"),
+        seeds=(1, 2, 3),
+        bootstrap=200,
+    )
+    return report.Args(**{**base, **kw})
+
+
+def test_report_refuses_bad_files_with_one_sentence(tmp_path):
+    write_fixture(tmp_path / "results", "CartPole-v1", "capo", 1, [[900, 1.0]])
+    path = tmp_path / "results/CartPole-v1/capo/seed1.json"
+    data = json.loads(path.read_text())
+    del data["meta"]["sps"]
+    path.write_text(json.dumps(data))
+    with pytest.raises(SystemExit) as err:
+        report.main(report_args(tmp_path))
+    assert (
+        str(err.value.code)
+        == f"error: {path} has no valid meta.sps; it was not written by scripts/benchmark.py or scripts/import_runs.py; delete it and rerun that run."
+    )
+    path.write_text(json.dumps({"meta": data["meta"]}))
+    with pytest.raises(SystemExit, match="has no valid returns;"):
+        report.main(report_args(tmp_path))
+
+
+def test_report_shows_a_missing_score_as_a_dash_not_nan(tmp_path):
+    res = tmp_path / "results"
+    write_fixture(res, "CartPole-v1", "capo", 1, [[100, 5.0]])  # no episode in the final stage: no score
+    write_fixture(res, "CartPole-v1", "capo", 2, [[900, 10.0]])
+    write_fixture(res, "CartPole-v1", "capo", 3, [[900, 20.0]])
+    report.main(report_args(tmp_path, algos=("capo",)))
+    text = (tmp_path / "R.md").read_text()
+    assert "| CartPole-v1 | capo | –, 10.00, 20.00 | 15.00 ± 7.07 (n=2) |" in text and "nan" not in text
+
+
+def test_report_refuses_to_average_runs_made_with_different_settings(tmp_path, monkeypatch):
+    import benchmark
+
+    # current runs (all-stale cells are not averaged)
+    monkeypatch.setattr(benchmark, "staleness", lambda run, path: None)
+    res = tmp_path / "results"
+    for seed, budget in ((1, 1000), (2, 1000), (3, 2000)):
+        write_fixture(res, "CartPole-v1", "ppo", seed, [[900, 10.0]], total=budget)
+    with pytest.raises(SystemExit) as err:
+        report.main(report_args(tmp_path, algos=("ppo",)))
+    assert str(err.value.code).startswith(
+        "error: CartPole-v1 / ppo mixes runs made with different settings or script versions (seeds 1, 2; 3)"
+    )
+
+
+def test_report_lists_stale_runs_and_keeps_the_iqm_when_arms_are_added(tmp_path):
+    r = sweep(tmp_path, *TINY, "--algos", "ppo", "--seeds", "1", "--results-dir", str(tmp_path / "results"))
+    assert r.returncode == 0, r.stderr
+    for algo, seed, value in [("capo", 1, 50.0), ("capo", 2, 60.0)]:
+        write_fixture(tmp_path / "results", "CartPole-v1", algo, seed, [[1000, value]], total=1024)
+    report.main(report_args(tmp_path, seeds=(1, 2)))
+    text = (tmp_path / "R.md").read_text()
+    stale = text[text.index("## Stale runs") : text.index("## Runs")]
+    # the sweep's own run is current
+    assert "| CartPole-v1 | capo | 1-2 |" in stale and "| CartPole-v1 | ppo |" not in stale
+    iqm = text[text.index("| algorithm | IQM |") :].split("\n\n")[0]
+    # far outside
+    write_fixture(tmp_path / "results", "CartPole-v1", "capo-batch-mean", 1, [[1000, 1000.0]], total=1024)
+    write_fixture(tmp_path / "results", "CartPole-v1", "capo-batch-mean", 2, [[1000, -1000.0]], total=1024)
+    report.main(report_args(tmp_path, seeds=(1, 2)))
+    text = (tmp_path / "R.md").read_text()
+    assert (
+        text[text.index("| algorithm | IQM |") :].split("\n\n")[0] == iqm
+        and "| CartPole-v1 | capo-batch-mean |" in text
+    )
+
+
+def test_report_sensitivity_and_reference_sections(tmp_path):
+    res = tmp_path / "results"
+    cells = {
+        "ppo": [10, 12, 14],
+        "capo": [20, 22, 24],
+        "ppo+ref": [30, 31, 32],
+        "capo+ref": [29, 31, 33],
+        "capo-batch-mean+ref": [30, 30, 33],
+        "cleanrl-ppo": [30, 32, 31],
+    }
+    for arm, values in cells.items():
+        for seed, v in enumerate(values, 1):
+            write_fixture(res, "CartPole-v1", arm, seed, [[1000, float(v)]])
+    report.main(report_args(tmp_path))
+    text = (tmp_path / "R.md").read_text()
+    # defaults: CAPO - PPO = 10, se^2 = 4/3 + 4/3, df = 4, t = 2.776445: [5.466, 14.534]
+    assert (
+        "| CartPole-v1 | defaults | 12.00 ± 2.00 (n=3) | 22.00 ± 2.00 (n=3) | 10.00 | [5.47, 14.53] (n=3, 3) | yes, higher | 1.00 [1.00, 1.00] |"
+        in text
+    )
+    assert (
+        "| CartPole-v1 | ref | 31.00 ± 1.00 (n=3) | 31.00 ± 2.00 (n=3) | 0.00 | [" in text and "| no | 0.50 [" in text
+    )
+    assert "| CartPole-v1 | ref: capo-batch-mean | | 31.00 ± 1.73 (n=3) | CAPO − batch-mean 0.00 | [" in text
+    assert "## Reference PPO: ours beside CleanRL's own ppo.py" in text
+    assert "| CartPole-v1 | ppo+ref | 30.00, 31.00, 32.00 | 31.00 ± 1.00 (n=3) | 0.00 | [" in text
+    assert (
+        "| CartPole-v1 | ppo | 10.00, 12.00, 14.00 | 12.00 ± 2.00 (n=3) | -19.00 | [" in text
+        and "| yes, lower |" in text
+    )
+    assert (tmp_path / "fig" / "sensitivity.png").stat().st_size > 1000

@@ -1,5 +1,6 @@
 """Rollout semantics on a purpose-built env: every batch step is a real step, truncation bootstraps from the final
-observation, termination does not bootstrap, both kinds of end cut GAE and the coherence window."""
+observation, termination does not bootstrap, both kinds of end cut GAE and the coherence window; per-env observation
+statistics (CleanRL's) see the final observations."""
 
 import gymnasium as gym
 import numpy as np
@@ -7,6 +8,8 @@ import pytest
 import torch
 from conftest import StubAgent, script
 from gymnasium.wrappers.utils import RunningMeanStd
+
+import machinery
 
 # collect is the same source in every script (tests/test_math.py) and Rollout is machinery.py's: one script per action kind
 KINDS = [("capo_discrete", "Discrete"), ("a2c", "Continuous")]
@@ -144,3 +147,30 @@ def test_truncation_bootstraps_from_the_normalised_final_observation(name, kind)
     final = (3.0 - rms.mean.item()) / np.sqrt(rms.var.item() + 1e-8)
     assert batch["next_values"][2].tolist() == pytest.approx([10 * final + 1] * 2, rel=1e-5)
     assert batch["next_values"][2, 0].item() != pytest.approx(batch["values"][3, 0].item())  # not the reset obs's value
+
+
+@pytest.mark.parametrize("name", ["ppo_continuous", "capo_discrete"])
+def test_norm_stats_env_keeps_one_set_per_env_that_sees_final_observations(name, tmp_path):
+    """CountTerm: observations 0 (reset), 1, 2, and 3 at the termination, which resets to 0. Over 8 steps each env's
+    statistics see the reset 0, the 8 next observations 1,2,0,1,2,0,1,2 and the two final 3s: 11 rows, mean 15/11;
+    the shared statistics see 2 x 9 rows without the final observations, mean 9/9 (the 1e-4 prior count aside)."""
+    m = script(name)
+    kind = "Continuous" if name.endswith("continuous") else "Discrete"
+    from conftest import StubAgent
+
+    for stats, count, mean in (("env", 11, 15 / 11), ("run", 18, 9 / 9)):
+        envs = (
+            m.make_envs(f"CountTerm{kind}-v0", 2)
+            if kind == "Discrete"
+            else m.gym.vector.SyncVectorEnv(
+                [machinery.make_env(f"CountTerm{kind}-v0") for _ in range(2)],
+                autoreset_mode=m.gym.vector.AutoresetMode.SAME_STEP,
+            )
+        )
+        rollout = m.Rollout(envs, 8, 0.99, True, False, 1, True, stats)
+        m.collect(rollout, StubAgent(kind == "Continuous"))
+        assert rollout.obs_rms.count == pytest.approx([1e-4 + count] * (2 if stats == "env" else 1))
+        assert rollout.obs_rms.mean[:, 0] == pytest.approx([mean] * (2 if stats == "env" else 1), rel=1e-4)
+        saved = rollout.saved_obs_stats(0)  # one set for the saved model: both envs' pooled
+        assert saved["count"] == pytest.approx(2 * (1e-4 + count) if stats == "env" else 1e-4 + count)
+        assert saved["mean"].item() == pytest.approx(mean, rel=1e-4)

@@ -1,12 +1,16 @@
 """--num-seeds K: K full, independent runs in one process. Each seed starts as its single run would, keeps its own
 statistics, normalisation, clipping and optimizer, and gets its own folder and model; a K-seed update on fixed data
-equals K single-seed updates."""
+equals K single-seed updates. One seed's failure stops only that seed, and no two seeds share an environment seed."""
 
 import dataclasses
+import json
 
+import numpy as np
 import pytest
 import torch
-from conftest import read_scalars, script
+from conftest import args_for, read_scalars, script
+
+import machinery
 
 ENV = {"discrete": "CartPole-v1", "continuous": "Pendulum-v1"}
 SMALL = dict(num_envs=2, num_steps=32, total_timesteps=64, num_minibatches=2, update_epochs=2)
@@ -212,3 +216,107 @@ def test_clip_grad_norm_is_torchs_for_each_seed():
     for k, agent in enumerate(agents):
         for p, stacked in zip(agent.parameters(), seeds.parameters()):
             torch.testing.assert_close(stacked.grad[k], p.grad)
+
+
+@pytest.mark.parametrize("name", ["capo_discrete", "ppo_continuous", "a2c"])
+def test_one_seeds_failure_stops_only_that_seed(name, tmp_path, monkeypatch, capsys):
+    """Seed 1 of 3 gets NaN rewards from the second rollout on: it stops there (failed.json), the other two finish,
+    save their models and end with the parameters of the same 3-seed run without the fault; the exit code is 3."""
+    env = "Pendulum-v1" if name.endswith("continuous") else "CartPole-v1"
+    m, args = args_for(name, tmp_path / "clean", num_seeds=3, env_id=env, save_model=True)
+    clean = m.main(args)
+    collect, calls = m.collect, []
+
+    def poisoned(self, agent):
+        batch, episodes = collect(self, agent)
+        calls.append(1)
+        if len(calls) >= 2:
+            rewards = batch["rewards"].clone()
+            rewards[:, args.num_envs : 2 * args.num_envs] = float("nan")
+            batch = dict(batch, rewards=rewards)
+        return batch, episodes
+
+    monkeypatch.setattr(m, "collect", poisoned)
+    with pytest.raises(SystemExit) as stop:
+        m.main(dataclasses.replace(args, run_dir=str(tmp_path / "faulty")))
+    assert stop.value.code == 3
+    err = capsys.readouterr().err
+    assert "seed 2 (run2): the loss became non-finite at iteration 2" in err and "seed(s) 2 failed" in err
+    failed = json.loads((tmp_path / "faulty" / "run2" / "failed.json").read_text())
+    assert failed == {
+        "seed": 2,
+        "iteration": 2,
+        "global_step": 2 * args.num_envs * args.num_steps,
+        "reason": "the loss became non-finite",
+    }
+    assert not (tmp_path / "faulty" / "run2" / f"{args.exp_name}.pt").exists()
+    for k, seed in ((0, 1), (2, 3)):
+        saved = torch.load(tmp_path / "faulty" / f"run{seed}" / f"{args.exp_name}.pt", weights_only=False)["model"]
+        for key, p in clean[k].state_dict().items():
+            assert torch.equal(saved[key], p), (seed, key)
+    steps = [s for s, _ in read_scalars(tmp_path / "faulty" / "run2")["charts/learning_rate"]]
+    assert steps == [args.num_envs * args.num_steps]  # it logged its first iteration only
+
+
+def test_a_frozen_seed_keeps_the_parameters_it_had_before_its_failing_iteration(tmp_path, monkeypatch):
+    m, args = args_for("ppo_discrete", tmp_path / "a", num_seeds=2, checkpoint_every=64, total_timesteps=192)
+    collect, calls = m.collect, []
+
+    def poisoned(self, agent):
+        batch, episodes = collect(self, agent)
+        calls.append(1)
+        if len(calls) >= 2:
+            rewards = batch["rewards"].clone()
+            rewards[:, : args.num_envs] = float("nan")
+            batch = dict(batch, rewards=rewards)
+        return batch, episodes
+
+    first = {}
+    write = m.Experiment.write_checkpoint
+
+    def keep_first(self, iteration, global_step):
+        write(self, iteration, global_step)
+        first.setdefault(iteration, torch.load(self.checkpoint, weights_only=True))
+
+    monkeypatch.setattr(m, "collect", poisoned)
+    monkeypatch.setattr(m.Experiment, "write_checkpoint", keep_first)
+    with pytest.raises(SystemExit):
+        m.main(args)
+    last = torch.load(tmp_path / "a" / "run1" / "checkpoint.pt", weights_only=True)
+    assert last["failed"] == {
+        0: {"seed": 1, "iteration": 2, "global_step": 128, "reason": "the loss became non-finite"}
+    }
+    for key, p in last["params"].items():
+        assert torch.equal(p[0], first[1]["params"][key][0]), key  # seed 1 as after iteration 1
+        assert not torch.equal(p[1], first[1]["params"][key][1]) or "logstd" in key  # seed 2 trained on
+
+
+def test_no_two_seeds_share_an_environment_seed():
+    """Seeds 1-20 with 16 envs, at the start and at resumes: every environment seed distinct (CleanRL's seed + i
+    shares 15 of 16); envpool's base + i ranges of different seeds do not overlap either."""
+    assert machinery.env_seeds(1, 4)[1:] != machinery.env_seeds(2, 4)[:3]
+    starts = [e for s in range(1, 21) for e in machinery.env_seeds(s, 16)]
+    resumed = [e for s in range(1, 21) for step in (2048, 4096) for e in machinery.env_seeds(s, 16, step)]
+    assert len(set(starts + resumed)) == len(starts + resumed) == 20 * 16 * 3
+    bases = sorted(machinery.env_seeds(s, 16)[0] for s in range(1, 21))
+    assert all(b - a >= 16 for a, b in zip(bases, bases[1:])) and max(bases) + 16 < 2**31
+    assert machinery.env_seeds(3, 5) == machinery.env_seeds(3, 5)  # a function of (seed, step) only
+
+
+@pytest.mark.parametrize("name", ["ppo_discrete", "capo_continuous"])  # Rollout and env_seeds are machinery.py's
+def test_a_seeds_first_observations_follow_its_environment_seeds(name):
+    """The rollout resets env i of seed s with env_seeds(s, n)[i]: CartPole's first observation is the one gymnasium
+    gives for that seed."""
+    import gymnasium as gym
+
+    m = script(name)
+    envs = (
+        m.make_envs("CartPole-v1", 3, seeds=[4, 5])
+        if name.startswith(("ppo_discrete", "capo_discrete", "a2c"))
+        else None
+    )
+    if envs is None:
+        pytest.skip("a continuous-action script")
+    rollout = m.Rollout(envs, 4, 0.99, False, False, [4, 5])
+    expected = [gym.make("CartPole-v1").reset(seed=e)[0] for s in (4, 5) for e in machinery.env_seeds(s, 3)]
+    assert np.array_equal(rollout.next_obs, np.stack(expected))

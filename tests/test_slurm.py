@@ -1,6 +1,7 @@
-"""The generated SLURM array job, end to end on a real single-node SLURM (Debian's slurm-wlm, which .ci/run installs):
-munged, slurmctld and slurmd started on this host by the fixture and stopped by their pid files afterwards; a 2-task
-tiny sweep submitted with sbatch; both result files appear and the report reads them."""
+"""The generated SLURM array job: its script is bash and names every run once; and end to end on a real single-node
+SLURM (Debian's slurm-wlm, which .ci/run installs): munged, slurmctld and slurmd started on this host by the fixture and
+stopped by their pid files afterwards; a 2-task tiny sweep submitted with sbatch; both result files appear and the
+report reads them."""
 
 import json
 import os
@@ -17,9 +18,11 @@ import pytest
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "scripts"))
 import report  # noqa: E402
+from conftest import sweep  # noqa: E402
 
 DAEMONS = ("munged", "slurmctld", "slurmd", "sbatch", "sinfo")
-pytestmark = pytest.mark.skipif(
+# the end-to-end test only: the script's own checks need bash alone
+needs_slurm = pytest.mark.skipif(
     any(shutil.which(d) is None for d in DAEMONS) or os.geteuid() != 0,
     reason="needs Debian's slurm-wlm (apt-get install -y slurm-wlm) and root; .ci/run installs it",
 )
@@ -123,6 +126,7 @@ def slurm(tmp_path):
                 print(name, (d / name).read_text()[-3000:])
 
 
+@needs_slurm
 def test_generated_array_job_runs_on_slurm(slurm, tmp_path):
     script = tmp_path / "out dir" / "sweep.sbatch"  # a space in the path: everything must be quoted
     script.parent.mkdir()
@@ -179,3 +183,40 @@ def test_generated_array_job_runs_on_slurm(slurm, tmp_path):
     )
     meta = json.loads((results / "CartPole-v1/ppo/seed2.json").read_text())["meta"]
     assert meta["args"]["seed"] == 2 and meta["process"]["seeds"] == [1, 2]
+
+
+def test_slurm_script_is_bash_and_names_every_run_once(tmp_path):
+    path = tmp_path / "sweep.sbatch"
+    for per_process, array, names in [
+        (
+            1,
+            "0-11",
+            [
+                f"{e}__{a}__seed{s}"
+                for e in ("CartPole-v1", "BipedalWalker-v3")
+                for a in ("capo", "ppo", "a2c")
+                for s in (1, 2)
+            ],
+        ),
+        (6, "0-5", [f"{e}__{a}__seed1-2" for e in ("CartPole-v1", "BipedalWalker-v3") for a in ("capo", "ppo", "a2c")]),
+    ]:
+        r = sweep(
+            tmp_path,
+            "--envs",
+            "CartPole-v1",
+            "BipedalWalker-v3",
+            "--seeds",
+            "1",
+            "2",
+            "--slurm",
+            str(path),
+            "--seeds-per-process",
+            str(per_process),
+        )
+        assert r.returncode == 0, r.stderr
+        text = path.read_text()
+        assert subprocess.run(["bash", "-n", str(path)]).returncode == 0
+        assert f"#SBATCH --array={array}\n" in text and '--only-index "$SLURM_ARRAY_TASK_ID"' in text
+        assert f"--seeds-per-process {per_process}" in text
+        assert all(text.count(f": {n}\n") == 1 for n in names)
+    assert not (tmp_path / "results").exists()  # nothing ran

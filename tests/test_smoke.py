@@ -1,5 +1,5 @@
-"""Smoke tests: each script runs two iterations on each paper environment of its kind and writes its scalars.
-They prove the scripts run end to end from the command line; the numbers are checked elsewhere."""
+"""Smoke tests: each script runs a few iterations on each paper environment of its kind (a2c on all six) and writes its
+scalars. They prove the scripts run end to end from the command line; the numbers are checked elsewhere."""
 
 import math
 import subprocess
@@ -41,3 +41,24 @@ def test_smoke_two_iterations(name, env_id, tmp_path):
     assert all(math.isfinite(v) for _, v in scalars["losses/policy_loss"])
     if name.startswith("capo"):
         assert all(0 <= v <= 1 for _, v in scalars["capo/omega_mean"])
+
+
+@pytest.mark.parametrize("env_id", DISCRETE_ENVS + CONTINUOUS_ENVS)
+def test_smoke_a2c_each_paper_env(env_id, tmp_path):
+    """Smoke test: a few hundred steps from the command line on each paper environment; scalars written."""
+    flags = [
+        "--env-id",
+        env_id,
+        "--total-timesteps",
+        "200",
+        "--num-envs",
+        "4",
+        "--run-dir",
+        str(tmp_path),
+        "--run-name",
+        "smoke",
+    ]
+    result = subprocess.run([sys.executable, "a2c.py", *flags], capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stderr
+    values = read_scalars(tmp_path / "smoke")["losses/value_loss"]
+    assert len(values) == 10 and all(math.isfinite(v) for _, v in values)

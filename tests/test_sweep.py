@@ -1,12 +1,14 @@
-"""The sweep runner's store and processes: code hashes that ignore comments, checkpoints kept on an unexpected error,
-one failed seed of a process, the final evaluation, wall-time estimates."""
+"""The sweep runner, scripts/benchmark.py: tiny real sweeps, kill-and-resume, seeds packed into processes, failures,
+arms and presets, the settings-checked store and its code hashes, the lock, the final evaluation, wall-time estimates."""
 
 import ast
 import json
 import re
 import shutil
+import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -20,27 +22,10 @@ import benchmark_plan  # noqa: E402
 import benchmark_store  # noqa: E402
 import code_hash  # noqa: E402
 import evaluate  # noqa: E402
+import report  # noqa: E402
+from conftest import TINY, read_scalars, sweep  # noqa: E402
 
 import benchmark  # noqa: E402
-
-TINY = ["--envs", "CartPole-v1", "--total-timesteps", "1024"]
-
-
-def sweep(script: Path, tmp_path, *flags):
-    return subprocess.run(
-        [
-            sys.executable,
-            str(script),
-            "--results-dir",
-            str(tmp_path / "results"),
-            "--run-dir",
-            str(tmp_path / "runs"),
-            *flags,
-        ],
-        capture_output=True,
-        text=True,
-        timeout=600,
-    )
 
 
 def tiny_args(tmp_path, **kw) -> benchmark.Args:
@@ -113,19 +98,19 @@ def test_a_comment_or_a_reordering_keeps_results_current_a_changed_default_makes
     root = code_tree(tmp_path)
     runner, script = root / "scripts" / "benchmark.py", root / "ppo_discrete.py"
     flags = [*TINY, "--algos", "ppo", "--seeds", "1"]
-    r = sweep(runner, tmp_path, *flags)
+    r = sweep(tmp_path, *flags, runner=runner)
     assert r.returncode == 0, r.stdout + r.stderr
     meta = json.loads((tmp_path / "results/CartPole-v1/ppo/seed1.json").read_text())["meta"]
     source = script.read_text()
     edited = swap_two_functions("# a comment the code does not see\n" + source)
     script.write_text(edited)
     assert code_hash.normalised_code(edited) == code_hash.normalised_code(source) and edited != source
-    r = sweep(runner, tmp_path, *flags, "--dry-run")
+    r = sweep(tmp_path, *flags, "--dry-run", runner=runner)
     assert r.returncode == 0 and "1 runs, 1 already finished, 0 stale, 0 to do" in r.stdout, r.stdout + r.stderr
     old = re.search(r"ent_coef: float = ([0-9.e-]+)", source).group(1)
     new = repr(float(old) * 2)
     script.write_text(edited.replace(f"ent_coef: float = {old}", f"ent_coef: float = {new}", 1))
-    r = sweep(runner, tmp_path, *flags, "--dry-run")
+    r = sweep(tmp_path, *flags, "--dry-run", runner=runner)
     assert (
         r.returncode == 1
         and (
@@ -141,7 +126,7 @@ def test_a_comment_or_a_reordering_keeps_results_current_a_changed_default_makes
     (root / "machinery.py").write_text(
         machinery.replace("np.minimum(np.maximum(x, -10.0), 10.0)", "np.minimum(np.maximum(x, -10.0), 10.5)", 1)
     )
-    r = sweep(runner, tmp_path, *flags, "--dry-run")
+    r = sweep(tmp_path, *flags, "--dry-run", runner=runner)
     assert (
         r.returncode == 1
         and "CartPole-v1__ppo__seed1: made by another version of ppo_discrete.py (its code differs" in r.stderr
@@ -281,7 +266,7 @@ def test_a_failed_seed_loses_only_itself_and_a_restart_trains_only_it(tmp_path, 
 
 # --- 6. each run's final policy, evaluated ---------------------------------------------------------------
 def test_result_records_a_deterministic_evaluation_that_evaluate_py_reproduces(tmp_path):
-    r = sweep(ROOT / "scripts/benchmark.py", tmp_path, *TINY, "--algos", "ppo", "--seeds", "1")
+    r = sweep(tmp_path, *TINY, "--algos", "ppo", "--seeds", "1")
     assert r.returncode == 0, r.stdout + r.stderr
     data = json.loads((tmp_path / "results/CartPole-v1/ppo/seed1.json").read_text())
     ev = data["evaluation"]
@@ -433,3 +418,434 @@ def test_dry_run_prints_the_estimate_from_the_store(tmp_path, capsys):
     # 2 x 500k steps at 1000 a second, 2 at once
     assert out[1] == "estimated wall time at --workers 2: 8 min (CartPole-v1 8 min)"
     assert out[2].startswith(sys.executable)  # no fallback: the commands follow
+
+
+def commands(r):
+    """The command lines a dry run prints (after its summary and estimate)."""
+    return [line for line in r.stdout.splitlines() if line.startswith(sys.executable + " ")]
+
+
+def results(tmp_path):
+    return sorted(
+        p.relative_to(tmp_path / "results").as_posix() for p in (tmp_path / "results").rglob("*") if p.is_file()
+    )
+
+
+def test_tiny_sweep_end_to_end_then_resume_skips(tmp_path):
+    r = sweep(tmp_path, *TINY, "--algos", "capo", "ppo", "--seeds", "1", "2", "--workers", "2")
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert results(tmp_path) == [f"CartPole-v1/{a}/seed{s}.json" for a in ("capo", "ppo") for s in (1, 2)]
+    data = json.loads((tmp_path / "results/CartPole-v1/capo/seed1.json").read_text())
+    assert data["meta"]["args"]["lambda_s"] == 0.85 and data["meta"]["args"]["total_timesteps"] == 1024
+    assert [row[0] for row in data["mechanism"]["rows"]] == [512, 1024] and data["returns"][0][0] > 0
+    again = sweep(tmp_path, *TINY, "--algos", "capo", "ppo", "--seeds", "1", "2")
+    assert "4 runs, 4 already finished, 0 stale, 0 to do" in again.stdout
+    out = tmp_path / "R.md"
+    report.main(
+        report.Args(
+            results_dir=tmp_path / "results",
+            out=out,
+            figures_dir=tmp_path / "fig",
+            envs=("CartPole-v1",),
+            algos=("capo", "ppo"),
+            seeds=(1, 2),
+            bootstrap=100,
+        )
+    )
+    assert "## Missing runs\n\nnone" in out.read_text() and (tmp_path / "fig" / "capo_mechanism.png").exists()
+
+
+def test_kill_and_resume_loses_nothing(tmp_path):
+    flags = [*TINY, "--algos", "capo", "--seeds", "1", "2", "3", "--workers", "1", "--seeds-per-process", "1"]
+    proc = sweep(tmp_path, *flags, wait=False)
+    first = tmp_path / "results/CartPole-v1/capo/seed1.json"
+    deadline = time.time() + 120
+    while not first.exists() and time.time() < deadline:
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGTERM)  # mid-sweep: seed 2 is training now
+    proc.wait(timeout=60)
+    assert proc.returncode != 0
+    assert results(tmp_path) == ["CartPole-v1/capo/seed1.json"]  # nothing half-written (no .tmp, no partial seed 2)
+    mtime = first.stat().st_mtime_ns
+    r = sweep(tmp_path, *flags)
+    assert r.returncode == 0 and "3 runs, 1 already finished, 0 stale, 2 to do" in r.stdout
+    assert first.stat().st_mtime_ns == mtime  # the finished run was not redone
+    assert results(tmp_path) == [f"CartPole-v1/capo/seed{s}.json" for s in (1, 2, 3)]
+
+
+def test_sweep_killed_mid_run_resumes_that_run_from_its_checkpoint(tmp_path):
+    flags = [
+        "--envs",
+        "CartPole-v1",
+        "--total-timesteps",
+        "20480",
+        "--algos",
+        "ppo",
+        "--seeds",
+        "1",
+        "2",
+        "--seeds-per-process",
+        "2",
+        "--checkpoint-every",
+        "1024",
+        "--workers",
+        "1",
+    ]
+    proc = sweep(tmp_path, *flags, wait=False)
+    checkpoint = tmp_path / "runs/CartPole-v1__ppo__seed1/checkpoint.pt"
+    deadline = time.time() + 120
+    while not checkpoint.exists() and time.time() < deadline:
+        time.sleep(0.05)
+    time.sleep(0.5)
+    proc.send_signal(signal.SIGTERM)
+    proc.wait(timeout=60)
+    assert proc.returncode != 0 and results(tmp_path) == []
+    r = sweep(tmp_path, *flags)
+    assert r.returncode == 0, r.stdout + r.stderr
+    log = (tmp_path / "runs/CartPole-v1__ppo__seed1-2.log").read_text()
+    assert "resuming CartPole-v1__ppo__seed1, CartPole-v1__ppo__seed2 at step " in log
+    meta = json.loads((tmp_path / "results/CartPole-v1/ppo/seed2.json").read_text())["meta"]
+    assert 0 < meta["process"]["resumed_from_step"] < 20480 and meta["command"].endswith(
+        "--checkpoint-every 1024 --resume"
+    )
+    for seed in (1, 2):  # the curve continues: every iteration's step once
+        steps = [s for s, _ in read_scalars(tmp_path / f"runs/CartPole-v1__ppo__seed{seed}")["charts/learning_rate"]]
+        assert steps == list(range(512, 20481, 512))
+    # recorded: a later rerun of these seeds starts afresh, not from a finished checkpoint
+    assert not checkpoint.exists()
+
+
+def test_seeds_pack_into_processes_and_a_restart_packs_what_is_left(tmp_path):
+    r = sweep(tmp_path, *TINY, "--algos", "ppo", "--seeds", "1", "2", "3", "5", "--seeds-per-process", "2", "--dry-run")
+    lines = commands(r)
+    assert "4 runs, 0 already finished, 0 stale, 4 to do in 3 process(es)" in r.stdout and len(lines) == 3
+    assert (
+        "--seed 1 " in lines[0]
+        and "--num-seeds 2 " in lines[0]
+        and "--run-name 'CartPole-v1__ppo__seed{seed}' " in lines[0]
+    )
+    assert (
+        "--seed 3 " in lines[1] and "--num-seeds" not in lines[1] and "--run-name CartPole-v1__ppo__seed3 " in lines[1]
+    )
+    assert "--seed 5 " in lines[2] and "--num-seeds" not in lines[2]  # 5 does not follow 3: its own process
+    flags = [*TINY, "--algos", "ppo", "--seeds", "1", "2", "3"]
+    r = sweep(tmp_path, *flags)
+    assert r.returncode == 0 and "3 to do in 1 process(es)" in r.stdout, r.stdout + r.stderr
+    assert results(tmp_path) == [f"CartPole-v1/ppo/seed{s}.json" for s in (1, 2, 3)]
+    metas = [json.loads((tmp_path / f"results/CartPole-v1/ppo/seed{s}.json").read_text())["meta"] for s in (1, 2, 3)]
+    assert [m["args"]["seed"] for m in metas] == [1, 2, 3] and all(m["process"]["seeds"] == [1, 2, 3] for m in metas)
+    assert "--num-seeds 3" in metas[0]["command"] and (tmp_path / "runs" / "CartPole-v1__ppo__seed1-3.log").exists()
+    kept = tmp_path / "results/CartPole-v1/ppo/seed1.json"
+    mtime = kept.stat().st_mtime_ns
+    (tmp_path / "results/CartPole-v1/ppo/seed2.json").unlink()
+    # must not be resumed
+    (tmp_path / "runs/CartPole-v1__ppo__seed2/checkpoint.pt").write_bytes(b"left by another packing")
+    r = sweep(tmp_path, *flags)
+    assert r.returncode == 0 and "3 runs, 2 already finished, 0 stale, 1 to do in 1 process(es)" in r.stdout
+    assert kept.stat().st_mtime_ns == mtime and json.loads(
+        (tmp_path / "results/CartPole-v1/ppo/seed2.json").read_text()
+    )["meta"]["process"]["seeds"] == [2]
+    assert "--resume" not in (tmp_path / "runs/CartPole-v1__ppo__seed2.log").read_text() + r.stdout
+
+
+def test_failed_run_is_reported_and_exit_is_nonzero(tmp_path):
+    presets = (
+        (ROOT / "scripts/presets.toml")
+        .read_text()
+        .replace("[CartPole-v1.a2c]\n", "[CartPole-v1.a2c]\nlearning_rate = -1.0\n")
+    )
+    (tmp_path / "presets.toml").write_text(presets)
+    r = sweep(tmp_path, *TINY, "--algos", "a2c", "ppo", "--seeds", "1", "--presets", str(tmp_path / "presets.toml"))
+    assert r.returncode == 1
+    log = tmp_path / "runs" / "CartPole-v1__a2c__seed1.log"
+    assert f"1 run(s) failed:\n  CartPole-v1__a2c__seed1 (exit 1): {log}" in r.stdout
+    assert "--learning-rate must be positive" in log.read_text()
+    assert results(tmp_path) == ["CartPole-v1/ppo/seed1.json"]
+
+
+def test_ablation_arms_run_capo_with_one_switch(tmp_path):
+    r = sweep(
+        tmp_path, "--envs", "Acrobot-v1", "--seeds", "1", "--algos", "capo-clip-only", "capo-shuffled", "--dry-run"
+    )
+    lines = commands(r)
+    assert len(lines) == 2 and all("capo_discrete.py" in line for line in lines)
+    # the presets' checkpoint interval for Acrobot-v1
+    assert lines[0].endswith(
+        "--no-adaptive-advantage --num-threads 1 --run-dir "
+        + str(tmp_path / "runs")
+        + " --run-name Acrobot-v1__capo-clip-only__seed1"
+        " --save-model --checkpoint-every 750000"
+    )
+    assert "--omega-source shuffled" in lines[1] and "--num-envs 4 --num-steps 128" in lines[1]
+
+
+def test_bad_sweep_input(tmp_path):
+    r = sweep(tmp_path, "--envs", "Pong-v5", "--dry-run")
+    assert (
+        r.returncode == 1
+        and "error: --envs Pong-v5 cannot be made by gymnasium (" in r.stderr
+        and "Traceback" not in r.stderr
+    )
+    r = sweep(tmp_path, "--algos", "sac", "--dry-run")
+    assert r.returncode == 1 and "--algos sac is not one of capo, ppo, a2c, capo-adv-only," in r.stderr
+    for flags, says in [
+        (["--seeds", "-1"], "error: --seeds -1 is outside [0, 2^32 - 1], the seeds numpy takes."),
+        (
+            ["--total-timesteps", "0"],
+            "error: --total-timesteps must be a positive number of steps (got 0); leave it "
+            "out for the presets' budgets.",
+        ),
+    ]:
+        r = sweep(tmp_path, "--envs", "CartPole-v1", *flags, "--dry-run")
+        assert r.returncode == 1 and r.stderr.strip() == says, r.stderr
+
+
+def presets_copy(tmp_path, old="", new=""):
+    text = (ROOT / "scripts/presets.toml").read_text()
+    assert old in text
+    path = tmp_path / "presets.toml"
+    path.write_text(text.replace(old, new, 1))
+    return path
+
+
+def test_record_carries_what_made_it_and_a_changed_setting_is_stale(tmp_path):
+    import hashlib
+
+    presets = presets_copy(tmp_path)
+    flags = [*TINY, "--algos", "ppo", "--seeds", "1", "--presets", str(presets)]
+    assert sweep(tmp_path, *flags).returncode == 0
+    path = tmp_path / "results/CartPole-v1/ppo/seed1.json"
+    meta = json.loads(path.read_text())["meta"]
+    assert meta["script_sha256"] == hashlib.sha256((ROOT / "ppo_discrete.py").read_bytes()).hexdigest()
+    assert len(meta["script_code_sha256"]) == 64 and meta["script_code_sha256"] != meta["script_sha256"]
+    assert meta["preset"]["ppo_capo"] == {"num_envs": 4, "num_steps": 128} and meta["args"]["total_timesteps"] == 1024
+    assert meta["args"]["truncation"] == "bootstrap" and meta["arm_settings"] == {}
+    presets_copy(
+        tmp_path,
+        "[CartPole-v1.ppo_capo]\nnum_envs = 4\nnum_steps = 128",
+        "[CartPole-v1.ppo_capo]\nnum_envs = 4\nnum_steps = 256",
+    )
+    r = sweep(tmp_path, *flags)
+    assert r.returncode == 1 and "CartPole-v1__ppo__seed1: settings differ: num_steps 128 -> 256" in r.stderr
+    assert (
+        r.stderr.splitlines()[-1]
+        == f"error: 1 stale run(s) in {tmp_path / 'results'}; rerun them with --rerun-stale, or use another --results-dir."
+    )
+    assert json.loads(path.read_text())["meta"] == meta  # refused: nothing touched
+    r = sweep(tmp_path, *flags, "--rerun-stale")
+    assert r.returncode == 0 and "1 runs, 0 already finished, 1 stale, 1 to do" in r.stdout
+    assert json.loads(path.read_text())["meta"]["args"]["num_steps"] == 256
+    data = json.loads(path.read_text())
+    data["meta"]["script_code_sha256"] = "0" * 64  # as if made by another version of the script
+    path.write_text(json.dumps(data))
+    r = sweep(tmp_path, *flags, "--dry-run")
+    assert (
+        r.returncode == 1
+        and (
+            "CartPole-v1__ppo__seed1: made by another version of ppo_discrete.py (its code differs; "
+            "scripts/rekey.py re-keys the runs of a version proven to train alike)\n"
+        )
+        in r.stderr
+    )
+    del data["meta"]["script_code_sha256"]  # made before the code was hashed
+    data["meta"]["args"]["num_steps"] = 64
+    path.write_text(json.dumps(data))
+    r = sweep(tmp_path, *flags, "--dry-run")
+    assert (
+        r.returncode == 1
+        and "CartPole-v1__ppo__seed1: settings differ: num_steps 64 -> 256; records no code hash\n" in r.stderr
+    )
+
+
+def test_budget_override_stays_out_of_the_committed_store_and_seeds_collapse(tmp_path):
+    cmd = [
+        sys.executable,
+        str(ROOT / "scripts/benchmark.py"),
+        "--envs",
+        "CartPole-v1",
+        "--algos",
+        "ppo",
+        "--seeds",
+        "1",
+        "1",
+        "2",
+        "--total-timesteps",
+        "1024",
+        "--run-dir",
+        str(tmp_path / "runs"),
+        "--dry-run",
+    ]
+    r = subprocess.run(cmd, capture_output=True, text=True)
+    assert r.returncode == 0 and f"results go to {ROOT / 'runs' / 'trial-results'}, not the committed store" in r.stdout
+    r = subprocess.run(cmd[: cmd.index("--run-dir")] + ["--dry-run"], capture_output=True, text=True)
+    assert f"--run-dir {ROOT / 'runs' / 'trial-runs'} " in r.stdout  # nor into the store's runs and checkpoints
+    assert "2 runs, 0 already finished, 0 stale, 2 to do" in r.stdout  # seed 1 once
+
+
+def hold_lock(directory):
+    """A process that takes the sweep lock of `directory` and sleeps; returns once it holds it."""
+    code = (
+        f"import sys, time; sys.path.insert(0, {str(ROOT / 'scripts')!r}); import benchmark, pathlib; "
+        f"benchmark.lock(pathlib.Path({str(directory)!r})); print('held', flush=True); time.sleep(120)"
+    )
+    holder = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
+    assert holder.stdout.readline() == "held\n"
+    return holder
+
+
+def test_sweep_lock_is_the_kernels_and_dies_with_its_holder(tmp_path):
+    take = [
+        sys.executable,
+        "-c",
+        f"import sys; sys.path.insert(0, {str(ROOT / 'scripts')!r}); import benchmark, pathlib; "
+        f"benchmark.lock(pathlib.Path({str(tmp_path / 'results')!r})); print('took it')",
+    ]
+    holder = hold_lock(tmp_path / "results")
+    try:
+        r = subprocess.run(take, capture_output=True, text=True)
+        assert r.returncode == 1 and r.stderr == (
+            f"error: another sweep (pid {holder.pid}) is using {tmp_path / 'results'}; "
+            "wait for it to finish or stop it.\n"
+        )
+        r = sweep(tmp_path, *TINY, "--algos", "ppo", "--seeds", "1")  # a whole sweep is refused, and trains nothing
+        assert (
+            r.returncode == 1
+            and f"error: another sweep (pid {holder.pid}) is using {tmp_path / 'results'}; wait" in r.stderr
+        )
+        assert not (tmp_path / "runs").exists() or not any((tmp_path / "runs").glob("*.log"))
+    finally:
+        holder.kill()  # dies without a chance to clean up: the kernel lets the lock go
+        holder.wait()
+    assert (tmp_path / "results/.sweep.lock").read_text() == str(holder.pid)  # what is left is a file, not a lock
+    r = subprocess.run(take, capture_output=True, text=True)
+    assert r.returncode == 0 and r.stdout == "took it\n", r.stderr
+
+
+def test_exception_in_the_runner_is_a_failed_run(tmp_path):
+    (tmp_path / "results").mkdir()
+    (tmp_path / "results/CartPole-v1").write_text("a file where the env's folder should be")
+    r = sweep(tmp_path, *TINY, "--algos", "ppo", "--seeds", "1", "2", "--workers", "1")
+    assert r.returncode == 1 and "2 run(s) failed:" in r.stdout
+    assert (
+        "  CartPole-v1__ppo__seed1 (runner error: " in r.stdout
+        and "  CartPole-v1__ppo__seed2 (runner error: " in r.stdout
+    )
+
+
+@pytest.mark.parametrize(
+    "old,new,words",
+    [
+        (
+            "[CartPole-v1.ppo_capo]\nnum_envs = 4\nnum_steps = 128",
+            "[CartPole-v1.ppo_capo]\nnum_envs = 4\nnum_step = 128",
+            "[CartPole-v1.ppo_capo] num_step is not a setting of capo_discrete.py",
+        ),
+        (
+            "total_timesteps = 500_000\nbudget = \"CleanRL's ppo.py",
+            "budget = \"CleanRL's ppo.py",
+            "[CartPole-v1] needs total_timesteps, a positive integer (got None).",
+        ),
+        (
+            "[CartPole-v1.a2c]\nnum_envs = 8",
+            '[CartPole-v1.a2c]\nnum_envs = "8"',
+            "[CartPole-v1.a2c] num_envs = '8' does not fit a2c.py's --num-envs (int).",
+        ),
+        (
+            "[CartPole-v1.capo]   # empty: the script defaults (Table 1)",
+            '[CartPole-v1.capo]\nomega_source = "mean"',
+            "[CartPole-v1.capo] omega_source = 'mean' does not fit capo_discrete.py's --omega-source",
+        ),
+        (
+            "[CartPole-v1.ppo]    # empty: the script defaults (lambda 0.95, clip 0.2)",
+            "[CartPole-v1.ppo]\nseed = 3",
+            "[CartPole-v1.ppo] seed is set by the runner, not by a presets table.",
+        ),
+        ("[CartPole-v1.all]\ngamma = 0.99", "[CartPole-v1.al]\ngamma = 0.99", "[CartPole-v1] has an unknown key al;"),
+        (
+            "[CartPole-v1.all]\ngamma = 0.99",
+            "all = 3",
+            "[CartPole-v1] all must be a table ([CartPole-v1.all]), not int.",
+        ),
+    ],
+)
+def test_presets_are_validated_before_anything_runs(tmp_path, old, new, words):
+    r = sweep(
+        tmp_path,
+        *TINY,
+        "--algos",
+        "capo",
+        "ppo",
+        "a2c",
+        "--seeds",
+        "1",
+        "--presets",
+        str(presets_copy(tmp_path, old, new)),
+        "--dry-run",
+    )
+    assert r.returncode == 1 and words in r.stderr and r.stderr.startswith("error: ") and "Traceback" not in r.stderr
+    assert not (tmp_path / "results").exists()
+
+
+def test_non_table_entry_is_one_sentence(tmp_path):
+    path = tmp_path / "presets.toml"
+    path.write_text("CartPole-v1 = 3\n")
+    r = sweep(tmp_path, *TINY, "--presets", str(path), "--dry-run")
+    assert r.returncode == 1 and r.stderr == f"error: {path} [CartPole-v1] must be a table, not int.\n"
+
+
+def test_arms_compose_switches_and_refuse_unknown_ones(tmp_path):
+    r = sweep(
+        tmp_path, "--envs", "CartPole-v1", "--seeds", "1", "--algos", "ppo+ref", "capo-batch-mean+term", "--dry-run"
+    )
+    lines = commands(r)
+    assert "--truncation terminal --clip-vloss --vf-coef 0.25 --norm-adv-scope minibatch --num-threads" in lines[0]
+    assert "ppo_discrete.py" in lines[0] and "--run-name CartPole-v1__ppo+ref__seed1" in lines[0]
+    assert (
+        "capo_discrete.py" in lines[1] and "--omega-source batch-mean --truncation terminal --num-threads" in lines[1]
+    )
+    r = sweep(tmp_path, "--envs", "CartPole-v1", "--seeds", "1", "--algos", "ppo+lam85", "ppo+lam97+ref", "--dry-run")
+    lines = commands(r)
+    assert "--num-steps 128 --gae-lambda 0.85 --num-threads" in lines[0]  # PPO's 0.95 replaced, nothing else changed
+    assert (
+        "--gae-lambda 0.97 --truncation terminal --clip-vloss --vf-coef 0.25 --norm-adv-scope minibatch --num-threads"
+        in lines[1]
+    )
+    for arm, words in [
+        ("ppo+vcilp", "--algos ppo+vcilp: +vcilp is not one of +term, +vclip, +mbnorm, +ref, +lam85, +lam97."),
+        ("a2c+term", "--algos a2c+term: the +switches change PPO and CAPO only."),
+        (
+            "capo+lam85",
+            "--algos capo+lam85: +lam85 sets the single GAE lambda, which capo does not use (it fuses "
+            "lambda_s and lambda_l); it applies to ppo and capo-clip-only.",
+        ),
+        (
+            "capo-shuffled+ref+lam97",
+            "--algos capo-shuffled+ref+lam97: +lam97 sets the single GAE lambda, which "
+            "capo-shuffled does not use (it fuses lambda_s and lambda_l); it applies to ppo and capo-clip-only.",
+        ),
+    ]:
+        r = sweep(tmp_path, "--envs", "CartPole-v1", "--algos", arm, "--dry-run")
+        assert r.returncode == 1 and r.stderr == f"error: {words}\n"
+
+
+def test_no_run_starts_once_the_sweep_is_stopping(tmp_path, monkeypatch):
+    """The SIGTERM race: a worker that reaches the start of its next run after the stop must not start it."""
+    import benchmark_plan
+
+    import benchmark
+
+    args = benchmark.Args(
+        envs=("CartPole-v1",),
+        algos=("ppo",),
+        seeds=(1,),
+        total_timesteps=1024,
+        results_dir=tmp_path / "results",
+        run_dir=tmp_path / "runs",
+    )
+    run = benchmark_plan.build_grid(args)[0]
+    started = []
+    monkeypatch.setattr(benchmark.subprocess, "Popen", lambda *a, **k: started.append(a))
+    monkeypatch.setattr(benchmark, "STOPPING", benchmark.threading.Event())
+    benchmark.STOPPING.set()
+    assert benchmark.execute((run,), args) == ((run,), {run: "not started"}, tmp_path / "runs" / f"{run.name}.log")
+    assert started == [] and not (tmp_path / "results").exists()
