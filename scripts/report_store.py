@@ -6,18 +6,9 @@ import re
 import sys
 from pathlib import Path
 
+from benchmark_plan import PAPER_ENVS  # the runner's: one list of the paper's environments
+
 ROOT = Path(__file__).resolve().parent.parent
-
-
-PAPER_ENVS = (
-    "CartPole-v1",
-    "Acrobot-v1",
-    "LunarLander-v3",
-    "MountainCarContinuous-v0",
-    "LunarLanderContinuous-v3",
-    "BipedalWalker-v3",
-)
-
 
 # The paper's numbers (CAPO_SPEC.md, signs restored): Table 2 final-stage mean and std over its 6 seeds; Tables 3-4
 # thresholds and steps.
