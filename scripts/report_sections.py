@@ -22,7 +22,13 @@ from report_cells import (
     sensitivity_envs,
     setting_groups,
 )
-from report_stats import comparison_rng, finite, steps_to_threshold, stratified_bootstrap_iqm
+from report_stats import (
+    comparison_rng,
+    finite,
+    steps_to_threshold,
+    stratified_bootstrap_iqm,
+    stratified_bootstrap_pooled_iqm,
+)
 from report_store import (
     FOLLOW_UPS,
     GRID_EXTRAS_ENV,
@@ -147,10 +153,16 @@ def iqm_section(args: Args, s: Scored) -> list[str]:
     rows = []
     for arms in setting_groups(args.algos):
         envs, normalised = normalised_scores(s, args.envs, arms)
+        k = min((len(g) for groups in normalised.values() for g in groups), default=0)  # rliable's: k runs each
         for arm in arms if envs else []:
             name = f"IQM of {arm} among {', '.join(arms)} on {', '.join(envs)}"
             point, lo, hi = stratified_bootstrap_iqm(normalised[arm], args.bootstrap, comparison_rng(name))
-            rows.append(f"| {arm} | {point:.3f} | [{lo:.3f}, {hi:.3f}] | {', '.join(arms)} | {', '.join(envs)} |")
+            first = [g[:k] for g in normalised[arm]]
+            pooled = stratified_bootstrap_pooled_iqm(first, args.bootstrap, comparison_rng(f"pooled {name}, {k} runs"))
+            rows.append(
+                f"| {arm} | {point:.3f} | [{lo:.3f}, {hi:.3f}] | {pooled[0]:.3f} [{pooled[1]:.3f}, {pooled[2]:.3f}] "
+                f"({k} seeds each) | {', '.join(arms)} | {', '.join(envs)} |"
+            )
     if not rows:
         return []
     return [
@@ -160,10 +172,13 @@ def iqm_section(args: Args, s: Scored) -> list[str]:
         "Interquartile mean of final-stage returns normalised per environment to [0, 1] by the lowest and highest run "
         "there of the arms it is compared with (one setting's arms, over the environments where all of them have "
         "scores): the IQM of each environment, then their mean, so that every environment weighs the same whatever "
-        "its seeds; 95% stratified-bootstrap CI.",
+        "its seeds; 95% stratified-bootstrap CI. Beside it rliable's aggregate IQM, the IQM of all environments' runs "
+        "pooled, on the first seeds of each environment, as many as every one has (rliable takes a runs × environments "
+        "matrix): trimming the pooled runs drops the worst quarter of all runs wherever they fall, so an arm with a few "
+        "bad seeds on some environments ranks higher by it than by the mean of the environments' IQMs.",
         "",
-        "| algorithm | IQM | 95% CI | compared with | environments |",
-        "|---|---|---|---|---|",
+        "| algorithm | IQM | 95% CI | rliable's aggregate IQM [95% CI] (seeds) | compared with | environments |",
+        "|---|---|---|---|---|---|",
         *rows,
     ]
 

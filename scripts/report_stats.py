@@ -103,6 +103,15 @@ def stratified_bootstrap_iqm(groups: list[np.ndarray], n: int, rng: np.random.Ge
     return (point, *percentile_interval(samples))
 
 
+def stratified_bootstrap_pooled_iqm(
+    groups: list[np.ndarray], n: int, rng: np.random.Generator
+) -> tuple[float, float, float]:
+    """rliable's aggregate IQM: the IQM of the runs of every environment pooled (the same number of runs in each),
+    with the stratified bootstrap's 95% interval (seeds resampled within each environment, then pooled)."""
+    samples = iqm(np.concatenate([resample(g, n, rng) for g in groups], axis=1))
+    return (float(iqm(np.concatenate(groups))), *percentile_interval(samples))
+
+
 def score_distribution(groups: list[np.ndarray], taus: np.ndarray) -> np.ndarray:
     """rliable's performance profile (its score distribution): for each tau, the share of an environment's runs whose
     normalised score is above tau, then the mean over environments (each weighs the same, as in the IQM). Batched over

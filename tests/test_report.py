@@ -96,15 +96,17 @@ def test_iqm_weighs_every_environment_the_same():
 
 def test_iqm_table_on_environments_with_different_seed_counts(tmp_path):
     # CartPole: capo 10 and ppo 0 at 8 seeds -> normalised 1 and 0; Acrobot: capo 0 and ppo 1 at 4 seeds -> 0 and 1.
-    # Per environment then averaged: 0.5 each. Pooled: capo [1 x 8, 0 x 4] -> 5/6, ppo [0 x 8, 1 x 4] -> 1/6.
+    # Per environment then averaged: 0.5 each. Pooled: capo [1 x 8, 0 x 4] -> 5/6, ppo [0 x 8, 1 x 4] -> 1/6; rliable's
+    # pooled IQM takes the first 4 seeds of each (a runs x environments matrix): [1 x 4, 0 x 4] -> 0.5 each.
     res = tmp_path / "results"
     write_scores(res, "CartPole-v1", "capo", [10] * 8)
     write_scores(res, "CartPole-v1", "ppo", [0] * 8)
     write_scores(res, "Acrobot-v1", "capo", [0] * 4)
     write_scores(res, "Acrobot-v1", "ppo", [1] * 4)
     text = run_report(tmp_path, envs=("CartPole-v1", "Acrobot-v1"))
-    assert "| capo | 0.500 | [0.500, 0.500] | capo, ppo | CartPole-v1, Acrobot-v1 |" in text
-    assert "| ppo | 0.500 | [0.500, 0.500] | capo, ppo | CartPole-v1, Acrobot-v1 |" in text
+    pooled = "0.500 [0.500, 0.500] (4 seeds each)"
+    assert f"| capo | 0.500 | [0.500, 0.500] | {pooled} | capo, ppo | CartPole-v1, Acrobot-v1 |" in text
+    assert f"| ppo | 0.500 | [0.500, 0.500] | {pooled} | capo, ppo | CartPole-v1, Acrobot-v1 |" in text
 
 
 def test_seed_mean_curve_band_is_the_sample_std():

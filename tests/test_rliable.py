@@ -76,6 +76,17 @@ def test_iqm_is_rliables_per_environment_and_its_interval_too(paper_grid):
     )  # fmt: skip
     assert point == pytest.approx(theirs["capo"][0], abs=1e-12)
     assert np.allclose([lo, hi], np.ravel(band["capo"]), atol=TOL), ([lo, hi], band)
+    # rliable's aggregate IQM of the pooled runs, as the IQM table's column prints it: the point exactly, the interval
+    pooled = report_stats.stratified_bootstrap_pooled_iqm(list(matrix["capo"].T), IQM_REPS, np.random.default_rng(0))
+    theirs, band = rly.get_interval_estimates(
+        {"capo": matrix["capo"]}, lambda x: np.array([metrics.aggregate_iqm(x)]), reps=IQM_REPS,
+        random_state=np.random.RandomState(0),
+    )  # fmt: skip
+    assert pooled[0] == pytest.approx(theirs["capo"][0], abs=1e-12)
+    assert np.allclose(pooled[1:], np.ravel(band["capo"]), atol=TOL), (pooled, band)
+    two = [np.zeros(4), np.arange(1.0, 5.0)]  # by hand: pooled 0,0,0,0,1,2,3,4 -> 0, 0, 1, 2; per environment 0, 2.5
+    assert report_stats.stratified_bootstrap_pooled_iqm(two, 10, np.random.default_rng(0))[0] == 0.75
+    assert report_stats.stratified_bootstrap_iqm(two, 10, np.random.default_rng(0))[0] == 1.25
     mean_of_iqms = np.mean([metrics.aggregate_iqm(matrix["capo"][:, [t]]) for t in range(len(envs))])
     assert report_stats.stratified_bootstrap_iqm(list(matrix["capo"].T), 10, np.random.default_rng(0))[0] == (
         pytest.approx(mean_of_iqms, abs=1e-12)
