@@ -237,17 +237,25 @@ def beyond_readme_rows(args: Args, s: Scored, stale: dict) -> list[str]:
     """The README verdict's rows for the environments beyond the paper, under a row that says so; none before any run."""
     if not s.cells:
         return []
-    rows = ["| *beyond the paper: MuJoCo, reference PPO only* | | | | |"]
+    rows = [
+        "| *beyond the paper: MuJoCo, reference PPO only* | *not in the paper; instead CleanRL's published PPO "
+        "(mean ± population std, 3 seeds)* | *our `ppo+ref` by CleanRL's metric* | | |"
+    ]
     for env_id in args.beyond_envs:
         d = s.difference(env_id, "capo+ref", "ppo+ref")
         old = " stale" if stale_arms(s, stale, env_id, BEYOND_ARMS) else ""
+        mean, std = CLEANRL_MUJOCO[env_id]
+        other = f" ({CLEANRL_OTHER_VERSION[env_id]})" if env_id in CLEANRL_OTHER_VERSION else ""
+        ours, anchor = beyond_anchor(s, env_id)
+        ours_text = f"{ours.mean():.2f} ± {ours.std():.2f} (n = {len(ours)})" if len(ours) else "not run"
+        if anchor is not None:
+            ours_text += {1: ", above it", -1: ", below it", 0: ", within noise of it"}[anchor.direction]
+        head = f"| {env_id} | {mean:.2f} ± {std:.2f}{other} | {ours_text} |"
         if d is None:
-            rows.append(
-                f"| {env_id} | none (not in the paper) | – (the paper sets none) | {s.why_not_compared(env_id, 'capo+ref', 'ppo+ref')} | not measured yet |"
-            )
+            rows.append(f"{head} {s.why_not_compared(env_id, 'capo+ref', 'ppo+ref')} | not measured yet |")
             continue
         rows.append(
-            f"| {env_id} | none (not in the paper) | – (the paper sets none) | {d.diff:+.2f} {interval(d.lo, d.hi)} (n = {d.n_a}, {d.n_b}){old} | "
+            f"{head} {d.diff:+.2f} {interval(d.lo, d.hi)} (n = {d.n_a}, {d.n_b}){old} | "
             "{} under the reference PPO{} |".format(*short_outcome(s, env_id, "+ref", d))
         )
     return rows

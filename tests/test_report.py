@@ -570,12 +570,10 @@ def test_mujoco_part_by_hand_apart_from_the_papers_tables(tmp_path):
         text, "## IQM"
     )
     readme = (tmp_path / "README.md").read_text()
-    assert (
-        "| *beyond the paper: MuJoCo, reference PPO only* | | | | |\n| Hopper-v4 | none (not in the paper) | – (the paper sets none) | +1000.00 ["
-        in readme
-    )
+    assert f"| Hopper-v4 | 2382.86 ± 271.74 | 109.50 ± {ours.std():.2f} (n = 3), below it | +1000.00 [" in readme
     assert "CAPO higher under the reference PPO (batch-mean control not run yet) |" in readme
-    assert "| Walker2d-v4 | none (not in the paper) | – (the paper sets none) | not run | not measured yet |" in readme
+    assert "| Walker2d-v4 | 2287.95 ± 571.78 | not run | not run | not measured yet |" in readme
+    assert "| *beyond the paper: MuJoCo, reference PPO only* | *not in the paper; instead CleanRL's published" in readme
     # every CAPO - PPO cell counted: CartPole-v1 at the paper's settings (alike: within noise) and Hopper-v4 (above)
     count = section(text, "## Every CAPO − PPO cell, counted")
     assert "| above PPO beyond noise | 1 | Hopper-v4 (reference PPO) |" in count and "| within noise | 1 |  |" in count
