@@ -227,18 +227,27 @@ def write_report(args: "Args", results: dict, settings: dict, command: str, cost
             "## Locomotion against classic control",
             "",
             "The paper expects its gains where locomotion's long, smooth credit assignment should favour `A_l`. Per group: "
-            "r(ω, D) over its runs (each the mean over its points), the ω-decile cells (environment × point × decile) where "
-            "`A_l` has the lower MSE or is the closer estimate for most samples, and the mean share of samples where `A_l` "
-            "is closer. MuJoCo's counts are reduced (Settings), so its intervals are wider.",
+            "r(ω, D) with the environment as the unit (each environment's runs averaged first, Fisher's z; the seeds of "
+            "one environment are not independent environments), and beside it over its runs pooled as if independent "
+            "(each run the mean over its points); the points (environment × point, the seeds' mean) and the ω-decile "
+            "cells (environment × point × decile: the deciles of a point share one batch and one critic) where `A_l` has "
+            "the lower MSE, the decile cells where it is the closer estimate for most samples, and the mean share of "
+            "samples where `A_l` is closer. MuJoCo's counts are reduced (Settings), so its intervals are wider.",
             "",
-            "| group | environments | r(ω, D), 95% CI (runs) | cells with MSE(A_l) < MSE(A_s) | cells with A_l closer for most | mean share A_l closer |",
-            "|---|---|---|---|---|---|",
+            "| group | environments | r(ω, D), environments as the unit [95% CI] | r(ω, D), runs pooled [95% CI] (runs) | "
+            "points with MSE(A_l) < MSE(A_s) | decile cells with MSE(A_l) < MSE(A_s) | decile cells with A_l closer for "
+            "most | mean share A_l closer |",
+            "|---|---|---|---|---|---|---|---|",
         ]
         for name, members in groups.items():
             r_runs = [over_points("pearson", e, k) for e in members for k in range(len(args.seeds))]
+            r_envs = [fisher_mean([over_points("pearson", e, k) for k in range(len(args.seeds))]) for e in members]
             rows = [row for e in members for p in points if results[e].get(p) for row in deciles(results[e][p])]
+            cells = [per[e][p] for e in members for p in points if per[e][p]]
+            lower = sum(np.mean([m["mse A_l"] for m in ms]) < np.mean([m["mse A_s"] for m in ms]) for ms in cells)
             L.append(
-                f"| {name} | {', '.join(members)} | {rci(*r_interval(r_runs))} ({len(r_runs)}) | "
+                f"| {name} | {', '.join(members)} | {rci(*r_interval(r_envs))} | {rci(*r_interval(r_runs))} "
+                f"({len(r_runs)}) | {lower} of {len(cells)} | "
                 f"{sum(r['mse A_l'] < r['mse A_s'] for r in rows)} of {len(rows)} | {sum(r['l closer'] > 0.5 for r in rows)} of {len(rows)} | "
                 f"{fmt(np.mean([r['l closer'] for r in rows]), 2)} |"
             )

@@ -484,6 +484,8 @@ def test_report_compares_locomotion_with_classic_control_and_says_which_counts_w
     assert "| classic control | CartPole-v1 |" in part and "| locomotion (MuJoCo) | Hopper-v4 |" in part
     # one point: ten deciles of CartPole's 256 samples; Hopper's 6 samples make 6 groups of one
     assert part.count(" of 10 | ") == 2 and part.count(" of 6 | ") == 2
+    # counted per point too (one point each), and one environment per group gives no environment-unit interval
+    assert part.count(" of 1 | ") == 2 and part.count("[–, –] | ") == part.count("[–, –] (1) | ") == 2
 
 
 LAYOUT_COMMIT = "db956d5"  # the last commit whose scripts and omega_mc.py were self-contained (before machinery.py)
