@@ -137,10 +137,10 @@ def write_report(args: "Args", results: dict, settings: dict, command: str, cost
         "the fused `A`'s MSE minus the best of the other three, per seed, mean with its 95% interval over seeds "
         "(negative: `A` is better than all three). Sign agreement: the estimator centred by its batch mean (as Eq. 15 "
         "centres it before the policy gradient sees it) against the sign of `A*`, on the samples whose sign is resolved "
-        "(|A*| > 2 SE).",
+        "(|A*| > 2 SE), their count over the seeds in `n res.`.",
         "",
-        "| environment | point | MSE A_s | MSE A_l | MSE A | MSE GAE(0.95) | A − best other, 95% CI | A best in seeds | sign A_s | sign A_l | sign A | sign GAE(0.95) |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "| environment | point | MSE A_s | MSE A_l | MSE A | MSE GAE(0.95) | A − best other, 95% CI | A best in seeds | n res. | sign A_s | sign A_l | sign A | sign GAE(0.95) |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     fused_wins, fused_sig, fused_worse, cells = 0, 0, 0, 0
     for e in envs:
@@ -159,7 +159,7 @@ def write_report(args: "Args", results: dict, settings: dict, command: str, cost
             L.append(
                 f"| {e} | {p:.0%} | "
                 + " | ".join(fmt(mses[n]) for n in ESTIMATORS)
-                + f" | {ci(*dci)} | {best}/{len(ms)} | "
+                + f" | {ci(*dci)} | {best}/{len(ms)} | {round(sum(m['resolved'] * m['n'] for m in ms))} | "
                 + " | ".join(fmt(nanmean([m[f"sign {n}"] for m in ms]), 3) for n in ESTIMATORS)
                 + " |"
             )
