@@ -243,11 +243,11 @@ def write_report(args: "Args", results: dict, settings: dict, command: str, cost
             r_runs = [over_points("pearson", e, k) for e in members for k in range(len(args.seeds))]
             r_envs = [fisher_mean([over_points("pearson", e, k) for k in range(len(args.seeds))]) for e in members]
             rows = [row for e in members for p in points if results[e].get(p) for row in deciles(results[e][p])]
-            cells = [per[e][p] for e in members for p in points if per[e][p]]
-            lower = sum(np.mean([m["mse A_l"] for m in ms]) < np.mean([m["mse A_s"] for m in ms]) for ms in cells)
+            point_cells = [per[e][p] for e in members for p in points if per[e][p]]
+            lower = sum(np.mean([m["mse A_l"] for m in ms]) < np.mean([m["mse A_s"] for m in ms]) for ms in point_cells)
             L.append(
                 f"| {name} | {', '.join(members)} | {rci(*r_interval(r_envs))} | {rci(*r_interval(r_runs))} "
-                f"({len(r_runs)}) | {lower} of {len(cells)} | "
+                f"({len(r_runs)}) | {lower} of {len(point_cells)} | "
                 f"{sum(r['mse A_l'] < r['mse A_s'] for r in rows)} of {len(rows)} | {sum(r['l closer'] > 0.5 for r in rows)} of {len(rows)} | "
                 f"{fmt(np.mean([r['l closer'] for r in rows]), 2)} |"
             )
