@@ -486,6 +486,8 @@ def test_report_compares_locomotion_with_classic_control_and_says_which_counts_w
     assert part.count(" of 10 | ") == 2 and part.count(" of 6 | ") == 2
     # counted per point too (one point each), and one environment per group gives no environment-unit interval
     assert part.count(" of 1 | ") == 2 and part.count("[–, –] | ") == part.count("[–, –] (1) | ") == 2
+    # the plain words count the environment x point cells (once a list of measures printed here instead)
+    assert "beyond the seed noise (raw MSE) in 0 of 2 cells and is worse" in text
 
 
 LAYOUT_COMMIT = "db956d5"  # the last commit whose scripts and omega_mc.py were self-contained (before machinery.py)
