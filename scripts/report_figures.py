@@ -174,8 +174,10 @@ PROFILE_NOTE = (
 
 def profile_figure(args: Args, s: Scored, beyond: Scored) -> Path | None:
     """Performance profiles of each setting's arms on the paper's grid and of the MuJoCo arms beyond it."""
-    setting = lambda arms: SETTINGS["+" * ("+" in arms[0]) + arms[0].partition("+")[2]]  # noqa: E731
-    panels_ = [(s, args.envs, arms, f"paper's grid, {setting(arms)}") for arms in setting_groups(args.algos)]
+    panels_ = [  # the setting is what follows the algorithm's name: "" or "+ref"
+        (s, args.envs, arms, f"paper's grid, {SETTINGS[arms[0].removeprefix(arms[0].split('+')[0])]}")
+        for arms in setting_groups(args.algos)
+    ]
     panels_.append((beyond, args.beyond_envs, list(BEYOND_ARMS), "MuJoCo, reference PPO"))
     drawn = [(sc, *normalised_scores(sc, envs, arms), arms, where) for sc, envs, arms, where in panels_]
     drawn = [d for d in drawn if d[1]]
