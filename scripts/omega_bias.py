@@ -18,10 +18,6 @@ from omega_measures import correlations, decile_order, fisher_mean, nanmean, r_i
 FIELDS = ("omega", "A_star", "se", *ESTIMATORS, *(f"{p}_{n}" for p in ("E", "Var") for n in ("omega", *ESTIMATORS)))
 
 
-def has_continuations(results: dict) -> bool:
-    return any("continued" in r for points in results.values() for runs in points.values() for r in runs)
-
-
 def bias_variance(r: dict) -> dict:
     """bias², variance, MSE and the direct MSE of each estimator over the samples of r (one point's, or a decile's),
     and the correlation of omega with |bias_s| - |bias_l| over them."""

@@ -58,11 +58,14 @@ def measure_point(
     )
     mc_done = time.process_time()
     bootstrap = getattr(args_train, "truncation", "bootstrap") == "bootstrap"
-    runs = [
-        continuations(policy, module, snap, T - t, continued, seed + 2 + k, args_train, bootstrap)
-        for k, (snap, (t, _)) in enumerate(zip(snaps, picks))
+    runs = (
+        [
+            continuations(policy, module, snap, T - t, continued, seed + 2 + k, args_train, bootstrap)
+            for k, (snap, (t, _)) in enumerate(zip(snaps, picks))
+        ]
         if continued
-    ]
+        else []
+    )
     for snap in snaps:
         snap.sim.release()
     t_idx, i_idx = np.array([p[0] for p in picks]), np.array([p[1] for p in picks])

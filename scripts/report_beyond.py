@@ -24,7 +24,7 @@ from report_cells import (
     poi_text,
     seed_list,
 )
-from report_figures import draw_curves, panels
+from report_figures import draw_curves, panels, save
 from report_sections import ablation_section, evaluation_text, wall_time_section
 from report_stats import finite, welch_from_stats
 from report_store import BEYOND_ABLATIONS, BEYOND_ARMS, BEYOND_SEEDS
@@ -280,8 +280,4 @@ def beyond_figure(args: Args, s: Scored) -> Path | None:
         )
         ax.set(title=f"{env_id} (beyond the paper)", ylabel="episodic return")
     fig.tight_layout()
-    args.figures_dir.mkdir(parents=True, exist_ok=True)
-    path = args.figures_dir / "mujoco_returns.png"
-    fig.savefig(path, dpi=80)
-    plt.close(fig)
-    return path
+    return save(args, fig, "mujoco_returns.png")

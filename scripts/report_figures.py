@@ -135,6 +135,16 @@ def sensitivity_figure(args: Args, s: Scored, plt):
     return fig
 
 
+def save(args: Args, fig, name: str) -> Path:
+    """One figure as a PNG in --figures-dir, closed once written."""
+    import matplotlib.pyplot as plt
+
+    args.figures_dir.mkdir(parents=True, exist_ok=True)
+    fig.savefig(args.figures_dir / name, dpi=80)
+    plt.close(fig)
+    return args.figures_dir / name
+
+
 def plot(args: Args, s: Scored) -> tuple[list[Path], list[str]]:
     """Figure 4, CAPO's mechanism and the sensitivity study as PNGs; and notes on what has no panel."""
     import matplotlib
@@ -148,13 +158,7 @@ def plot(args: Args, s: Scored) -> tuple[list[Path], list[str]]:
         "capo_mechanism.png": mechanism_figure(args, s, plt),
         "sensitivity.png": sensitivity_figure(args, s, plt),
     }
-    paths = []
-    for name, fig in figures.items():
-        if fig is not None:
-            args.figures_dir.mkdir(parents=True, exist_ok=True)
-            paths.append(args.figures_dir / name)
-            fig.savefig(paths[-1], dpi=80)
-            plt.close(fig)
+    paths = [save(args, fig, name) for name, fig in figures.items() if fig is not None]
     notes = (
         [f"Figure 4 has no panel for {', '.join(skipped)}: no runs of {', '.join(args.algos)} there."]
         if skipped
@@ -206,8 +210,4 @@ def profile_figure(args: Args, s: Scored, beyond: Scored) -> Path | None:
         )
         ax.legend(fontsize=7)
     fig.tight_layout()
-    args.figures_dir.mkdir(parents=True, exist_ok=True)
-    path = args.figures_dir / "performance_profiles.png"
-    fig.savefig(path, dpi=80)
-    plt.close(fig)
-    return path
+    return save(args, fig, "performance_profiles.png")
