@@ -21,6 +21,7 @@ from report_cells import (
     interval,
     mean_std,
     outcome,
+    poi,
     poi_text,
     seed_list,
 )
@@ -83,6 +84,14 @@ def beyond_paragraph(args: Args, s: Scored, env_id: str) -> str:
         f"{s.scores(env_id, 'ppo+ref').mean():.2f} in final-stage return: CAPO − PPO {d.diff:+.2f} {interval(d.lo, d.hi)} "
         f"(n = {d.n_a}, {d.n_b}), {outcome(d)}; P(CAPO > PPO) {poi_text(s, 'capo+ref', 'ppo+ref', [env_id], args.bootstrap)}."
     ]
+    first = {a: [s.finals[env_id, a, k] for k in s.seeds(env_id, a) if k <= 10] for a in BEYOND_ARMS}
+    early = difference(first["capo+ref"], first["ppo+ref"]) if env_id in BEYOND_SEEDS and d.n_a > 10 else None
+    if early is not None:
+        held = "it holds" if early.direction == d.direction else "it does not stand"
+        text.append(
+            f"At seeds 1-10 alone it was {early.diff:+.2f} {interval(early.lo, early.hi)} (n = {early.n_a}, {early.n_b}), "
+            f"{'beyond noise' if early.direction else 'within noise'}; at n = {d.n_a}, {held}."
+        )
     ev = {a: [e["mean"] for e in s.evaluations(env_id, a)] for a in BEYOND_ARMS}
     if all(len(v) > 1 for v in ev.values()):
         e = difference(ev["capo+ref"], ev["ppo+ref"])
@@ -96,12 +105,24 @@ def beyond_paragraph(args: Args, s: Scored, env_id: str) -> str:
         text.append(
             f"The deterministic evaluations {agree}: CAPO − PPO {e.diff:+.2f} {interval(e.lo, e.hi)} (n = {e.n_a}, {e.n_b})."
         )
-    if d.direction != 0:
+    if d.direction != 0 or env_id in BEYOND_ABLATIONS:
         control = s.difference(env_id, "capo+ref", "capo-batch-mean+ref")
+        rank = poi(s, "capo+ref", "capo-batch-mean+ref", [env_id], args.bootstrap) if control else None
         meaning = f": {CONTROL_MEANING[control.direction]}" if control and d.direction == 1 else ""
+        if control and d.direction == 0:
+            edge = poi(s, "capo+ref", "ppo+ref", [env_id], args.bootstrap)
+            meaning = (
+                ": with CAPO not told from PPO there is no difference for the per-sample omega to carry"
+                if side(edge) == 0
+                else f": P(CAPO > PPO) is {'above' if side(edge) == 1 else 'below'} 0.5 beyond noise, and the per-sample "
+                f"omega {'is' if side(rank) == side(edge) else 'is not'} shown to carry that edge over its batch average"
+            )
         text.append(
-            f"CAPO − `capo-batch-mean+ref` is {control if control else s.why_not_compared(env_id, 'capo+ref', 'capo-batch-mean+ref')}{meaning}."
+            f"CAPO − `capo-batch-mean+ref` is {control if control else s.why_not_compared(env_id, 'capo+ref', 'capo-batch-mean+ref')}"
+            f"{f', P(CAPO > it) {rank[0]:.2f} {interval(rank[1], rank[2])}' if rank else ''}{meaning}."
         )
+    if env_id in BEYOND_ABLATIONS:
+        text.append(halves_text(args, s, env_id, d))
     ours, anchor = beyond_anchor(s, env_id)
     if anchor is not None:
         text.append(
@@ -111,6 +132,52 @@ def beyond_paragraph(args: Args, s: Scored, env_id: str) -> str:
             f"{'within noise' if anchor.direction == 0 else 'higher beyond noise' if anchor.direction == 1 else 'lower beyond noise'}."
         )
     return " ".join(text)
+
+
+HALVES = (
+    ("capo-adv-only+ref", "the fused advantage alone (clip 0.2)"),
+    ("capo-clip-only+ref", "the per-sample clip alone (GAE(0.95))"),
+)
+
+
+def side(p: tuple[float, float, float]) -> int:
+    """Which side of 0.5 an interval of P(a > b) lies: 1 above, -1 below, 0 where it holds 0.5."""
+    return 1 if p[1] > 0.5 else -1 if p[2] < 0.5 else 0
+
+
+def halves_text(args: Args, s: Scored, env_id: str, d: Difference) -> str:
+    """Which half of CAPO shows, on its own, what CAPO shows against PPO beyond noise: the difference of means where
+    Welch's interval excludes 0, else P(CAPO > PPO) where its interval excludes 0.5; and omega shuffled across the batch."""
+    missing = [a for a, _ in HALVES if s.difference(env_id, a, "ppo+ref") is None]
+    if missing:
+        why = [f"`{a}` {s.why_not_compared(env_id, a, 'ppo+ref')}" for a in missing]
+        return f"Which half: not known yet ({'; '.join(why)})."
+    rank = poi(s, "capo+ref", "ppo+ref", [env_id], args.bootstrap)
+    effect = "CAPO − PPO" if d.direction else "P(CAPO > PPO)" if side(rank) else None
+    parts, shows = [], []
+    for arm, what in HALVES:
+        h, p = s.difference(env_id, arm, "ppo+ref"), poi(s, arm, "ppo+ref", [env_id], args.bootstrap)
+        parts.append(
+            f"{what}, `{arm}` − PPO {h.diff:+.2f} {interval(h.lo, h.hi)} (n = {h.n_a}, {h.n_b}), "
+            f"P(> PPO) {p[0]:.2f} {interval(p[1], p[2])}"
+        )
+        if (d.direction and h.direction == d.direction) or (not d.direction and side(rank) and side(p) == side(rank)):
+            shows.append(arm)
+    if effect is None:
+        verdict = "CAPO itself cannot be told from PPO, so there is nothing for either half to carry"
+    elif len(shows) == 1:
+        verdict = f"only `{shows[0]}` shows {effect} beyond noise on its own, so that half carries it"
+    else:
+        verdict = f"{'each half' if shows else 'neither half'} shows {effect} beyond noise on its own"
+    text = f"Which half: {'; '.join(parts)}: {verdict}."
+    shuffled = s.difference(env_id, "capo-shuffled+ref", "capo+ref")
+    if shuffled:
+        told = {0: "cannot be told from CAPO", 1: "scores higher than CAPO", -1: "scores lower than CAPO"}
+        text += (
+            f" With omega permuted across the batch (`capo-shuffled+ref`) − CAPO is {shuffled.diff:+.2f} "
+            f"{interval(shuffled.lo, shuffled.hi)} (n = {shuffled.n_a}, {shuffled.n_b}): it {told[shuffled.direction]}."
+        )
+    return text
 
 
 def beyond_section(args: Args, s: Scored, stale: dict) -> list[str]:

@@ -245,13 +245,18 @@ def poi_name(a: str, b: str, envs: list[str]) -> str:
     return f"P({a} > {b}) on {', '.join(envs)}"
 
 
-def poi_text(s: Scored, a: str, b: str, envs: list[str], n: int) -> str:
-    """'P [95% CI]' of P(a > b), mean over envs, from the comparison's own bootstrap; blank below 2 seeds each."""
+def poi(s: Scored, a: str, b: str, envs: list[str], n: int) -> tuple[float, float, float] | None:
+    """P(a > b), mean over envs, and its 95% interval from the comparison's own bootstrap; None below 2 seeds each."""
     pairs = [(finite(s.scores(e, a)), finite(s.scores(e, b))) for e in envs]
     if any(len(x) < 2 for pair in pairs for x in pair):
-        return ""
-    point, lo, hi = aggregate_poi(pairs, n, comparison_rng(poi_name(a, b, envs)))
-    return f"{point:.2f} {interval(lo, hi)}"
+        return None
+    return aggregate_poi(pairs, n, comparison_rng(poi_name(a, b, envs)))
+
+
+def poi_text(s: Scored, a: str, b: str, envs: list[str], n: int) -> str:
+    """'P [95% CI]' of P(a > b) as `poi` gives it; blank below 2 seeds each."""
+    p = poi(s, a, b, envs, n)
+    return "" if p is None else f"{p[0]:.2f} {interval(p[1], p[2])}"
 
 
 def paper_difference(env_id: str) -> Difference:

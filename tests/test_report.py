@@ -591,14 +591,82 @@ def test_mujoco_part_by_hand_apart_from_the_papers_tables(tmp_path):
             res, "Hopper-v4", "capo-batch-mean+ref", seed, [[600 + i, float(i) + 1000.0 + extra] for i in range(150)]
         )
     text = run_report(tmp_path, readme=tmp_path / "README.md")
+    assert ("CAPO − `capo-batch-mean+ref` is 0.00 [-22.67, 22.67] (n=3, 3), P(CAPO > it) 0.50 [") in section(
+        text, "## Beyond the paper: MuJoCo locomotion"
+    )
     assert (
-        "CAPO − `capo-batch-mean+ref` is 0.00 [-22.67, 22.67] (n=3, 3): the batch-mean control cannot be told from CAPO, "
-        "so these seeds do not show that the per-sample signal"
+        "]: the batch-mean control cannot be told from CAPO, so these seeds do not show that the per-sample signal"
     ) in section(text, "## Beyond the paper: MuJoCo locomotion")
     assert (
         "CAPO higher under the reference PPO, not told from its batch-mean control |"
         in (tmp_path / "README.md").read_text()
     )
+
+
+def test_halfcheetah_paragraph_says_whether_its_difference_stands_and_which_half_carries_it(tmp_path, monkeypatch):
+    import benchmark
+
+    monkeypatch.setattr(benchmark, "staleness", lambda run, path: None)
+
+    def paragraph(root, arms):
+        write_scores(root / "results", "CartPole-v1", "capo", [1, 2])
+        write_scores(root / "results", "CartPole-v1", "ppo", [1, 2])
+        for arm, scores in arms.items():
+            write_scores(root / "results", "HalfCheetah-v4", arm, scores)
+        text = run_report(root)
+        return next(x for x in text.splitlines() if x.startswith("**HalfCheetah-v4.**"))
+
+    # means: CAPO 21 against PPO 11 at 12 seeds, beyond noise, and so at seeds 1-10; the fused advantage alone scores as
+    # CAPO, the clip alone as PPO: the fused advantage carries it. The batch-mean control scores as PPO.
+    hi, lo = [20.0, 22.0], [10.0, 12.0]
+    text = paragraph(
+        tmp_path / "mean",
+        {
+            "capo+ref": hi * 6,
+            "ppo+ref": lo * 6,
+            "capo-batch-mean+ref": lo * 6,
+            "capo-adv-only+ref": hi * 5,
+            "capo-clip-only+ref": lo * 5,
+            "capo-shuffled+ref": hi * 5,
+        },
+    )
+    a, b = report_stats.welch_ci(np.array(hi * 5), np.array(lo * 5))
+    assert (
+        f"At seeds 1-10 alone it was +10.00 [{a:.2f}, {b:.2f}] (n = 10, 10), beyond noise; at n = 12, it holds." in text
+    )
+    a, b = report_stats.welch_ci(np.array(hi * 5), np.array(lo * 6))
+    assert (
+        f"the fused advantage alone (clip 0.2), `capo-adv-only+ref` − PPO +10.00 [{a:.2f}, {b:.2f}] (n = 10, 12)"
+        in text
+    )
+    assert "only `capo-adv-only+ref` shows CAPO − PPO beyond noise on its own, so that half carries it." in text
+    assert "With omega permuted across the batch (`capo-shuffled+ref`) − CAPO is +0.00 [" in text
+    assert "(n = 10, 12): it cannot be told from CAPO." in text
+    assert report_cells.CONTROL_MEANING[1] in text
+    # ranks only: PPO's one outlier (1000) swamps the means, yet CAPO is above PPO on 11 of 12 seeds; the clip alone
+    # scores as CAPO, the fused advantage alone as PPO, and the batch-mean control as CAPO
+    capo, ppo = [k + 20.0 for k in range(1, 13)], [*map(float, range(1, 12)), 1000.0]
+    text = paragraph(
+        tmp_path / "rank",
+        {
+            "capo+ref": capo,
+            "ppo+ref": ppo,
+            "capo-batch-mean+ref": capo,
+            "capo-adv-only+ref": ppo[:10],
+            "capo-clip-only+ref": capo[:10],
+        },
+    )
+    assert "the seeds cannot tell CAPO from PPO; P(CAPO > PPO) 0.92 [" in text
+    assert "P(CAPO > it) 0.50 [" in text
+    assert "P(CAPO > PPO) is above 0.5 beyond noise, and the per-sample omega is not shown to carry that edge" in text
+    assert "only `capo-clip-only+ref` shows P(CAPO > PPO) beyond noise on its own, so that half carries it." in text
+    assert "capo-shuffled+ref" not in text
+    # a half not run yet: said so, no verdict
+    (tmp_path / "rank" / "results" / "HalfCheetah-v4" / "capo-clip-only+ref" / "seed1.json").unlink()
+    for seed in range(2, 11):
+        (tmp_path / "rank" / "results" / "HalfCheetah-v4" / "capo-clip-only+ref" / f"seed{seed}.json").unlink()
+    text = paragraph(tmp_path / "rank", {})
+    assert "Which half: not known yet (`capo-clip-only+ref` not run)." in text
 
 
 def test_ablations_under_the_reference_ppo_get_their_own_table_and_a_sentence_per_arm(tmp_path, monkeypatch):
