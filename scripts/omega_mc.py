@@ -2,6 +2,7 @@
 
     python scripts/omega_mc.py                  # trains, estimates, writes benchmark/OMEGA.md and benchmark/figures/omega_error.png
     python scripts/omega_mc.py --report-only    # the report again from the stored samples (runs/omega/mc/)
+    python scripts/omega_mc.py --continuations 8 --estimate 8   # the study's core-minutes first (trains seed 1 only)
     python scripts/omega_mc.py --envs CartPole-v1 --seeds 1 --budget 8192 --samples 16 --rollouts 4 \
         --work-dir /tmp/omega --report /tmp/omega/OMEGA.md --figure /tmp/omega/omega_error.png   # a quick look
 
@@ -107,12 +108,18 @@ class Args:
     figure: Path = ROOT / "benchmark" / "figures" / "omega_error.png"
     report_only: bool = False
     """write the report from the stored per-sample results, computing nothing"""
+    estimate: int = 0
+    """K > 0: the study's cost before it runs, and nothing else: per environment, train the first seed (kept, so the
+    study reuses it), time every point at K samples with the study's rollouts and --continuations, print the core-minutes
+    the study would take at its counts and seeds, and stop; the report and the stored results stay as they were"""
 
 
 # --- the study: every environment, seed and point --------------------------------------------------------------------
 def main(args: Args) -> None:
     torch.set_num_threads(1)
     check_counts(args)
+    if args.estimate:
+        return estimate(args)
     command = "python scripts/omega_mc.py" + "".join(f" {a}" for a in sys.argv[1:] if a != "--report-only")
     results, settings, cost = {}, {}, {"train": 0.0, "collect": 0.0, "mc": 0.0}
     for env_id in args.envs:
@@ -142,6 +149,59 @@ def check_counts(args: Args) -> None:
             refuse(f"--points {p} must lie in (0, 1].")
     if (args.samples is not None and args.samples < 2) or (args.rollouts is not None and args.rollouts < 2):
         refuse("--samples and --rollouts must be at least 2 (the standard error needs two pairs).")
+    if args.continuations == 1 or args.continuations < 0:
+        refuse("--continuations must be 0 (none) or at least 2 (a conditional variance needs two).")
+    if args.estimate < 0 or (args.estimate and args.report_only):
+        refuse("--estimate must be a positive number of samples to time, and cannot go with --report-only.")
+
+
+# --- the study's cost before it runs (--estimate) --------------------------------------------------------------------
+def estimate(args: Args) -> None:
+    """Time each environment's first seed at every point on --estimate K samples, and print the study's projected CPU."""
+    k, m, rows = args.estimate, args.continuations, []
+    for env_id in args.envs:
+        module, flags, train_args, setting = env_settings(args, env_id)
+        seed = args.seeds[0]
+        states = train(module, env_id, seed, setting["budget"], args.points, flags, args.work_dir / "train")
+        rollouts, h = setting["rollouts"], setting["h"]
+        timed = [
+            measure_point(module, env_id, states[p], train_args, k, rollouts, h, point_seed(seed, env_id, i), m)
+            for i, p in enumerate(args.points)
+        ]
+        cost = projected(timed, float(states[args.points[0]]["cpu_train"]), len(args.seeds), setting["samples"])
+        rows.append((env_id, setting, cost))
+    print(
+        f"Estimated CPU of the study at {len(args.seeds)} seed(s), points {', '.join(f'{p:g}' for p in args.points)} "
+        f"and M = {m} continuations, in core-minutes: each environment's seed {args.seeds[0]} trained (its time counted "
+        f"for every seed) and each point timed at {k} samples, scaled to the study's samples per point."
+    )
+    print("| environment | samples × rollouts | training | batches | Monte Carlo | continuations | total |")
+    print("|---|---|---|---|---|---|---|")
+    total = {key: 0.0 for key in ("train", "collect", "mc", "continued")}
+    for env_id, setting, cost in rows:
+        print(
+            f"| {env_id} | {setting['samples']} × {setting['rollouts']} | "
+            + " | ".join(f"{cost[key] / 60:.1f}" for key in total)
+            + f" | {sum(cost.values()) / 60:.1f} |"
+        )
+        total = {key: total[key] + cost[key] for key in total}
+    print(f"| all | | {' | '.join(f'{v / 60:.1f}' for v in total.values())} | {sum(total.values()) / 60:.1f} |")
+    print(
+        f"Without continuations {(sum(total.values()) - total['continued']) / 3600:.2f} core-hours; the continuations add "
+        f"{total['continued'] / 3600:.2f}, in proportion to M (each continuation of a sample runs to its batch's end)."
+    )
+
+
+def projected(timed: list[dict], train_cpu: float, seeds: int, samples: int) -> dict:
+    """The study's CPU seconds by stage from one seed's points timed at fewer samples: per seed its training, each
+    point's batch (which does not grow with the samples), and its Monte Carlo and continuations per sample x samples."""
+    per = lambda key: sum(float(r.get(key, 0.0)) / len(r["omega"]) for r in timed) * samples  # noqa: E731
+    return {
+        "train": seeds * train_cpu,
+        "collect": seeds * sum(float(r["cpu_collect"]) for r in timed),
+        "mc": seeds * per("cpu_mc"),
+        "continued": seeds * per("cpu_continued"),
+    }
 
 
 def env_settings(args: Args, env_id: str):
@@ -223,9 +283,8 @@ def compute_points(args: Args, module, env_id: str, seed: int, flags: dict, trai
             f"--report-only: {paths[args.points[0]].parent} lacks the results of {env_id} seed {seed}; run without it first."
         )
     budget, samples, rollouts, h = (setting[k] for k in ("budget", "samples", "rollouts", "h"))
-    started = time.process_time()
     states = train(module, env_id, seed, budget, args.points, flags, args.work_dir / "train")
-    train_cpu = time.process_time() - started
+    train_cpu = float(states[args.points[0]]["cpu_train"])  # also when --estimate made the run
     for k, p in enumerate(args.points):
         if paths[p].exists():
             continue
@@ -279,7 +338,7 @@ def train(module, env_id: str, seed: int, budget: int, points: tuple[float, ...]
     kept = {p: folder / f"omega_{round(p * 1000):04d}.pt" for p in points}
     if all(f.exists() for f in kept.values()):
         states = {p: torch.load(f, weights_only=True) for p, f in kept.items()}
-        if all(st.get("budget") == budget for st in states.values()):
+        if all(st.get("budget") == budget and "cpu_train" in st for st in states.values()):
             return states
     shutil.rmtree(folder, ignore_errors=True)
     args = module.Args(
@@ -289,6 +348,7 @@ def train(module, env_id: str, seed: int, budget: int, points: tuple[float, ...]
     targets = {p: min(math.ceil(p * budget), final) for p in points}
     args.checkpoint_every = math.gcd(*[t for t in targets.values() if t < final] or [final])
     watcher = CheckpointWatcher(folder / "checkpoint.pt")
+    started = time.process_time()
     watcher.start()
     folder.mkdir(parents=True, exist_ok=True)
     log = io.StringIO()
@@ -300,12 +360,13 @@ def train(module, env_id: str, seed: int, budget: int, points: tuple[float, ...]
         watcher.join()
         (folder / "train.log").write_text(log.getvalue())  # also when the run stops (a non-finite loss exits)
     watcher.grab()  # the last one (written as main ends)
+    cpu = time.process_time() - started  # the run's CPU, kept with each point: a study that reuses the run counts it
     out = {}
     for p, target in targets.items():
         steps = [s for s in watcher.captured if s >= target]
         if not steps:
             refuse(f"the training run {name} wrote no checkpoint at or after step {target}.")
-        state = {**watcher.captured[min(steps)], "fraction": p, "budget": budget}
+        state = {**watcher.captured[min(steps)], "fraction": p, "budget": budget, "cpu_train": cpu}
         torch.save(state, kept[p])
         out[p] = state
     return out

@@ -624,3 +624,39 @@ def test_bias_and_variance_by_hand():
     assert m["signal"] == pytest.approx(((1 - 0.01) + (1 - 0.04)) / 2)
     # |bias_s| - |bias_l| = (0.5 - 0.5, 0 - 1) falls as omega rises: r = -1
     assert m["r bias"] == pytest.approx(-1.0)
+
+
+def test_the_cost_projection_by_hand():
+    # one seed's two points timed at 4 samples: the batches count once a point, Monte Carlo and continuations per
+    # sample x the study's 10 samples; everything x 3 seeds, training too
+    timed = [
+        dict(omega=np.zeros(4), cpu_collect=2.0, cpu_mc=8.0, cpu_continued=4.0),
+        dict(omega=np.zeros(4), cpu_collect=3.0, cpu_mc=12.0, cpu_continued=0.0),
+    ]
+    cost = omega_mc.projected(timed, train_cpu=50.0, seeds=3, samples=10)
+    assert cost == {"train": 150.0, "collect": 15.0, "mc": 3 * (2.0 + 3.0) * 10, "continued": 3 * 1.0 * 10}
+    assert omega_mc.projected(timed[1:], 50.0, 1, 4)["continued"] == 0.0  # a point without continuations
+
+
+def test_the_estimate_times_the_study_and_the_study_reuses_its_training(tmp_path, monkeypatch, capsys):
+    monkeypatch.setattr(sys, "argv", ["omega_mc.py"])
+    args = omega_mc.Args(
+        envs=("CartPole-v1",), seeds=(1, 2), budget=2048, points=(0.5, 1.0), samples=6, rollouts=2, continuations=3,
+        work_dir=tmp_path / "w", report=tmp_path / "OMEGA.md", figure=tmp_path / "omega_error.png", estimate=2,
+    )  # fmt: skip
+    omega_mc.main(args)
+    out = capsys.readouterr().out
+    assert "Estimated CPU of the study at 2 seed(s), points 0.5, 1 and M = 3 continuations" in out
+    assert "| CartPole-v1 | 6 × 2 | " in out and "the continuations add" in out
+    assert not (args.work_dir / "mc").exists() and not args.report.exists()  # nothing stored but the training run
+    kept = sorted((args.work_dir / "train").glob("*/omega_*.pt"))
+    assert [f.name for f in kept] == ["omega_0500.pt", "omega_1000.pt"]
+    stamps, cpu = [f.stat().st_mtime_ns for f in kept], torch.load(kept[0], weights_only=True)["cpu_train"]
+    assert cpu > 0
+    omega_mc.main(omega_mc.Args(**{**vars(args), "estimate": 0}))
+    assert [f.stat().st_mtime_ns for f in kept] == stamps  # seed 1 not trained again
+    with np.load(omega_mc.mc_path(args.work_dir, "CartPole-v1", 1, 0.5)) as z:
+        assert float(z["cpu_train"]) == pytest.approx(cpu / 2)  # ... and its training counted in the study's cost
+    for bad, message in (({"estimate": -1}, "--estimate must be"), ({"continuations": 1}, "--continuations must be")):
+        with pytest.raises(SystemExit, match=message):
+            omega_mc.main(omega_mc.Args(**{**vars(args), **bad}))
