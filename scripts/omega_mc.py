@@ -168,7 +168,9 @@ def estimate(args: Args) -> None:
             measure_point(module, env_id, states[p], train_args, k, rollouts, h, point_seed(seed, env_id, i), m)
             for i, p in enumerate(args.points)
         ]
-        cost = projected(timed, float(states[args.points[0]]["cpu_train"]), len(args.seeds), setting["samples"])
+        train_cpu = float(states[args.points[0]].get("cpu_train", math.nan))  # nan: kept before runs recorded it
+        samples = min(setting["samples"], train_args.num_envs * train_args.num_steps)  # as measure_point draws them
+        cost = projected(timed, train_cpu, len(args.seeds), samples)
         rows.append((env_id, setting, cost))
     print(
         f"Estimated CPU of the study at {len(args.seeds)} seed(s), points {', '.join(f'{p:g}' for p in args.points)} "
@@ -188,7 +190,8 @@ def estimate(args: Args) -> None:
     print(f"| all | | {' | '.join(f'{v / 60:.1f}' for v in total.values())} | {sum(total.values()) / 60:.1f} |")
     print(
         f"Without continuations {(sum(total.values()) - total['continued']) / 3600:.2f} core-hours; the continuations add "
-        f"{total['continued'] / 3600:.2f}, in proportion to M (each continuation of a sample runs to its batch's end)."
+        f"{total['continued'] / 3600:.2f}, in proportion to M (each continuation of a sample runs to its batch's end). "
+        "Linear in the samples, so rough at small K; nan: a training run kept before its CPU was recorded."
     )
 
 
@@ -284,7 +287,7 @@ def compute_points(args: Args, module, env_id: str, seed: int, flags: dict, trai
         )
     budget, samples, rollouts, h = (setting[k] for k in ("budget", "samples", "rollouts", "h"))
     states = train(module, env_id, seed, budget, args.points, flags, args.work_dir / "train")
-    train_cpu = float(states[args.points[0]]["cpu_train"])  # also when --estimate made the run
+    train_cpu = float(states[args.points[0]].get("cpu_train", 0.0))  # kept with the run since issue 34, else uncounted
     for k, p in enumerate(args.points):
         if paths[p].exists():
             continue
@@ -338,7 +341,7 @@ def train(module, env_id: str, seed: int, budget: int, points: tuple[float, ...]
     kept = {p: folder / f"omega_{round(p * 1000):04d}.pt" for p in points}
     if all(f.exists() for f in kept.values()):
         states = {p: torch.load(f, weights_only=True) for p, f in kept.items()}
-        if all(st.get("budget") == budget and "cpu_train" in st for st in states.values()):
+        if all(st.get("budget") == budget for st in states.values()):
             return states
     shutil.rmtree(folder, ignore_errors=True)
     args = module.Args(

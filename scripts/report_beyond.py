@@ -84,14 +84,6 @@ def beyond_paragraph(args: Args, s: Scored, env_id: str) -> str:
         f"{s.scores(env_id, 'ppo+ref').mean():.2f} in final-stage return: CAPO − PPO {d.diff:+.2f} {interval(d.lo, d.hi)} "
         f"(n = {d.n_a}, {d.n_b}), {outcome(d)}; P(CAPO > PPO) {poi_text(s, 'capo+ref', 'ppo+ref', [env_id], args.bootstrap)}."
     ]
-    first = {a: [s.finals[env_id, a, k] for k in s.seeds(env_id, a) if k <= 10] for a in BEYOND_ARMS}
-    early = difference(first["capo+ref"], first["ppo+ref"]) if env_id in BEYOND_SEEDS and d.n_a > 10 else None
-    if early is not None:
-        held = "it holds" if early.direction == d.direction else "it does not stand"
-        text.append(
-            f"At seeds 1-10 alone it was {early.diff:+.2f} {interval(early.lo, early.hi)} (n = {early.n_a}, {early.n_b}), "
-            f"{'beyond noise' if early.direction else 'within noise'}; at n = {d.n_a}, {held}."
-        )
     ev = {a: [e["mean"] for e in s.evaluations(env_id, a)] for a in BEYOND_ARMS}
     if all(len(v) > 1 for v in ev.values()):
         e = difference(ev["capo+ref"], ev["ppo+ref"])
@@ -105,17 +97,27 @@ def beyond_paragraph(args: Args, s: Scored, env_id: str) -> str:
         text.append(
             f"The deterministic evaluations {agree}: CAPO − PPO {e.diff:+.2f} {interval(e.lo, e.hi)} (n = {e.n_a}, {e.n_b})."
         )
+    first = {a: [s.finals[env_id, a, k] for k in s.seeds(env_id, a) if k <= 10] for a in BEYOND_ARMS}
+    early = difference(first["capo+ref"], first["ppo+ref"]) if env_id in BEYOND_SEEDS and d.n_a > 10 else None
+    if early is not None:
+        text.append(
+            f"At seeds 1-10 alone CAPO − PPO was {early.diff:+.2f} {interval(early.lo, early.hi)} (n = {early.n_a}, "
+            f"{early.n_b}): {held(early, d)}."
+        )
     if d.direction != 0 or env_id in BEYOND_ABLATIONS:
         control = s.difference(env_id, "capo+ref", "capo-batch-mean+ref")
         rank = poi(s, "capo+ref", "capo-batch-mean+ref", [env_id], args.bootstrap) if control else None
         meaning = f": {CONTROL_MEANING[control.direction]}" if control and d.direction == 1 else ""
         if control and d.direction == 0:
             edge = poi(s, "capo+ref", "ppo+ref", [env_id], args.bootstrap)
+            against = {side(edge): "on the same side", 0: "holds 0.5", -side(edge): "lies on the other side"}
             meaning = (
-                ": with CAPO not told from PPO there is no difference for the per-sample omega to carry"
+                ": with CAPO told from PPO by neither measure there is no difference for the per-sample omega to carry"
                 if side(edge) == 0
-                else f": P(CAPO > PPO) is {'above' if side(edge) == 1 else 'below'} 0.5 beyond noise, and the per-sample "
-                f"omega {'is' if side(rank) == side(edge) else 'is not'} shown to carry that edge over its batch average"
+                else f": only the rank measure separates CAPO from PPO (P(CAPO > PPO) {'above' if side(edge) == 1 else 'below'} "
+                f"0.5 beyond noise, the means within noise); P(CAPO > its batch-mean control) {against[side(rank)]}, so the "
+                f"per-sample omega {'is' if side(rank) == side(edge) else 'is not'} shown to make that difference rather "
+                "than its batch average"
             )
         text.append(
             f"CAPO − `capo-batch-mean+ref` is {control if control else s.why_not_compared(env_id, 'capo+ref', 'capo-batch-mean+ref')}"
@@ -163,21 +165,37 @@ def halves_text(args: Args, s: Scored, env_id: str, d: Difference) -> str:
         )
         if (d.direction and h.direction == d.direction) or (not d.direction and side(rank) and side(p) == side(rank)):
             shows.append(arm)
+    apart = "the halves are not compared with each other, and each has its own seeds against PPO's"
     if effect is None:
-        verdict = "CAPO itself cannot be told from PPO, so there is nothing for either half to carry"
+        alone = [f"`{arm}`" for arm, _ in HALVES if s.difference(env_id, arm, "ppo+ref").direction]
+        verdict = (
+            "CAPO itself cannot be told from PPO, so there is no difference of CAPO's for either half to carry"
+            + (f", though {' and '.join(alone)} differs from PPO beyond noise on its own" if alone else "")
+        )
     elif len(shows) == 1:
-        verdict = f"only `{shows[0]}` shows {effect} beyond noise on its own, so that half carries it"
+        verdict = f"only `{shows[0]}` shows what CAPO shows ({effect} beyond noise) on its own ({apart})"
+    elif shows:
+        verdict = f"each half shows what CAPO shows ({effect} beyond noise) on its own"
     else:
-        verdict = f"{'each half' if shows else 'neither half'} shows {effect} beyond noise on its own"
+        verdict = f"neither half shows what CAPO shows ({effect} beyond noise) on its own (at fewer seeds, possibly for want of power)"
     text = f"Which half: {'; '.join(parts)}: {verdict}."
     shuffled = s.difference(env_id, "capo-shuffled+ref", "capo+ref")
-    if shuffled:
-        told = {0: "cannot be told from CAPO", 1: "scores higher than CAPO", -1: "scores lower than CAPO"}
-        text += (
-            f" With omega permuted across the batch (`capo-shuffled+ref`) − CAPO is {shuffled.diff:+.2f} "
-            f"{interval(shuffled.lo, shuffled.hi)} (n = {shuffled.n_a}, {shuffled.n_b}): it {told[shuffled.direction]}."
-        )
-    return text
+    if shuffled is None:
+        return f"{text} `capo-shuffled+ref` (omega permuted across the batch): {s.why_not_compared(env_id, 'capo-shuffled+ref', 'capo+ref')}."
+    told = {0: "cannot be told from CAPO", 1: "scores higher than CAPO", -1: "scores lower than CAPO"}
+    return (
+        f"{text} `capo-shuffled+ref` (omega permuted across the batch) − CAPO is {shuffled.diff:+.2f} "
+        f"{interval(shuffled.lo, shuffled.hi)} (n = {shuffled.n_a}, {shuffled.n_b}): it {told[shuffled.direction]}."
+    )
+
+
+def held(early: Difference, d: Difference) -> str:
+    """What more seeds did to a difference first measured at fewer: held, gone, reversed, or newly beyond noise."""
+    if early.direction == 0:
+        return "within noise, as it is now" if d.direction == 0 else f"within noise; at n = {d.n_a} it is beyond noise"
+    if d.direction == early.direction:
+        return f"beyond noise; at n = {d.n_a} it holds"
+    return f"beyond noise; at n = {d.n_a} it {'does not stand' if d.direction == 0 else 'is reversed beyond noise'}"
 
 
 def beyond_section(args: Args, s: Scored, stale: dict) -> list[str]:

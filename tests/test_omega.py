@@ -657,6 +657,14 @@ def test_the_estimate_times_the_study_and_the_study_reuses_its_training(tmp_path
     assert [f.stat().st_mtime_ns for f in kept] == stamps  # seed 1 not trained again
     with np.load(omega_mc.mc_path(args.work_dir, "CartPole-v1", 1, 0.5)) as z:
         assert float(z["cpu_train"]) == pytest.approx(cpu / 2)  # ... and its training counted in the study's cost
+    # a run kept before runs recorded their CPU is reused, not trained again; the estimate says its training is unknown
+    for f in kept:
+        torch.save({k: v for k, v in torch.load(f, weights_only=True).items() if k != "cpu_train"}, f)
+    stamps = [f.stat().st_mtime_ns for f in kept]
+    omega_mc.main(args)
+    assert [
+        f.stat().st_mtime_ns for f in kept
+    ] == stamps and "| CartPole-v1 | 6 × 2 | nan | " in capsys.readouterr().out
     for bad, message in (({"estimate": -1}, "--estimate must be"), ({"continuations": 1}, "--continuations must be")):
         with pytest.raises(SystemExit, match=message):
             omega_mc.main(omega_mc.Args(**{**vars(args), **bad}))

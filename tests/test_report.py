@@ -632,15 +632,19 @@ def test_halfcheetah_paragraph_says_whether_its_difference_stands_and_which_half
     )
     a, b = report_stats.welch_ci(np.array(hi * 5), np.array(lo * 5))
     assert (
-        f"At seeds 1-10 alone it was +10.00 [{a:.2f}, {b:.2f}] (n = 10, 10), beyond noise; at n = 12, it holds." in text
+        f"At seeds 1-10 alone CAPO − PPO was +10.00 [{a:.2f}, {b:.2f}] (n = 10, 10): beyond noise; at n = 12 it holds."
+        in text
     )
     a, b = report_stats.welch_ci(np.array(hi * 5), np.array(lo * 6))
     assert (
         f"the fused advantage alone (clip 0.2), `capo-adv-only+ref` − PPO +10.00 [{a:.2f}, {b:.2f}] (n = 10, 12)"
         in text
     )
-    assert "only `capo-adv-only+ref` shows CAPO − PPO beyond noise on its own, so that half carries it." in text
-    assert "With omega permuted across the batch (`capo-shuffled+ref`) − CAPO is +0.00 [" in text
+    assert (
+        "only `capo-adv-only+ref` shows what CAPO shows (CAPO − PPO beyond noise) on its own (the halves are not"
+        in text
+    )
+    assert "`capo-shuffled+ref` (omega permuted across the batch) − CAPO is +0.00 [" in text
     assert "(n = 10, 12): it cannot be told from CAPO." in text
     assert report_cells.CONTROL_MEANING[1] in text
     # ranks only: PPO's one outlier (1000) swamps the means, yet CAPO is above PPO on 11 of 12 seeds; the clip alone
@@ -658,15 +662,31 @@ def test_halfcheetah_paragraph_says_whether_its_difference_stands_and_which_half
     )
     assert "the seeds cannot tell CAPO from PPO; P(CAPO > PPO) 0.92 [" in text
     assert "P(CAPO > it) 0.50 [" in text
-    assert "P(CAPO > PPO) is above 0.5 beyond noise, and the per-sample omega is not shown to carry that edge" in text
-    assert "only `capo-clip-only+ref` shows P(CAPO > PPO) beyond noise on its own, so that half carries it." in text
-    assert "capo-shuffled+ref" not in text
+    assert (
+        "only the rank measure separates CAPO from PPO (P(CAPO > PPO) above 0.5 beyond noise, the means within noise); "
+        "P(CAPO > its batch-mean control) holds 0.5, so the per-sample omega is not shown to make that difference"
+    ) in text
+    assert "only `capo-clip-only+ref` shows what CAPO shows (P(CAPO > PPO) beyond noise) on its own (" in text
+    assert "`capo-shuffled+ref` (omega permuted across the batch): not run." in text
     # a half not run yet: said so, no verdict
     (tmp_path / "rank" / "results" / "HalfCheetah-v4" / "capo-clip-only+ref" / "seed1.json").unlink()
     for seed in range(2, 11):
         (tmp_path / "rank" / "results" / "HalfCheetah-v4" / "capo-clip-only+ref" / f"seed{seed}.json").unlink()
     text = paragraph(tmp_path / "rank", {})
     assert "Which half: not known yet (`capo-clip-only+ref` not run)." in text
+
+
+def test_what_more_seeds_did_to_a_difference_in_words():
+    beyond, within, below = (
+        report_cells.Difference(d, lo, hi, 20, 20) for d, lo, hi in ((5, 1, 9), (1, -3, 5), (-5, -9, -1))
+    )
+    early = report_cells.Difference(5, 1, 9, 10, 10)
+    assert report_beyond.held(early, beyond) == "beyond noise; at n = 20 it holds"
+    assert report_beyond.held(early, within) == "beyond noise; at n = 20 it does not stand"
+    assert report_beyond.held(early, below) == "beyond noise; at n = 20 it is reversed beyond noise"
+    early = report_cells.Difference(1, -3, 5, 10, 10)
+    assert report_beyond.held(early, within) == "within noise, as it is now"
+    assert report_beyond.held(early, beyond) == "within noise; at n = 20 it is beyond noise"
 
 
 def test_ablations_under_the_reference_ppo_get_their_own_table_and_a_sentence_per_arm(tmp_path, monkeypatch):
