@@ -25,18 +25,22 @@ python scripts/benchmark.py --envs HalfCheetah-v4 --algos ppo+ref capo+ref capo-
 python scripts/benchmark.py --envs HalfCheetah-v4 --algos capo-adv-only+ref capo-clip-only+ref capo-shuffled+ref --seeds "${seeds10[@]}" "$@"
 python scripts/benchmark.py --envs Humanoid-v4 --algos ppo+ref capo+ref --seeds "${seeds10[@]}" "$@"
 python scripts/report.py
-# omega against Monte Carlo truth, classic control and locomotion at reduced counts (165 core-minutes in all by OMEGA.md,
-# measured on a machine ~0.55x as fast as the one that made the grid). omega_mc.py runs on one core: two processes
-# share the environments (each resumes from runs/omega/mc/ like a single one; each point's random seed follows the environment's name, not its place in --envs), then one report of all
-# five from their stored samples, the same as one process of all five would write. Stopping the script stops both.
+# omega against Monte Carlo truth, classic control and locomotion at reduced counts, with M = 32 continuations of each
+# sample (issue 34: bias and variance apart; M matches the MuJoCo rollouts, so E[estimate | s, a]'s noise is about A*'s).
+# Measured before it runs (benchmark/omega_cost_estimate.md, at M = 8): 3.15 core-hours without continuations, 0.49 per
+# 8 continuations, so about 5.1 at M = 32. omega_mc.py runs on one core: two processes of about equal cost share the
+# environments (each resumes from runs/omega/mc/ like a single one; each point's random seed follows the environment's
+# name, not its place in --envs), then one report of all five from their stored samples, the same as one process of
+# all five would write. Stopping the script stops both.
 omega=(CartPole-v1 Acrobot-v1 MountainCarContinuous-v0 Hopper-v4 HalfCheetah-v4)
+m=32
 parts=runs/omega/parts
 mkdir -p "$parts"
-python scripts/omega_mc.py --envs Hopper-v4 --report "$parts/hopper.md" --figure "$parts/hopper.png" &
-hopper=$!
-trap 'kill "$hopper" 2>/dev/null || true' EXIT
+python scripts/omega_mc.py --envs Hopper-v4 MountainCarContinuous-v0 --continuations $m --report "$parts/a.md" --figure "$parts/a.png" &
+first=$!
+trap 'kill "$first" 2>/dev/null || true' EXIT
 trap 'exit 130' INT TERM
-python scripts/omega_mc.py --envs CartPole-v1 Acrobot-v1 MountainCarContinuous-v0 HalfCheetah-v4 --report "$parts/rest.md" --figure "$parts/rest.png"
-wait "$hopper"
+python scripts/omega_mc.py --envs CartPole-v1 Acrobot-v1 HalfCheetah-v4 --continuations $m --report "$parts/b.md" --figure "$parts/b.png"
+wait "$first"
 trap - EXIT INT TERM
-python scripts/omega_mc.py --envs "${omega[@]}" --report-only
+python scripts/omega_mc.py --envs "${omega[@]}" --continuations $m --report-only
