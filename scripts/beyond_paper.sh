@@ -29,9 +29,11 @@ python scripts/report.py
 # sample (issue 34: bias and variance apart; M matches the MuJoCo rollouts, so E[estimate | s, a]'s noise is about A*'s).
 # Measured before it runs (benchmark/omega_cost_estimate.md, at M = 8): 3.15 core-hours without continuations, 0.49 per
 # 8 continuations, so about 5.1 at M = 32. omega_mc.py runs on one core: two processes of about equal cost share the
-# environments (each resumes from runs/omega/mc/ like a single one; each point's random seed follows the environment's
-# name, not its place in --envs), then one report of all five from their stored samples, the same as one process of
-# all five would write. Stopping the script stops both.
+# environments (each resumes from the points in benchmark/omega/ like a single one; each point's random seed follows
+# the environment's name, not its place in --envs), then one report of all five from their stored samples, the same as
+# one process of all five would write. Stopping the script stops both. Commit benchmark/omega/ as points come: at about
+# 2.6 h on two cores the study outlasts a session, and a new machine resumes from the committed points (a seed whose
+# points are all stored is not trained again; one with points left is, bit for bit, in ~2-16 core-minutes).
 omega=(CartPole-v1 Acrobot-v1 MountainCarContinuous-v0 Hopper-v4 HalfCheetah-v4)
 m=32
 parts=runs/omega/parts

@@ -1,7 +1,7 @@
 """Does omega measure what the paper says it measures? CAPO's advantage estimators against Monte Carlo truth (issue 18).
 
     python scripts/omega_mc.py                  # trains, estimates, writes benchmark/OMEGA.md and benchmark/figures/omega_error.png
-    python scripts/omega_mc.py --report-only    # the report again from the stored samples (runs/omega/mc/)
+    python scripts/omega_mc.py --report-only    # the report again from the stored samples (benchmark/omega/)
     python scripts/omega_mc.py --continuations 8 --estimate 8   # the study's core-minutes first (trains seed 1 only)
     python scripts/omega_mc.py --envs CartPole-v1 --seeds 1 --budget 8192 --samples 16 --rollouts 4 \
         --work-dir /tmp/omega --report /tmp/omega/OMEGA.md --figure /tmp/omega/omega_error.png   # a quick look
@@ -40,6 +40,7 @@ omega_report.py the page (write_report) and its figure (plot).
 
 import contextlib
 import io
+import json
 import math
 import os
 import shutil
@@ -103,7 +104,11 @@ class Args:
     presets: Path = ROOT / "scripts" / "presets.toml"
     """the training flags of each environment: its [all], [ppo_capo] and [capo] tables (not its budget)"""
     work_dir: Path = ROOT / "runs" / "omega"
-    """training runs (train/) and the per-sample results (mc/), kept so that a rerun continues and --report-only works"""
+    """the training runs (train/: TensorBoard events and the checkpoints kept at each point), not committed"""
+    store: Path = ROOT / "benchmark" / "omega"
+    """each point's per-sample results, one JSON file per environment x seed x point, written as the point is done:
+    committed as they come, so that a study longer than a session resumes on any machine and --report-only needs
+    nothing else"""
     report: Path = ROOT / "benchmark" / "OMEGA.md"
     figure: Path = ROOT / "benchmark" / "figures" / "omega_error.png"
     report_only: bool = False
@@ -126,7 +131,7 @@ def main(args: Args) -> None:
         module, flags, train_args, settings[env_id] = env_settings(args, env_id)
         results[env_id] = {p: [] for p in args.points}
         for seed in args.seeds:
-            paths = {p: mc_path(args.work_dir, env_id, seed, p) for p in args.points}
+            paths = {p: point_path(args.store, env_id, seed, p) for p in args.points}
             if not all(f.exists() for f in paths.values()):
                 compute_points(args, module, env_id, seed, flags, train_args, settings[env_id], paths)
             for p in args.points:
@@ -294,7 +299,9 @@ def compute_points(args: Args, module, env_id: str, seed: int, flags: dict, trai
         r = measure_point(
             module, env_id, states[p], train_args, samples, rollouts, h, point_seed(seed, env_id, k), args.continuations
         )
+        run_dir = args.work_dir / "train" / f"{env_id}__omega__{seed}"
         r.update(
+            train_return=np.float64(training_return(run_dir, int(r["global_step"]))),
             cpu_train=np.float64(train_cpu / len(args.points)),
             budget=np.int64(budget),
             rollouts=np.int64(rollouts),
@@ -312,12 +319,9 @@ def compute_points(args: Args, module, env_id: str, seed: int, flags: dict, trai
 def stored_point(args: Args, path: Path, train_args, setting: dict) -> dict:
     """A point's stored results, refused where they were computed with other counts than this run's."""
     samples = setting["samples"]
-    with np.load(path) as z:
-        r = {k: z[k] for k in z.files}
+    r = load_point(path)
     if len(r["omega"]) != min(samples, train_args.num_envs * train_args.num_steps):
-        refuse(
-            f"{path} holds {len(r['omega'])} samples, not --samples {samples}; remove {args.work_dir / 'mc'} to recompute."
-        )
+        refuse(f"{path} holds {len(r['omega'])} samples, not --samples {samples}; remove it to recompute.")
     made = {
         "budget": setting["budget"],
         "rollouts": setting["rollouts"],
@@ -326,9 +330,7 @@ def stored_point(args: Args, path: Path, train_args, setting: dict) -> dict:
     }
     for key, value in made.items():
         if int(r.get(key, 0)) != value:
-            refuse(
-                f"{path} was computed with {key} {int(r[key])}, not {value}; remove {args.work_dir / 'mc'} to recompute."
-            )
+            refuse(f"{path} was computed with {key} {int(r[key])}, not {value}; remove it to recompute.")
     return r
 
 
@@ -375,6 +377,20 @@ def train(module, env_id: str, seed: int, budget: int, points: tuple[float, ...]
     return out
 
 
+def training_return(run_dir: Path, step: int) -> float:
+    """The training run's own progress figure at `step`: the mean of the last 20 episodic returns it logged up to
+    then (nan where its TensorBoard events are missing)."""
+    try:
+        from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+        acc = EventAccumulator(str(run_dir), size_guidance={"scalars": 0, "histograms": 1, "tensors": 1})
+        acc.Reload()
+        returns = [e.value for e in acc.Scalars("charts/episodic_return") if e.step <= step]
+    except Exception:
+        return math.nan
+    return float(np.mean(returns[-20:])) if returns else math.nan
+
+
 class CheckpointWatcher(threading.Thread):
     """Loads every checkpoint.pt a training run writes (each replaces the last, atomically), keyed by global step."""
 
@@ -409,15 +425,27 @@ def point_seed(seed: int, env_id: str, k: int) -> int:
     return int(np.random.SeedSequence([seed, stream, k]).generate_state(1)[0]) % 2**31
 
 
-def mc_path(work_dir: Path, env_id: str, seed: int, point: float) -> Path:
-    return work_dir / "mc" / f"{env_id}__{seed}__{round(point * 1000):04d}.npz"
+def point_path(store: Path, env_id: str, seed: int, point: float) -> Path:
+    return store / f"{env_id}__{seed}__{round(point * 1000):04d}.json"
 
 
 def save_point(path: Path, r: dict) -> None:
-    """Write a point's results whole or not at all: a killed run leaves no half-written file to resume from."""
-    part = path.with_name(path.name + ".part.npz")
-    np.savez(part, **r)
+    """Write a point's results whole or not at all (a killed run leaves no half-written file to resume from), one
+    field per line; floats as Python writes them, which read back bit for bit."""
+    part = path.with_name(path.name + ".part")
+    fields = (f"{json.dumps(k)}: {json.dumps(np.asarray(v).tolist())}" for k, v in r.items())
+    part.write_text("{\n" + ",\n".join(fields) + "\n}\n")
     os.replace(part, path)
+
+
+def load_point(path: Path) -> dict:
+    """A point's results as save_point wrote them: lists as numpy arrays (int64 or float64), numbers as numpy scalars."""
+    try:
+        stored = json.loads(path.read_text())
+    except (OSError, ValueError) as e:
+        refuse(f"{path} cannot be read as a point's results ({e}); remove it to recompute.")
+    as_numpy = lambda v: np.asarray(v, dtype=np.float64 if v == [] else None)  # noqa: E731 (an empty list: float64)
+    return {k: as_numpy(v) if isinstance(v, list) else np.asarray(v)[()] for k, v in stored.items()}
 
 
 if __name__ == "__main__":

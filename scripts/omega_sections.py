@@ -133,12 +133,7 @@ def correlation_section(
             if not ms:
                 continue
             pr, sr, cr = (r_interval([m[k] for m in ms]) for k in ("pearson", "spearman", "pearson centred"))
-            train_return = nanmean(
-                [
-                    training_return(args.work_dir / "train" / f"{e}__omega__{seed}", int(r["global_step"]))
-                    for seed, r in zip(args.seeds, results[e][p])
-                ]
-            )
+            train_return = nanmean([float(r["train_return"]) for r in results[e][p]])
             steps = int(np.mean([r["global_step"] for r in results[e][p]]))
             summary[(e, p)], centred[(e, p)] = pr, cr
             L.append(
@@ -391,26 +386,12 @@ def caveats(args: "Args") -> list[str]:
         "estimator's MSE and pulls sign agreement towards 0.5 alike), it leans on the critic at the cut "
         "(γ^h ≤ 0.05 of the tail) and at time limits, as training does; the normalisation statistics are "
         f"frozen at the checkpoint's while training's keep moving; {len(args.seeds)} seed{'' if len(args.seeds) == 1 else 's'} give wide t intervals "
-        f"(t quantile {t_quantile(len(args.seeds)):.2f}). Per-sample results: `{args.work_dir.relative_to(ROOT) if args.work_dir.is_relative_to(ROOT) else args.work_dir}/mc/*.npz` (not committed).",
+        f"(t quantile {t_quantile(len(args.seeds)):.2f}). Per-sample results: `{args.store.relative_to(ROOT) if args.store.is_relative_to(ROOT) else args.store}/*.json`, one file per environment × seed × point.",
         "",
     ]
 
 
 # --- the page's cells: the training run's return, numbers and verdicts as text -----------------------------------
-def training_return(run_dir: Path, step: int) -> float:
-    """The training run's own progress figure at `step`: the mean of the last 20 episodic returns it logged up to
-    then (nan where its TensorBoard events are missing)."""
-    try:
-        from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
-
-        acc = EventAccumulator(str(run_dir), size_guidance={"scalars": 0, "histograms": 1, "tensors": 1})
-        acc.Reload()
-        returns = [e.value for e in acc.Scalars("charts/episodic_return") if e.step <= step]
-    except Exception:
-        return math.nan
-    return float(np.mean(returns[-20:])) if returns else math.nan
-
-
 def fmt(x, digits=3) -> str:
     if x is None or (isinstance(x, float) and not math.isfinite(x)):
         return "–"

@@ -411,23 +411,37 @@ def test_a_released_mujoco_core_is_reused_and_keeps_nothing_of_its_last_state():
     omega_estimator.SPARE_CORES.clear()
 
 
-def test_a_point_is_written_whole_or_not_at_all(tmp_path, monkeypatch):
-    path = tmp_path / "mc" / "CartPole-v1__1__0100.npz"
+def test_a_point_is_written_whole_or_not_at_all_and_reads_back_bit_for_bit(tmp_path, monkeypatch):
+    path = tmp_path / "store" / "CartPole-v1__1__0100.json"
     path.parent.mkdir()
-    omega_mc.save_point(path, {"omega": np.arange(3.0)})
-    assert np.array_equal(np.load(path)["omega"], np.arange(3.0)) and sorted(p.name for p in path.parent.iterdir()) == [
-        path.name
-    ]
+    r = {
+        "omega": np.array([0.1, 1 / 3, np.nan]),  # digits a rounding writer would lose, and a nan
+        "t": np.array([4, 17, 2047]),
+        "episode_returns": np.array([], dtype=np.float64),
+        "global_step": np.int64(2048),
+        "cpu_mc": np.float64(12.5),
+    }
+    omega_mc.save_point(path, r)
+    back = omega_mc.load_point(path)
+    assert back.keys() == r.keys() and sorted(p.name for p in path.parent.iterdir()) == [path.name]
+    for k, v in r.items():
+        assert back[k].dtype == v.dtype and back[k].shape == v.shape, k
+        assert np.array_equal(back[k], v, equal_nan=True), k
+    assert path.read_text().count("\n") == len(r) + 2  # one field per line: a commit's diff shows what changed
 
-    def killed(file, **arrays):  # the process dies half way through the write
-        Path(file).write_bytes(b"PK half")
+    def killed(self, text, *a, **k):  # the process dies half way through the write
+        Path.write_bytes(self, text[:20].encode())
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(omega_mc.np, "savez", killed)
-    other = path.with_name("CartPole-v1__1__0300.npz")
+    monkeypatch.setattr(omega_mc.Path, "write_text", killed)
+    other = path.with_name("CartPole-v1__1__0300.json")
     with pytest.raises(KeyboardInterrupt):
-        omega_mc.save_point(other, {"omega": np.arange(3.0)})
+        omega_mc.save_point(other, r)
     assert not other.exists()  # a rerun recomputes the point instead of loading a broken file
+    monkeypatch.undo()
+    other.write_text('{"omega": [0.1,')  # a file broken some other way is refused in one sentence, not a traceback
+    with pytest.raises(SystemExit, match=f"{other} cannot be read as a point's results .*; remove it to recompute"):
+        omega_mc.load_point(other)
 
 
 # --- the report, end to end at toy size ---------------------------------------------------------------------------
@@ -448,6 +462,7 @@ def test_report_end_to_end(tmp_path, monkeypatch, env_id, seeds, budget, h):
         samples=8,
         rollouts=2,
         work_dir=tmp_path / "w",
+        store=tmp_path / "s",
         report=tmp_path / "OMEGA.md",
         figure=tmp_path / "omega_error.png",
     )
@@ -472,6 +487,7 @@ def test_report_compares_locomotion_with_classic_control_and_says_which_counts_w
         points=(1.0,),
         rollouts=2,
         work_dir=tmp_path / "w",
+        store=tmp_path / "s",
         report=tmp_path / "OMEGA.md",
         figure=tmp_path / "omega_error.png",
     )
@@ -528,6 +544,7 @@ def test_the_study_reruns_bit_for_bit_at_toy_size_on_the_scripts_before_the_shar
                 str(tmp_path / f"{name}.md"),
                 "--figure",
                 str(tmp_path / f"{name}.png"),
+                *(["--store", str(work / "store")] if name == "new" else []),  # the old one kept its points in mc/
             ],
             capture_output=True,
             text=True,
@@ -535,10 +552,15 @@ def test_the_study_reruns_bit_for_bit_at_toy_size_on_the_scripts_before_the_shar
             cwd=tmp_path,
         )
         assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
-        (sample,) = sorted((work / "mc").glob("*.npz"))
-        with np.load(sample) as f:
-            stored[name] = {k: f[k] for k in f.files}
-    assert stored["old"].keys() == stored["new"].keys() and len(stored["old"]) > 5
+        if name == "old":
+            (sample,) = sorted((work / "mc").glob("*.npz"))
+            with np.load(sample) as f:
+                stored[name] = {k: f[k] for k in f.files}
+        else:
+            (sample,) = sorted((work / "store").glob("*.json"))
+            stored[name] = omega_mc.load_point(sample)
+    # the same fields, and the training return the point now carries (the report read it from the run's events)
+    assert stored["new"].keys() == stored["old"].keys() | {"train_return"} and len(stored["old"]) > 5
     for k in (k for k in stored["old"] if not k.startswith("cpu_")):  # cpu_*: the point's measured cost, not a result
         assert np.array_equal(stored["old"][k], stored["new"][k], equal_nan=True), k
 
@@ -583,11 +605,10 @@ def test_a_point_with_continuations_keeps_each_estimators_conditional_mean_and_v
     monkeypatch.setattr(sys, "argv", ["omega_mc.py"])
     args = omega_mc.Args(
         envs=("CartPole-v1",), seeds=(1,), budget=2048, points=(1.0,), samples=6, rollouts=2, continuations=5,
-        work_dir=tmp_path / "w", report=tmp_path / "OMEGA.md", figure=tmp_path / "omega_error.png",
+        work_dir=tmp_path / "w", store=tmp_path / "s", report=tmp_path / "OMEGA.md", figure=tmp_path / "omega_error.png",
     )  # fmt: skip
     omega_mc.main(args)
-    with np.load(omega_mc.mc_path(args.work_dir, "CartPole-v1", 1, 1.0)) as z:
-        r = {k: z[k] for k in z.files}
+    r = omega_mc.load_point(omega_mc.point_path(args.store, "CartPole-v1", 1, 1.0))
     assert int(r["continued"]) == 5 and float(r["cpu_continued"]) > 0
     for name in ("omega", *omega_estimator.ESTIMATORS):
         assert r[f"E_{name}"].shape == r[f"Var_{name}"].shape == (6,) and np.all(r[f"Var_{name}"] >= 0)
@@ -642,21 +663,21 @@ def test_the_estimate_times_the_study_and_the_study_reuses_its_training(tmp_path
     monkeypatch.setattr(sys, "argv", ["omega_mc.py"])
     args = omega_mc.Args(
         envs=("CartPole-v1",), seeds=(1, 2), budget=2048, points=(0.5, 1.0), samples=6, rollouts=2, continuations=3,
-        work_dir=tmp_path / "w", report=tmp_path / "OMEGA.md", figure=tmp_path / "omega_error.png", estimate=2,
+        work_dir=tmp_path / "w", store=tmp_path / "s", report=tmp_path / "OMEGA.md", figure=tmp_path / "omega_error.png", estimate=2,
     )  # fmt: skip
     omega_mc.main(args)
     out = capsys.readouterr().out
     assert "Estimated CPU of the study at 2 seed(s), points 0.5, 1 and M = 3 continuations" in out
     assert "| CartPole-v1 | 6 × 2 | " in out and "the continuations add" in out
-    assert not (args.work_dir / "mc").exists() and not args.report.exists()  # nothing stored but the training run
+    assert not args.store.exists() and not args.report.exists()  # nothing stored but the training run
     kept = sorted((args.work_dir / "train").glob("*/omega_*.pt"))
     assert [f.name for f in kept] == ["omega_0500.pt", "omega_1000.pt"]
     stamps, cpu = [f.stat().st_mtime_ns for f in kept], torch.load(kept[0], weights_only=True)["cpu_train"]
     assert cpu > 0
     omega_mc.main(omega_mc.Args(**{**vars(args), "estimate": 0}))
     assert [f.stat().st_mtime_ns for f in kept] == stamps  # seed 1 not trained again
-    with np.load(omega_mc.mc_path(args.work_dir, "CartPole-v1", 1, 0.5)) as z:
-        assert float(z["cpu_train"]) == pytest.approx(cpu / 2)  # ... and its training counted in the study's cost
+    stored = omega_mc.load_point(omega_mc.point_path(args.store, "CartPole-v1", 1, 0.5))
+    assert float(stored["cpu_train"]) == pytest.approx(cpu / 2)  # ... and its training counted in the study's cost
     # a run kept before runs recorded their CPU is reused, not trained again; the estimate says its training is unknown
     for f in kept:
         torch.save({k: v for k, v in torch.load(f, weights_only=True).items() if k != "cpu_train"}, f)
