@@ -190,7 +190,8 @@ def main(args: Args) -> None:
         )
     missing = sum(len(set(seeds) - set(s.seeds(*cell))) for cell, seeds in expected.items())
     print(
-        f"wrote {args.out} ({len(runs)} runs, {missing} missing, {sum(map(len, stale.values()))} stale) and {len(figures)} figures"
+        f"wrote {args.out} (the paper's grid: {len(runs)} runs, {missing} missing, {sum(map(len, stale.values()))} stale;"
+        f" beyond it: {len(beyond.runs)} runs, {sum(map(len, beyond_stale.values()))} stale) and {len(figures)} figures"
     )
 
 
