@@ -293,15 +293,15 @@ def compute_points(args: Args, module, env_id: str, seed: int, flags: dict, trai
     budget, samples, rollouts, h = (setting[k] for k in ("budget", "samples", "rollouts", "h"))
     states = train(module, env_id, seed, budget, args.points, flags, args.work_dir / "train")
     train_cpu = float(states[args.points[0]].get("cpu_train", 0.0))  # kept with the run since issue 34, else uncounted
+    run_folder = args.work_dir / "train" / run_name(env_id, seed)
     for k, p in enumerate(args.points):
         if paths[p].exists():
             continue
         r = measure_point(
             module, env_id, states[p], train_args, samples, rollouts, h, point_seed(seed, env_id, k), args.continuations
         )
-        run_dir = args.work_dir / "train" / f"{env_id}__omega__{seed}"
         r.update(
-            train_return=np.float64(training_return(run_dir, int(r["global_step"]))),
+            train_return=np.float64(training_return(run_folder, int(r["global_step"]))),
             cpu_train=np.float64(train_cpu / len(args.points)),
             budget=np.int64(budget),
             rollouts=np.int64(rollouts),
@@ -338,7 +338,7 @@ def stored_point(args: Args, path: Path, train_args, setting: dict) -> dict:
 def train(module, env_id: str, seed: int, budget: int, points: tuple[float, ...], flags: dict, run_dir: Path) -> dict:
     """One CAPO run (the script's main, one process, one seed) and its parameters at each point: {fraction: state}.
     A point is the first checkpoint at or after fraction x budget steps."""
-    name = f"{env_id}__omega__{seed}"
+    name = run_name(env_id, seed)
     folder = run_dir / name
     kept = {p: folder / f"omega_{round(p * 1000):04d}.pt" for p in points}
     if all(f.exists() for f in kept.values()):
@@ -423,6 +423,10 @@ def point_seed(seed: int, env_id: str, k: int) -> int:
     their place in ENVS (the numbers of the first OMEGA.md); others take the CRC-32 of their id."""
     stream = ENVS.index(env_id) if env_id in ENVS else zlib.crc32(env_id.encode())
     return int(np.random.SeedSequence([seed, stream, k]).generate_state(1)[0]) % 2**31
+
+
+def run_name(env_id: str, seed: int) -> str:
+    return f"{env_id}__omega__{seed}"
 
 
 def point_path(store: Path, env_id: str, seed: int, point: float) -> Path:
