@@ -7,6 +7,9 @@ variance (ddof 1, unbiased for the conditional variance sigma²), A* the Monte C
 Since E[(E - A*)²] = bias² + sigma²/M + SE², bias² is estimated by the mean of (E - A*)² - Var/M - SE² (unbiased; it
 can come out below 0 where the bias is below the noise), the variance by the mean Var, and MSE = bias² + variance.
 The batch's own estimate gives the same MSE directly, mean (estimate - A*)² - SE²: a check on the continuations.
+*Centred* bias² is the same with E first less the estimator's batch mean (Eq. 15's centring): what is left of the
+bias once the policy gradient's normalisation has taken out the part the batch shares, such as a critic's common
+offset, which a long horizon sums over more steps (about 1/(1 - gamma lambda)) and so inflates A_l's raw bias.
 """
 
 import math
@@ -16,6 +19,12 @@ from omega_estimator import ESTIMATORS
 from omega_measures import correlations, decile_order, fisher_mean, nanmean, r_interval, t_interval
 
 FIELDS = ("omega", "A_star", "se", *ESTIMATORS, *(f"{p}_{n}" for p in ("E", "Var") for n in ("omega", *ESTIMATORS)))
+CENTRED = tuple(f"Ec_{n}" for n in ESTIMATORS)
+
+
+def centred(r: dict) -> dict:
+    """Each estimator's conditional means less its batch mean (kept where a pooled r already holds them)."""
+    return {f"Ec_{n}": r[f"Ec_{n}"] if f"Ec_{n}" in r else r[f"E_{n}"] - r[f"{n}_batch_mean"] for n in ESTIMATORS}
 
 
 def bias_variance(r: dict) -> dict:
@@ -23,13 +32,18 @@ def bias_variance(r: dict) -> dict:
     and the correlation of omega with |bias_s| - |bias_l| over them."""
     M, a_star, se2 = int(r["continued"]), r["A_star"], r["se"] ** 2
     out = {"n": len(a_star), "signal": float(np.mean(a_star**2 - se2))}
+    c = centred(r)
     for name in ESTIMATORS:
-        bias2 = float(np.mean((r[f"E_{name}"] - a_star) ** 2 - r[f"Var_{name}"] / M - se2))
+        noise = r[f"Var_{name}"] / M + se2
+        bias2 = float(np.mean((r[f"E_{name}"] - a_star) ** 2 - noise))
         out[f"bias2 {name}"], out[f"var {name}"] = bias2, float(np.mean(r[f"Var_{name}"]))
         out[f"mse {name}"] = bias2 + out[f"var {name}"]
         out[f"direct {name}"] = float(np.mean((r[name] - a_star) ** 2 - se2))
+        out[f"cbias2 {name}"] = float(np.mean((c[f"Ec_{name}"] - a_star) ** 2 - noise))
     d = np.abs(r["E_A_s"] - a_star) - np.abs(r["E_A_l"] - a_star)
     out["r bias"] = correlations(r["omega"], d)[0]
+    d_c = np.abs(c["Ec_A_s"] - a_star) - np.abs(c["Ec_A_l"] - a_star)
+    out["r cbias"] = correlations(r["omega"], d_c)[0]
     return out
 
 
@@ -37,7 +51,8 @@ def pooled(runs: list[dict]) -> dict:
     """The samples of the seeds of one point, pooled (their M must agree)."""
     if len({int(r["continued"]) for r in runs}) != 1:
         raise ValueError("the seeds of one point were continued with different M")
-    return {"continued": runs[0]["continued"], **{k: np.concatenate([r[k] for r in runs]) for k in FIELDS}}
+    runs = [{**r, **centred(r)} for r in runs]
+    return {"continued": runs[0]["continued"], **{k: np.concatenate([r[k] for r in runs]) for k in FIELDS + CENTRED}}
 
 
 def top_decile(runs: list[dict]) -> tuple[dict, float, float]:
@@ -45,7 +60,7 @@ def top_decile(runs: list[dict]) -> tuple[dict, float, float]:
     omega range."""
     p = pooled(runs)
     idx = np.array_split(decile_order(p["omega"]), min(10, len(p["omega"])))[-1]
-    top = {"continued": p["continued"], **{k: p[k][idx] for k in FIELDS}}
+    top = {"continued": p["continued"], **{k: p[k][idx] for k in FIELDS + CENTRED}}
     return top, float(top["omega"].min()), float(top["omega"].max())
 
 
@@ -92,32 +107,45 @@ def section(results: dict, envs: list[str], points: list[float], groups: dict[st
         )
     L += [
         "",
+        "Centred bias² (each conditional mean less its estimator's batch mean, Eq. 15's centring, then as above): the "
+        "bias the policy gradient still sees once the batch's shared part is taken out.",
+        "",
+        "| environment | point | " + " | ".join(f"centred bias² {n}" for n in ESTIMATORS) + " |",
+        "|---|---|" + "---|" * len(ESTIMATORS),
+    ]
+    for (e, p), ms in per.items():
+        L.append(
+            f"| {e} | {p:.0%} | " + " | ".join(fmt(nanmean([m[f"cbias2 {n}"] for m in ms])) for n in ESTIMATORS) + " |"
+        )
+    L += [
+        "",
         "### Where ω is highest (each point's top decile, seeds pooled)",
         "",
         "The paper's claim in these terms: where ω is high, `A_l`'s bias is below `A_s`'s, and the fused `A`'s MSE is "
         "below both.",
         "",
-        "| environment | point | ω | n | bias² A_s | bias² A_l | |bias| of A_l below A_s's? | MSE A | MSE A_s | MSE A_l | "
-        "A's MSE below both? |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        "| environment | point | ω | n | bias² A_s | bias² A_l | |bias| of A_l below A_s's? | centred bias² A_s | "
+        "centred bias² A_l | centred: A_l's below? | MSE A | MSE A_s | MSE A_l | A's MSE below both? |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
-    held = {"bias": 0, "mse": 0}
+    held = {"bias": 0, "cbias": 0, "mse": 0}
     for (e, p), runs in cells.items():
         top, lo, hi = top_decile(runs)
         m = bias_variance(top)
-        lower = m["bias2 A_l"] < m["bias2 A_s"]
+        lower, clower = m["bias2 A_l"] < m["bias2 A_s"], m["cbias2 A_l"] < m["cbias2 A_s"]
         best = m["mse A"] < min(m["mse A_s"], m["mse A_l"])
-        held["bias"], held["mse"] = held["bias"] + lower, held["mse"] + best
+        held = {"bias": held["bias"] + lower, "cbias": held["cbias"] + clower, "mse": held["mse"] + best}
         L.append(
             f"| {e} | {p:.0%} | {lo:.2f}–{hi:.2f} | {m['n']} | {fmt(m['bias2 A_s'])} | {fmt(m['bias2 A_l'])} | "
-            f"{'yes' if lower else 'no'} | {fmt(m['mse A'])} | {fmt(m['mse A_s'])} | {fmt(m['mse A_l'])} | "
+            f"{'yes' if lower else 'no'} | {fmt(m['cbias2 A_s'])} | {fmt(m['cbias2 A_l'])} | "
+            f"{'yes' if clower else 'no'} | {fmt(m['mse A'])} | {fmt(m['mse A_s'])} | {fmt(m['mse A_l'])} | "
             f"{'yes' if best else 'no'} |"
         )
     L += [
         "",
-        f"Counted per point: `A_l`'s bias below `A_s`'s in {held['bias']} of {len(cells)} environment × point cells, the "
-        f"fused `A`'s MSE below both in {held['mse']} (point estimates; the decile's samples share one batch and one "
-        "critic, so the cells of one run are not independent).",
+        f"Counted per point: `A_l`'s bias below `A_s`'s in {held['bias']} of {len(cells)} environment × point cells "
+        f"({held['cbias']} centred), the fused `A`'s MSE below both in {held['mse']} (point estimates; the decile's "
+        "samples share one batch and one critic, so the cells of one run are not independent).",
         "",
         "### r(ω, |bias(A_s)| − |bias(A_l)|)",
         "",
@@ -126,16 +154,53 @@ def section(results: dict, envs: list[str], points: list[float], groups: dict[st
         "with the environment as the unit (each environment's mean first; two or three environments give wide "
         "intervals, or none).",
         "",
-        "| environment or group | r [95% CI] | n |",
-        "|---|---|---|",
+        "| environment or group | r [95% CI] | r, centred [95% CI] | n |",
+        "|---|---|---|---|",
     ]
-    by_env = {e: [m["r bias"] for (env, _), ms in per.items() if env == e for m in ms] for e in envs}
-    by_env = {e: rs for e, rs in by_env.items() if rs}
+    by_env = {
+        e: {k: [m[k] for (env, _), ms in per.items() if env == e for m in ms] for k in ("r bias", "r cbias")}
+        for e in envs
+    }
+    by_env = {e: rs for e, rs in by_env.items() if rs["r bias"]}
     for e, rs in by_env.items():
-        L.append(f"| {e} | {r_text(*r_interval(rs))} | {len(rs)} points × seeds |")
+        L.append(
+            f"| {e} | {' | '.join(r_text(*r_interval(v)) for v in rs.values())} | {len(rs['r bias'])} points × seeds |"
+        )
     for name, members in groups.items():
-        fishers = [np.arctanh(np.clip(fisher_mean(by_env[e]), -0.999999, 0.999999)) for e in members if e in by_env]
-        if fishers:
-            r = (float(np.tanh(v)) if math.isfinite(v) else math.nan for v in t_interval(fishers))
-            L.append(f"| {name} | {r_text(*r)} | {len(fishers)} environment{'s' * (len(fishers) > 1)} |")
+        if present := [e for e in members if e in by_env]:
+            L.append(
+                f"| {name} | "
+                + " | ".join(r_text(*env_unit([by_env[e][k] for e in present])) for k in ("r bias", "r cbias"))
+                + f" | {len(present)} environment{'s' * (len(present) > 1)} |"
+            )
+    return L + decile_tables(cells)
+
+
+def env_unit(rs_per_env: list[list[float]]) -> tuple[float, float, float]:
+    """r with its 95% t interval, the environment as the unit: each environment's Fisher mean first."""
+    fishers = [np.arctanh(np.clip(fisher_mean(rs), -0.999999, 0.999999)) for rs in rs_per_env]
+    return tuple(float(np.tanh(v)) if math.isfinite(v) else math.nan for v in t_interval(fishers))
+
+
+def decile_tables(cells: dict) -> list[str]:
+    """Per environment and point, the seeds' samples pooled and split by omega into ten: bias², variance and MSE."""
+    L = [
+        "",
+        "### By ω decile",
+        "",
+        "Per environment and point, the seeds' samples pooled, sorted by ω (ties in a fixed random order) and split "
+        "into ten equal groups: bias², variance and MSE (noise taken out, as above) of each estimator.",
+    ]
+    head = " | ".join(f"{k} {n}" for k in ("bias²", "variance", "MSE") for n in ESTIMATORS)
+    for (e, p), runs in cells.items():
+        L += ["", f"{e}, {p:.0%}:", "", f"| decile | ω range | n | {head} |", "|---|---|---|" + "---|" * 12]
+        pool = pooled(runs)
+        for k, idx in enumerate(np.array_split(decile_order(pool["omega"]), min(10, len(pool["omega"]))), 1):
+            m = bias_variance({"continued": pool["continued"], **{f: pool[f][idx] for f in FIELDS + CENTRED}})
+            lo, hi = pool["omega"][idx].min(), pool["omega"][idx].max()
+            L.append(
+                f"| {k} | {lo:.3f}–{hi:.3f} | {m['n']} | "
+                + " | ".join(fmt(m[f"{s} {n}"]) for s in ("bias2", "var", "mse") for n in ESTIMATORS)
+                + " |"
+            )
     return L

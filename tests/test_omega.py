@@ -618,6 +618,9 @@ def test_a_point_with_continuations_keeps_each_estimators_conditional_mean_and_v
     text = args.report.read_text()
     assert "## Bias and variance apart" in text and "| CartPole-v1 | 100% |" in text.split("## Bias and variance")[1]
     assert "Counted per point: `A_l`'s bias below `A_s`'s in" in text and "of 1 environment × point cells" in text
+    # the per-decile table: six samples give six groups of one
+    rows = [row for row in text.split("CartPole-v1, 100%:")[1].splitlines() if row[:3] in {f"| {k}" for k in range(10)}]
+    assert len(rows) == 6 and [int(row.split("|")[3]) for row in rows] == [1] * 6
     with pytest.raises(SystemExit, match="continued 5, not 0"):  # stored with M = 5, asked for without
         omega_mc.main(omega_mc.Args(**{**vars(args), "continuations": 0, "report_only": True}))
 
@@ -632,11 +635,14 @@ def test_bias_and_variance_by_hand():
         "A_star": np.array([1.0, -1.0]),
         "se": np.array([0.1, 0.2]),
         "omega": np.array([0.2, 0.9]),
+        "E_omega": np.array([0.3, 0.8]),
+        "Var_omega": np.array([0.01, 0.02]),
     }
     for k, name in enumerate(omega_estimator.ESTIMATORS):
         r[f"E_{name}"] = np.array([1.5, -1.0 + k])
         r[f"Var_{name}"] = np.array([0.4, 0.8 * (k + 1)])
         r[name] = np.array([2.0, 0.0])
+        r[f"{name}_batch_mean"] = np.float64(0.0)
     m = omega_bias.bias_variance(r)
     assert m["bias2 A_s"] == pytest.approx(((0.25 - 0.1 - 0.01) + (0.0 - 0.2 - 0.04)) / 2)
     assert m["var A_l"] == pytest.approx((0.4 + 1.6) / 2) and m["mse A_l"] == pytest.approx(m["bias2 A_l"] + 1.0)
@@ -645,6 +651,18 @@ def test_bias_and_variance_by_hand():
     assert m["signal"] == pytest.approx(((1 - 0.01) + (1 - 0.04)) / 2)
     # |bias_s| - |bias_l| = (0.5 - 0.5, 0 - 1) falls as omega rises: r = -1
     assert m["r bias"] == pytest.approx(-1.0)
+    # centred: E less the batch mean (0.5 for A_s, 1.0 for A_l): E_s = (1, -1.5), E_l = (0.5, -1), then as bias²
+    r |= {"A_s_batch_mean": np.float64(0.5), "A_l_batch_mean": np.float64(1.0)}
+    m = omega_bias.bias_variance(r)
+    assert m["cbias2 A_s"] == pytest.approx(((0.0 - 0.1 - 0.01) + (0.25 - 0.2 - 0.04)) / 2)
+    assert m["cbias2 A_l"] == pytest.approx(((0.25 - 0.1 - 0.01) + (0.0 - 0.4 - 0.04)) / 2)
+    assert m["cbias2 A"] == pytest.approx(m["bias2 A"])  # a batch mean of 0 changes nothing
+    # centred |bias_s| - |bias_l| = (0 - 0.5, 0.5 - 0) rises with omega: r = +1, against the raw -1
+    assert m["r cbias"] == pytest.approx(1.0)
+    # pooled over seeds, each seed is centred by its own batch mean
+    other = r | {"A_s_batch_mean": np.float64(-2.0)}
+    pool = omega_bias.pooled([r, other])
+    assert pool["Ec_A_s"].tolist() == pytest.approx([1.0, -1.5, 3.5, 1.0])
 
 
 def test_the_cost_projection_by_hand():
