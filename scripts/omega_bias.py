@@ -40,10 +40,15 @@ def bias_variance(r: dict) -> dict:
         out[f"mse {name}"] = bias2 + out[f"var {name}"]
         out[f"direct {name}"] = float(np.mean((r[name] - a_star) ** 2 - se2))
         out[f"cbias2 {name}"] = float(np.mean((c[f"Ec_{name}"] - a_star) ** 2 - noise))
-    d = np.abs(r["E_A_s"] - a_star) - np.abs(r["E_A_l"] - a_star)
-    out["r bias"] = correlations(r["omega"], d)[0]
-    d_c = np.abs(c["Ec_A_s"] - a_star) - np.abs(c["Ec_A_l"] - a_star)
-    out["r cbias"] = correlations(r["omega"], d_c)[0]
+    # per sample, each gap positive where A_l is the better estimate; the paper predicts each rises with omega
+    mse = {n: (r[f"E_{n}"] - a_star) ** 2 - r[f"Var_{n}"] / M + r[f"Var_{n}"] for n in ("A_s", "A_l")}  # less SE²
+    gaps = {
+        "r bias": np.abs(r["E_A_s"] - a_star) - np.abs(r["E_A_l"] - a_star),
+        "r cbias": np.abs(c["Ec_A_s"] - a_star) - np.abs(c["Ec_A_l"] - a_star),
+        "r var": r["Var_A_s"] - r["Var_A_l"],
+        "r mse": mse["A_s"] - mse["A_l"],
+    }
+    out |= {k: correlations(r["omega"], gap)[0] for k, gap in gaps.items()}
     return out
 
 
@@ -124,7 +129,7 @@ def section(results: dict, envs: list[str], points: list[float], groups: dict[st
         "The paper's claim in these terms: where ω is high, `A_l`'s bias is below `A_s`'s, and the fused `A`'s MSE is "
         "below both.",
         "",
-        "| environment | point | ω | n | bias² A_s | bias² A_l | |bias| of A_l below A_s's? | centred bias² A_s | "
+        "| environment | point | ω | n | bias² A_s | bias² A_l | A_l's bias below A_s's? | centred bias² A_s | "
         "centred bias² A_l | centred: A_l's below? | MSE A | MSE A_s | MSE A_l | A's MSE below both? |",
         "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
@@ -147,33 +152,53 @@ def section(results: dict, envs: list[str], points: list[float], groups: dict[st
         f"({held['cbias']} centred), the fused `A`'s MSE below both in {held['mse']} (point estimates; the decile's "
         "samples share one batch and one critic, so the cells of one run are not independent).",
         "",
-        "### r(ω, |bias(A_s)| − |bias(A_l)|)",
-        "",
-        "Per sample |E_s − A*| − |E_l − A*|, correlated with ω over the samples of a batch (the paper predicts > 0); "
-        "per environment the mean over its points and seeds (Fisher's z) with a 95% t interval over seeds; per group "
-        "with the environment as the unit (each environment's mean first; two or three environments give wide "
-        "intervals, or none).",
-        "",
-        "| environment or group | r [95% CI] | r, centred [95% CI] | n |",
-        "|---|---|---|---|",
+        *correlation_table(per, envs, groups),
     ]
-    by_env = {
-        e: {k: [m[k] for (env, _), ms in per.items() if env == e for m in ms] for k in ("r bias", "r cbias")}
-        for e in envs
-    }
-    by_env = {e: rs for e, rs in by_env.items() if rs["r bias"]}
-    for e, rs in by_env.items():
+    return L + decile_tables(cells)
+
+
+GAPS = {"r bias": "bias gap", "r cbias": "centred bias gap", "r var": "variance gap", "r mse": "MSE gap"}
+
+
+def seed_means(per: dict, e: str, key: str) -> list[float]:
+    """Per seed of environment e, the Fisher mean of key over its points (a seed's points share one training run)."""
+    runs = [ms for (env, _), ms in per.items() if env == e]
+    return [fisher_mean([ms[i][key] for ms in runs]) for i in range(len(runs[0]))] if runs else []
+
+
+def correlation_table(per: dict, envs: list[str], groups: dict[str, list[str]]) -> list[str]:
+    """r(omega, gap) per environment (over seeds) and per group (environments as the unit), for each gap."""
+    present = [e for e in envs if any(env == e for env, _ in per)]
+    groups = {name: [e for e in members if e in present] for name, members in groups.items()}
+    groups = {name: members for name, members in groups.items() if members}
+    if len(groups) > 1:
+        groups["all"] = present
+    L = [
+        "### r(ω, the gap between A_s and A_l)",
+        "",
+        "Per sample, the gap between the two estimates, positive where `A_l` is the better one: the bias gap "
+        "|E_s − A*| − |E_l − A*|, the centred bias gap (the same with each conditional mean less its batch mean), the "
+        "variance gap Var_s − Var_l, and the MSE gap, each MSE (E − A*)² − Var/M + Var (SE² cancels). Each is correlated "
+        "with ω over the samples of a batch: the paper predicts r > 0 for each (the higher ω, the better `A_l`). Per "
+        "environment: each seed's mean over its points first (Fisher's z; a seed's points share one training run), then "
+        "the mean with its 95% t interval over seeds. Per group: the environment as the unit (each environment's mean "
+        "over seeds first, then the t interval over environments; two or three environments give wide intervals).",
+        "",
+        "| environment or group | n | " + " | ".join(f"r(ω, {g}) [95% CI]" for g in GAPS.values()) + " |",
+        "|---|---|" + "---|" * len(GAPS),
+    ]
+    for e in present:
+        seeds = len(seed_means(per, e, "r bias"))
         L.append(
-            f"| {e} | {' | '.join(r_text(*r_interval(v)) for v in rs.values())} | {len(rs['r bias'])} points × seeds |"
+            f"| {e} | {seeds} seeds | " + " | ".join(r_text(*r_interval(seed_means(per, e, k))) for k in GAPS) + " |"
         )
     for name, members in groups.items():
-        if present := [e for e in members if e in by_env]:
-            L.append(
-                f"| {name} | "
-                + " | ".join(r_text(*env_unit([by_env[e][k] for e in present])) for k in ("r bias", "r cbias"))
-                + f" | {len(present)} environment{'s' * (len(present) > 1)} |"
-            )
-    return L + decile_tables(cells)
+        L.append(
+            f"| {name} | {len(members)} environment{'s' * (len(members) > 1)} | "
+            + " | ".join(r_text(*env_unit([seed_means(per, e, k) for e in members])) for k in GAPS)
+            + " |"
+        )
+    return L
 
 
 def env_unit(rs_per_env: list[list[float]]) -> tuple[float, float, float]:

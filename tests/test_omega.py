@@ -665,6 +665,24 @@ def test_bias_and_variance_by_hand():
     assert pool["Ec_A_s"].tolist() == pytest.approx([1.0, -1.5, 3.5, 1.0])
 
 
+def test_bias_gap_intervals_take_the_seed_then_the_environment_as_the_unit():
+    # per (env, point) the seeds' measures in seed order: a seed's points are averaged first (Fisher's z), then
+    # the interval is over seeds; a group's over the environments' means
+    import omega_bias
+
+    z = np.tanh
+    per = {
+        ("E", 0.1): [{"r bias": z(0.1)}, {"r bias": z(0.5)}],
+        ("E", 1.0): [{"r bias": z(0.3)}, {"r bias": z(0.7)}],
+        ("F", 0.1): [{"r bias": z(-0.2)}, {"r bias": z(-0.4)}],
+    }
+    assert omega_bias.seed_means(per, "E", "r bias") == pytest.approx([z(0.2), z(0.6)])
+    mean, lo, hi = omega_bias.env_unit([omega_bias.seed_means(per, e, "r bias") for e in ("E", "F")])
+X
+    half = 12.706204736 * np.std([0.4, -0.3], ddof=1) / np.sqrt(2)
+    assert (mean, lo, hi) == pytest.approx((z(0.05), z(0.05 - half), z(0.05 + half)))
+
+
 def test_the_cost_projection_by_hand():
     # one seed's two points timed at 4 samples: the batches count once a point, Monte Carlo and continuations per
     # sample x the study's 10 samples; everything x 3 seeds, training too
