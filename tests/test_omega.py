@@ -678,7 +678,7 @@ def test_bias_gap_intervals_take_the_seed_then_the_environment_as_the_unit():
     }
     assert omega_bias.seed_means(per, "E", "r bias") == pytest.approx([z(0.2), z(0.6)])
     mean, lo, hi = omega_bias.env_unit([omega_bias.seed_means(per, e, "r bias") for e in ("E", "F")])
-X
+    # the environments' Fisher means 0.4 and -0.3 (on z): mean 0.05, half-width t(0.975, 1) * std / sqrt(2)
     half = 12.706204736 * np.std([0.4, -0.3], ddof=1) / np.sqrt(2)
     assert (mean, lo, hi) == pytest.approx((z(0.05), z(0.05 - half), z(0.05 + half)))
 
