@@ -78,13 +78,126 @@ def r_text(mean: float, lo: float, hi: float) -> str:
     return head + (f" [{lo:.3f}, {hi:.3f}]" if math.isfinite(lo) and math.isfinite(hi) else " [–]")
 
 
-def section(results: dict, envs: list[str], points: list[float], groups: dict[str, list[str]]) -> list[str]:
-    """OMEGA.md's part on bias and variance, from the points made with --continuations."""
+def parts(results: dict, envs: list[str], points: list[float], groups: dict[str, list[str]]) -> tuple[list, list]:
+    """OMEGA.md's answer (what omega tracks, in sentences from the tables beside them) and its part on bias and
+    variance, from the points made with --continuations; two empty lists where there are none."""
     cells = {
         (e, p): results[e][p] for e in envs for p in points if results[e].get(p) and "continued" in results[e][p][0]
     }
     if not cells:
-        return []
+        return [], []
+    per = {cell: [bias_variance(r) for r in runs] for cell, runs in cells.items()}
+    return answer(cells, per, envs, groups), section(cells, per)
+
+
+def answer(cells: dict, per: dict, envs: list[str], groups: dict[str, list[str]]) -> list[str]:
+    """The headline: per gap, the environments where r(omega, gap) is above, below or within noise of 0; the top
+    decile's counts; what A_l's MSE is made of; then the two tables they come from."""
+    present = [e for e in envs if any(env == e for env, _ in cells)]
+    mean = {cell: {k: nanmean([m[k] for m in ms]) for k in ms[0]} for cell, ms in per.items()}
+    verdicts = {}
+    for key in GAPS:
+        by = {"above": [], "below": [], "within": [], "undetermined": []}
+        for e in present:
+            _, lo, hi = r_interval(seed_means(per, e, key))
+            by[
+                "undetermined" if not math.isfinite(lo + hi) else "above" if lo > 0 else "below" if hi < 0 else "within"
+            ].append(e)
+        verdicts[key] = by
+    against = [k for k in GAPS if env_unit([seed_means(per, e, k) for e in present])[2] < 0]
+    everywhere = r_text(*env_unit([seed_means(per, e, "r bias") for e in present]))
+
+    def said(key: str) -> str:
+        labels = {
+            "above": "above 0 beyond noise (the paper's direction)",
+            "below": "below 0 beyond noise (against it)",
+            "within": "within noise",
+            "undetermined": "undetermined (under two seeds with a correlation)",
+        }
+        where = "; ".join(f"{labels[k]} in {listed(v)}" for k, v in verdicts[key].items() if v)
+        all_r = r_text(*env_unit([seed_means(per, e, key) for e in present]))
+        return f"{where}; with the {len(present)} environments as the unit {all_r}"
+
+    top = {cell: bias_variance(top_decile(runs)[0]) for cell, runs in cells.items()}
+    n = len(cells)
+    count = {
+        "bias": sum(m["bias2 A_l"] < m["bias2 A_s"] for m in top.values()),
+        "cbias": sum(m["cbias2 A_l"] < m["cbias2 A_s"] for m in top.values()),
+        "fused": sum(m["mse A"] < min(m["mse A_s"], m["mse A_l"]) for m in top.values()),
+        "mse": sum(m["mse A_l"] > m["mse A_s"] for m in mean.values()),
+        "bias2": sum(m["bias2 A_l"] > m["bias2 A_s"] for m in mean.values()),
+        "var": sum(m["var A_l"] > m["var A_s"] for m in mean.values()),
+    }
+    shares = {e: nanmean([m["bias2 A_l"] / m["mse A_l"] for (env, _), m in mean.items() if env == e]) for e in present}
+    tracked = {key: by["above"] for key, by in verdicts.items() if by["above"]}
+    L = [
+        "## The answer: what ω tracks",
+        "",
+        "The paper's claim, in terms of bias and variance: the higher ω, the smaller `A_l`'s error against `A_s`'s, "
+        "in bias, in variance, or in both (MSE). Measured per sample as the gap between the two (positive where `A_l` "
+        "is the better), correlated with ω over each batch; the environments are the unit of the intervals.",
+        "",
+        f"- **Bias.** r(ω, bias gap) is {said('r bias')}. Centred by the batch means (what the policy gradient sees), "
+        f"it is {said('r cbias')} (table: r(ω, the gap between A_s and A_l)).",
+        f"- **Variance.** r(ω, variance gap) is {said('r var')}.",
+        f"- **MSE.** r(ω, MSE gap) is {said('r mse')}.",
+        f"- **Where ω is highest** (each point's top ω decile, seeds pooled): `A_l`'s bias is below `A_s`'s in "
+        f"{count['bias']} of {n} environment × point cells ({count['cbias']} centred), and the fused `A`'s MSE below "
+        f"both parts' in {count['fused']} (table: Where ω is highest).",
+        f"- **What the MSE is made of.** `A_l`'s MSE is above `A_s`'s in {count['mse']} of {n} points; its bias² above "
+        f"`A_s`'s in {count['bias2']}, its variance in {count['var']}; bias² is "
+        + ", ".join(f"{shares[e]:.0%} ({e})" for e in present)
+        + " of `A_l`'s MSE, the mean over points (table: What the MSE is made of).",
+        "",
+        (
+            "So ω tracks "
+            + "; ".join(f"the {GAPS[k]} in {listed(v)}" for k, v in tracked.items())
+            + f", and nothing beyond noise elsewhere (all environments, the bias gap: {everywhere})."
+            if tracked
+            else f"So ω tracks neither the bias nor the variance of `A_l` against `A_s`, in any of the {len(present)} "
+            "environments: no gap's correlation with ω is above 0 beyond noise in any of them."
+        )
+        + (
+            " Over the environments as the unit, r is below 0 beyond noise (against the paper) for the "
+            + listed([GAPS[k] for k in against])
+            + "."
+            if against
+            else ""
+        ),
+        "",
+        *correlation_table(per, envs, groups),
+        "",
+        "### What the MSE is made of",
+        "",
+        "Per environment, the means over its points (each the mean over seeds) of bias² / MSE for each estimator, and "
+        "the points where `A_l`'s MSE, bias², variance and centred bias² are above `A_s`'s.",
+        "",
+        "| environment | points | bias² / MSE "
+        + " | bias² / MSE ".join(ESTIMATORS)
+        + " | MSE A_l > A_s | bias² A_l > A_s | variance A_l > A_s | centred bias² A_l > A_s |",
+        "|---|---|" + "---|" * (len(ESTIMATORS) + 4),
+    ]
+    for e in present:
+        ms = [m for (env, _), m in mean.items() if env == e]
+        L.append(
+            f"| {e} | {len(ms)} | "
+            + " | ".join(f"{nanmean([m[f'bias2 {k}'] / m[f'mse {k}'] for m in ms]):.0%}" for k in ESTIMATORS)
+            + " | "
+            + " | ".join(
+                f"{sum(m[f'{q} A_l'] > m[f'{q} A_s'] for m in ms)} of {len(ms)}"
+                for q in ("mse", "bias2", "var", "cbias2")
+            )
+            + " |"
+        )
+    return L + [""]
+
+
+def listed(envs: list[str]) -> str:
+    return "none" if not envs else envs[0] if len(envs) == 1 else ", ".join(envs[:-1]) + " and " + envs[-1]
+
+
+def section(cells: dict, per: dict) -> list[str]:
+    """The bias and variance tables: per point, centred, the top decile, by decile."""
     M = sorted({int(r["continued"]) for runs in cells.values() for r in runs})
     L = [
         "",
@@ -102,7 +215,6 @@ def section(results: dict, envs: list[str], points: list[float], groups: dict[st
         + " | direct A |",
         "|---|---|---|" + "---|" * (3 * len(ESTIMATORS) + 1),
     ]
-    per = {cell: [bias_variance(r) for r in runs] for cell, runs in cells.items()}
     for (e, p), ms in per.items():
         mean = {k: nanmean([m[k] for m in ms]) for k in ms[0]}
         L.append(
@@ -151,8 +263,6 @@ def section(results: dict, envs: list[str], points: list[float], groups: dict[st
         f"Counted per point: `A_l`'s bias below `A_s`'s in {held['bias']} of {len(cells)} environment × point cells "
         f"({held['cbias']} centred), the fused `A`'s MSE below both in {held['mse']} (point estimates; the decile's "
         "samples share one batch and one critic, so the cells of one run are not independent).",
-        "",
-        *correlation_table(per, envs, groups),
     ]
     return L + decile_tables(cells)
 
@@ -190,7 +300,9 @@ def correlation_table(per: dict, envs: list[str], groups: dict[str, list[str]]) 
     for e in present:
         seeds = len(seed_means(per, e, "r bias"))
         L.append(
-            f"| {e} | {seeds} seeds | " + " | ".join(r_text(*r_interval(seed_means(per, e, k))) for k in GAPS) + " |"
+            f"| {e} | {seeds} seed{'s' * (seeds > 1)} | "
+            + " | ".join(r_text(*r_interval(seed_means(per, e, k))) for k in GAPS)
+            + " |"
         )
     for name, members in groups.items():
         L.append(

@@ -24,9 +24,10 @@ if TYPE_CHECKING:
 
 
 def write_report(args: "Args", results: dict, settings: dict, command: str, cost: dict) -> str:
-    """The page, top-down: how the study works, its settings, the answer (r(omega, D)), the estimators' MSE (raw and
-    centred), the omega deciles, locomotion against classic control (where both are run), the plain words from those
-    numbers and their caveats, then omega_bias's bias and variance."""
+    """The page, top-down: how the study works, its settings; where the points were continued, omega_bias's answer
+    (what omega tracks) and its bias and variance tables; then the batch's own estimates: r(omega, D), the estimators'
+    MSE (raw and centred), the omega deciles, locomotion against classic control (where both are run), the plain
+    words from those numbers and their caveats."""
     envs = [e for e in args.envs if e in results]
     points = list(args.points)
     per = {e: {p: [point_measures(r) for r in results[e].get(p, [])] for p in points} for e in envs}
@@ -36,9 +37,17 @@ def write_report(args: "Args", results: dict, settings: dict, command: str, cost
     }
     answer_lines, answer = correlation_section(args, results, per, envs, points)
     mse_lines, fused = mse_section(per, envs, points)
+    bias_answer, bias_tables = omega_bias.parts(results, envs, points, groups)
     L = [
         *intro(command),
         *settings_section(args, settings, envs, points, cost),
+        *bias_answer,
+        *bias_tables,
+        *(
+            ["", "The sections below measure the batch's own estimates (no continuations), as the first study did.", ""]
+            if bias_answer
+            else []
+        ),
         *answer_lines,
         *mse_lines,
         *centred_mse_section(per, envs, points),
@@ -47,7 +56,7 @@ def write_report(args: "Args", results: dict, settings: dict, command: str, cost
         *plain_words(args, results, per, envs, points, answer, fused),
         *caveats(args),
     ]
-    return "\n".join(L + omega_bias.section(results, envs, points, groups))
+    return "\n".join(L)
 
 
 def plot(results: dict, envs, points, path: Path) -> None:

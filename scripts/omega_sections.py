@@ -109,7 +109,7 @@ def correlation_section(
 ) -> tuple[list[str], Answer]:
     """The answer: r(omega, D) per environment and point, over its points and over all runs; its lines and numbers."""
     L = [
-        "## The answer",
+        "## r(ω, D): the batch's own estimates against A*",
         "",
         "Correlation between ω and `D = |A_s − A*| − |A_l − A*|` over the samples of a batch (the paper predicts "
         "positive: the higher ω, the more `A_l` wins), mean over seeds with its 95% t interval over seeds "

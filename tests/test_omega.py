@@ -469,7 +469,7 @@ def test_report_end_to_end(tmp_path, monkeypatch, env_id, seeds, budget, h):
     omega_mc.main(args)
     text = args.report.read_text()
     assert args.figure.stat().st_size > 0
-    assert "## The answer" in text and f"| {env_id} | 50% | {budget // 2:,} |" in text
+    assert "## r(ω, D): the batch's own estimates" in text and f"| {env_id} | 50% | {budget // 2:,} |" in text
     assert f"### {env_id}, 100% of training ({budget:,} steps)" in text and h in text
     first = text
     omega_mc.main(omega_mc.Args(**{**vars(args), "report_only": True}))
@@ -619,7 +619,8 @@ def test_a_point_with_continuations_keeps_each_estimators_conditional_mean_and_v
     assert "## Bias and variance apart" in text and "| CartPole-v1 | 100% |" in text.split("## Bias and variance")[1]
     assert "Counted per point: `A_l`'s bias below `A_s`'s in" in text and "of 1 environment × point cells" in text
     # the per-decile table: six samples give six groups of one
-    rows = [row for row in text.split("CartPole-v1, 100%:")[1].splitlines() if row[:3] in {f"| {k}" for k in range(10)}]
+    table = text.split("CartPole-v1, 100%:")[1].split("\n\n")[1]
+    rows = [row for row in table.splitlines() if row[:3] in {f"| {k}" for k in range(10)}]
     assert len(rows) == 6 and [int(row.split("|")[3]) for row in rows] == [1] * 6
     with pytest.raises(SystemExit, match="continued 5, not 0"):  # stored with M = 5, asked for without
         omega_mc.main(omega_mc.Args(**{**vars(args), "continuations": 0, "report_only": True}))
@@ -681,6 +682,32 @@ def test_bias_gap_intervals_take_the_seed_then_the_environment_as_the_unit():
     # the environments' Fisher means 0.4 and -0.3 (on z): mean 0.05, half-width t(0.975, 1) * std / sqrt(2)
     half = 12.706204736 * np.std([0.4, -0.3], ddof=1) / np.sqrt(2)
     assert (mean, lo, hi) == pytest.approx((z(0.05), z(0.05 - half), z(0.05 + half)))
+
+
+def test_the_answer_names_the_environments_where_omega_tracks_a_gap():
+    # E: A_s's bias grows with omega and A_l's does not (the bias gap rises with omega, as the paper predicts);
+    # F: the reverse. Variances equal, so the variance gap is 0 and its correlation undefined.
+    import omega_bias
+
+    def run(rising: bool, seed: int) -> dict:
+        rng = np.random.default_rng(seed)
+        omega = np.linspace(0.0, 1.0, 40)
+        r = {"continued": np.int64(4), "omega": omega, "A_star": np.zeros(40), "se": np.full(40, 0.01)}
+        r |= {"E_omega": omega, "Var_omega": np.zeros(40)}
+        for name in omega_estimator.ESTIMATORS:
+            r |= {name: np.zeros(40), f"E_{name}": np.full(40, 0.5), f"Var_{name}": np.ones(40)}
+            r[f"{name}_batch_mean"] = np.float64(0.0)
+        r["E_A_s"] = (omega if rising else 1 - omega) + 0.05 * rng.standard_normal(40)
+        return r
+
+    results = {"E": {1.0: [run(True, s) for s in range(3)]}, "F": {1.0: [run(False, s) for s in range(3, 6)]}}
+    answer, tables = omega_bias.parts(results, ["E", "F"], [1.0], {"g": ["E", "F"]})
+    text = "\n".join(answer)
+    bias = text.split("**Bias.**")[1].split("Centred")[0]
+    assert "above 0 beyond noise (the paper's direction) in E; below 0 beyond noise (against it) in F" in bias
+    assert "So ω tracks the bias gap in E; the centred bias gap in E; the MSE gap in E," in text
+    assert "| E | 3 seeds |" in text and "## Bias and variance apart" in tables
+    assert "the fused `A`'s MSE below both parts' in 0" in text  # A's bias is A_l's, so never below A_l's
 
 
 def test_the_cost_projection_by_hand():
