@@ -109,6 +109,9 @@ class Args:
     """each point's per-sample results, one JSON file per environment x seed x point, written as the point is done:
     committed as they come, so that a study longer than a session resumes on any machine and --report-only needs
     nothing else"""
+    estimate_file: Path = ROOT / "benchmark" / "omega_cost_estimate.md"
+    """--estimate's output, kept: the report sets its projection at this study's M beside the measured cost (if the
+    file exists)"""
     report: Path = ROOT / "benchmark" / "OMEGA.md"
     figure: Path = ROOT / "benchmark" / "figures" / "omega_error.png"
     report_only: bool = False
@@ -126,10 +129,11 @@ def main(args: Args) -> None:
     if args.estimate:
         return estimate(args)
     command = "python scripts/omega_mc.py" + "".join(f" {a}" for a in sys.argv[1:] if a != "--report-only")
-    results, settings, cost = {}, {}, {"train": 0.0, "collect": 0.0, "mc": 0.0}
+    results, settings, cost = {}, {}, {}
     for env_id in args.envs:
         module, flags, train_args, settings[env_id] = env_settings(args, env_id)
         results[env_id] = {p: [] for p in args.points}
+        cost[env_id] = {"train": 0.0, "collect": 0.0, "mc": 0.0, "continued": 0.0}
         for seed in args.seeds:
             paths = {p: point_path(args.store, env_id, seed, p) for p in args.points}
             if not all(f.exists() for f in paths.values()):
@@ -137,15 +141,14 @@ def main(args: Args) -> None:
             for p in args.points:
                 r = stored_point(args, paths[p], train_args, settings[env_id])
                 results[env_id][p].append(r)
-                cost["train"] += float(r.get("cpu_train", 0.0))
-                cost["collect"] += float(r["cpu_collect"])
-                cost["mc"] += float(r["cpu_mc"]) + float(r.get("cpu_continued", 0.0))
-    cost["total"] = cost["train"] + cost["collect"] + cost["mc"]
+                for key in cost[env_id]:
+                    cost[env_id][key] += float(r.get(f"cpu_{key}", 0.0))
     plot(results, list(results), list(args.points), args.figure)
     text = write_report(args, results, settings, command, cost)
     args.report.parent.mkdir(parents=True, exist_ok=True)
     args.report.write_text(text)
-    print(f"wrote {args.report} and {args.figure} ({cost['total'] / 60:.1f} core-minutes)")
+    total = sum(sum(c.values()) for c in cost.values())
+    print(f"wrote {args.report} and {args.figure} ({total / 60:.1f} core-minutes)")
 
 
 def check_counts(args: Args) -> None:

@@ -3,6 +3,7 @@ its lines; where later sections repeat an earlier one's numbers it returns them 
 cells: the training run's return, numbers and verdicts as text."""
 
 import math
+import re
 from pathlib import Path
 from typing import TYPE_CHECKING, NamedTuple
 
@@ -93,10 +94,49 @@ def settings_section(args: "Args", settings: dict, envs: list[str], points: list
         + "; the budgets are below the presets' (the paper's thresholds are reached at 18k–99k steps, so the points "
         "span learning and after it).",
         "",
-        f"Cost: {cost['total'] / 60:.1f} core-minutes in all (training {cost['train'] / 60:.1f}, batches {cost['collect'] / 60:.1f}, "
-        f"Monte Carlo {cost['mc'] / 60:.1f}), one thread, CPU time of the process.",
-        "",
+        *cost_table(args, cost),
     ]
+
+
+def cost_table(args: "Args", cost: dict) -> list[str]:
+    """The measured cost per environment and stage, beside --estimate's projection at this study's M where its output
+    was kept (args.estimate_file: its rows in core-minutes at its M, continuations in proportion to M)."""
+    estimated, header = {}, "Estimated at M = "
+    if args.estimate_file.exists():
+        text = args.estimate_file.read_text()
+        m, n = re.search(r"M = (\d+) continuations", text), re.search(r"at (\d+) seed", text)
+        scale = len(args.seeds) / int(n.group(1)) if n else math.nan
+        for row in re.findall(
+            r"^\| (\S+) \| [^|]* \| ([\d.]+) \| ([\d.]+) \| ([\d.]+) \| ([\d.]+) \| [\d.]+ \|$", text, re.M
+        ):
+            t, b, mc, c = map(float, row[1:])
+            estimated[row[0]] = scale * (t + b + mc + c * args.continuations / int(m.group(1))) if m else math.nan
+        header += f"{args.continuations}, {len(args.seeds)} seed{'s' * (len(args.seeds) > 1)}"
+    L = [
+        "Cost, measured: core-minutes, one thread, CPU time of the process (a seed retrained when the study resumed on "
+        "another machine is counted once)"
+        + (
+            f"; beside it, `--estimate`'s projection printed before the run ({args.estimate_file.name}), scaled to "
+            "this study's M (continuations in proportion to M) and seeds."
+            if estimated
+            else "."
+        ),
+        "",
+        "| environment | training | batches | Monte Carlo | continuations | total |"
+        + (f" {header} |" if estimated else ""),
+        "|---|---|---|---|---|---|" + ("---|" if estimated else ""),
+    ]
+    rows = {**cost, "all": {k: sum(c[k] for c in cost.values()) for k in ("train", "collect", "mc", "continued")}}
+    if estimated and all(e in estimated for e in cost):
+        estimated["all"] = sum(estimated[e] for e in cost)
+    for e, c in rows.items():
+        L.append(
+            f"| {e} | "
+            + " | ".join(f"{v / 60:.1f}" for v in c.values())
+            + f" | {sum(c.values()) / 60:.1f} |"
+            + (f" {estimated[e]:.1f} |" if e in estimated else " – |" if estimated else "")
+        )
+    return L + [""]
 
 
 def run_correlations(per: dict, points: list[float], key: str, e: str, seeds: int) -> list[float]:

@@ -710,6 +710,25 @@ def test_the_answer_names_the_environments_where_omega_tracks_a_gap():
     assert "the fused `A`'s MSE below both parts' in 0" in text  # A's bias is A_l's, so never below A_l's
 
 
+def test_the_measured_cost_is_set_beside_the_estimate_scaled_to_the_studys_m_and_seeds(tmp_path):
+    import omega_sections
+
+    kept = tmp_path / "estimate.md"
+    kept.write_text(
+        "Estimated CPU of the study at 3 seed(s), points 0.1 and M = 8 continuations, in core-minutes: ...\n"
+        "| environment | samples × rollouts | training | batches | Monte Carlo | continuations | total |\n"
+        "|---|---|---|---|---|---|---|\n| CartPole-v1 | 256 × 48 | 2.0 | 0.5 | 20.0 | 3.0 | 25.5 |\n"
+        "| all | | 2.0 | 0.5 | 20.0 | 3.0 | 25.5 |\n"
+    )
+    args = omega_mc.Args(seeds=(1, 2), continuations=32, estimate_file=kept)
+    cost = {"CartPole-v1": {"train": 60.0, "collect": 6.0, "mc": 600.0, "continued": 240.0}}  # seconds
+    rows = [row for row in omega_sections.cost_table(args, cost) if row.startswith("| CartPole-v1")]
+    # measured 1.0 + 0.1 + 10.0 + 4.0 = 15.1 core-minutes; estimated (2 + 0.5 + 20 + 3 * 32 / 8) * 2 / 3 = 23.0
+    assert rows == ["| CartPole-v1 | 1.0 | 0.1 | 10.0 | 4.0 | 15.1 | 23.0 |"]
+    missing = omega_mc.Args(seeds=(1, 2), continuations=32, estimate_file=tmp_path / "none.md")
+    assert omega_sections.cost_table(missing, cost)[4] == "| CartPole-v1 | 1.0 | 0.1 | 10.0 | 4.0 | 15.1 |"
+
+
 def test_the_cost_projection_by_hand():
     # one seed's two points timed at 4 samples: the batches count once a point, Monte Carlo and continuations per
     # sample x the study's 10 samples; everything x 3 seeds, training too
