@@ -40,7 +40,7 @@ def write_report(args: "Args", results: dict, settings: dict, command: str, cost
     bias_answer, bias_tables = omega_bias.parts(results, envs, points, groups)
     L = [
         *intro(command),
-        *settings_section(args, settings, envs, points, cost),
+        *settings_section(args, results, settings, envs, points, cost),
         *bias_answer,
         *bias_tables,
         *(

@@ -67,7 +67,9 @@ def intro(command: str) -> list[str]:
     ]
 
 
-def settings_section(args: "Args", settings: dict, envs: list[str], points: list[float], cost: dict) -> list[str]:
+def settings_section(
+    args: "Args", results: dict, settings: dict, envs: list[str], points: list[float], cost: dict
+) -> list[str]:
     """The settings table, the seeds and points against the issue's numbers, and the cost."""
     L = [
         "## Settings",
@@ -95,7 +97,33 @@ def settings_section(args: "Args", settings: dict, envs: list[str], points: list
         "span learning and after it).",
         "",
         *cost_table(args, cost),
+        *noise_section(results, envs, settings, cost),
     ]
+
+
+def noise_section(results: dict, envs: list[str], settings: dict, cost: dict) -> list[str]:
+    """How much of A* is Monte Carlo noise, per environment, and what four times the rollouts would cost."""
+    L = [
+        "### How much of A* is noise",
+        "",
+        "Per environment, over its points and seeds: the share of samples whose `A*` sign is resolved (|A*| > 2 SE; "
+        "about 5% would be by chance alone were every `A*` 0), the share with |A*| > 1 SE (what four times the "
+        "rollouts would resolve at 2 SE were `A*` to keep its value: optimistic, since noise inflates |A*|), mean "
+        "`A*²` against mean SE², and what four times the rollouts would add: three times the measured Monte Carlo.",
+        "",
+        "| environment | rollouts (Q + V) | resolved, 2 SE | 1 SE (≈ 4× rollouts) | mean A*² | mean SE² | 4× rollouts add "
+        "(core-hours) |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for e in envs:
+        runs = [r for p in results[e] for r in results[e][p]]
+        a, se = np.concatenate([r["A_star"] for r in runs]), np.concatenate([r["se"] for r in runs])
+        L.append(
+            f"| {e} | {settings[e]['rollouts']} + {settings[e]['rollouts']} | {np.mean(np.abs(a) > 2 * se):.0%} | "
+            f"{np.mean(np.abs(a) > se):.0%} | {fmt(np.mean(a**2))} | {fmt(np.mean(se**2))} | "
+            f"{3 * cost[e]['mc'] / 3600:.2f} |"
+        )
+    return L + [""]
 
 
 def cost_table(args: "Args", cost: dict) -> list[str]:

@@ -729,6 +729,16 @@ def test_the_measured_cost_is_set_beside_the_estimate_scaled_to_the_studys_m_and
     assert omega_sections.cost_table(missing, cost)[4] == "| CartPole-v1 | 1.0 | 0.1 | 10.0 | 4.0 | 15.1 |"
 
 
+def test_the_noise_table_by_hand():
+    import omega_sections
+
+    results = {"E": {1.0: [{"A_star": np.array([3.0, 1.5, -1.0, 0.0]), "se": np.array([1.0, 1.0, 0.4, 0.0])}]}}
+    settings = {"E": {"rollouts": 32}}
+    row = omega_sections.noise_section(results, ["E"], settings, {"E": {"mc": 1200.0}})[-2]
+    # resolved at 2 SE: 3 and -1 (50%); at 1 SE also 1.5 (75%); mean A*² (9 + 2.25 + 1) / 4; 3 x 1200 s = 1 core-hour
+    assert row == "| E | 32 + 32 | 50% | 75% | 3.062 | 0.540 | 1.00 |"
+
+
 def test_the_cost_projection_by_hand():
     # one seed's two points timed at 4 samples: the batches count once a point, Monte Carlo and continuations per
     # sample x the study's 10 samples; everything x 3 seeds, training too
