@@ -381,17 +381,23 @@ def plain_words(
                 groups.setdefault(verdict(*table[(e, p)][1:]), []).append(f"{p:.0%}")
         return "; ".join(f"{claim[v]} at {', '.join(ps)}" for v, ps in groups.items())
 
-    words = decile_words(results, envs, points)
+    words = decile_words(results, per, envs, points)
     for e in envs:
         words.append(
             f"- **{e}**: over all points r(ω, D) = {rci(*summary[(e, 'all')])}, {claim[verdict(*summary[(e, 'all')][1:])]}; "
             f"by training point, {by_point(summary, e)}. With the estimators centred by their batch means: "
             f"r = {rci(*centred[(e, 'all')])}, {claim[verdict(*centred[(e, 'all')][1:])]}; by point, {by_point(centred, e)}."
         )
+    by_env = {
+        key: r_interval([fisher_mean(run_correlations(per, points, key, e, len(args.seeds))) for e in envs])
+        for key in ("pearson", "pearson centred")
+    }
     words.append(
-        f"- **Overall** (the {runs} runs, each the mean over its points): r(ω, D) = {rci(*overall)}, "
-        f"{claim[verdict(*overall[1:])]}; centred, r = {rci(*overall_c)}, {claim[verdict(*overall_c[1:])]}. "
-        "A correlation of this size says how much of D's spread ω explains (r²), not whether ω helps training."
+        f"- **Overall**, the {len(envs)} environments as the unit (each the mean over its seeds): r(ω, D) = "
+        f"{rci(*by_env['pearson'])}, {claim[verdict(*by_env['pearson'][1:])]}; centred, r = "
+        f"{rci(*by_env['pearson centred'])}, {claim[verdict(*by_env['pearson centred'][1:])]}. Over the {runs} runs "
+        f"pooled as if independent (as the first study counted): {rci(*overall)}; centred {rci(*overall_c)}. A "
+        "correlation of this size says how much of D's spread ω explains (r²), not whether ω helps training."
     )
     for key, label in (("mse", "raw"), ("cmse", "centred")):
         best = {}
@@ -413,36 +419,29 @@ def plain_words(
     return ["## In plain words", "", *words]
 
 
-def decile_words(results: dict, envs: list[str], points: list[float]) -> list[str]:
-    """The plain words' direct question, over the environment x point x omega-decile cells: where A_l wins, and the
-    fused A against GAE(0.95)."""
-    cells_d = [
-        (e, p, k, row)
-        for e in envs
-        for p in points
-        if results[e].get(p)
-        for k, row in enumerate(deciles(results[e][p]), 1)
-    ]
-    if not cells_d:
+def decile_words(results: dict, per: dict, envs: list[str], points: list[float]) -> list[str]:
+    """The plain words' direct question, counted per environment x point (its top omega decile, seeds pooled): where
+    A_l wins; and the fused A against GAE(0.95) per point (MSE, mean over seeds)."""
+    cells = [(e, p) for e in envs for p in points if results[e].get(p)]
+    if not cells:
         return []
-    l_mse = sum(row["mse A_l"] < row["mse A_s"] for *_, row in cells_d)
-    l_major = sum(row["l closer"] > 0.5 for *_, row in cells_d)
-    top_share = max(row["l closer"] for *_, row in cells_d)
-    fused_gae = [(k, row) for _, _, k, row in cells_d if row["mse A"] < row["mse GAE(0.95)"]]
-    low = sum(k <= 3 for k, _ in fused_gae)
-    ratio_lo, ratio_hi = (f(row["mse A_l"] / row["mse A_s"] for *_, row in cells_d) for f in (min, max))
+    top = [deciles(results[e][p])[-1] for e, p in cells]
+    l_mse = sum(row["mse A_l"] < row["mse A_s"] for row in top)
+    l_major = sum(row["l closer"] > 0.5 for row in top)
+    ratio_lo, ratio_hi = (f(row["mse A_l"] / row["mse A_s"] for row in top) for f in (min, max))
+    mse = {c: {n: np.mean([m[f"mse {n}"] for m in per[c[0]][c[1]]]) for n in ESTIMATORS} for c in cells}
+    fused_gae = sum(m["A"] < m["GAE(0.95)"] for m in mse.values())
     strong = (
-        "the claim holds nowhere"
+        "the claim holds at no point"
         if l_mse == 0 and l_major == 0
-        else f"the claim holds in {max(l_mse, l_major)} of the {len(cells_d)} environment × point × ω-decile cells"
+        else f"the claim holds at {max(l_mse, l_major)} of the {len(cells)} environment × point cells"
     )
     return [
-        f"- **The direct question** (is `A_l` the more reliable estimate where ω is high?): {strong}. `A_l` has the "
-        f"lower MSE in {l_mse} of the {len(cells_d)} cells (MSE(A_l)/MSE(A_s) from {ratio_lo:.2f} to {ratio_hi:.1f}) "
-        f"and is the closer estimate for most samples in {l_major}; the largest share of samples where it is "
-        f"closer, in any cell, is {top_share:.2f}. ω changes how much `A_s` wins by, not which estimate wins.",
-        f"- **The fused A against GAE(0.95)**, by decile: better in {len(fused_gae)} of the {len(cells_d)} cells, "
-        f"{low} of them in the three lowest ω deciles (where the fusion leans on `A_s`).",
+        f"- **The direct question** (is `A_l` the more reliable estimate where ω is high?), in each point's top ω "
+        f"decile: {strong}. `A_l` has the lower MSE at {l_mse} of the {len(cells)} points (MSE(A_l)/MSE(A_s) from "
+        f"{ratio_lo:.2f} to {ratio_hi:.1f}) and is the closer estimate for most samples at {l_major}; the largest "
+        f"share of samples where it is closer, at any point, is {max(row['l closer'] for row in top):.2f}.",
+        f"- **The fused A against GAE(0.95)**: the lower MSE at {fused_gae} of the {len(cells)} points.",
     ]
 
 
