@@ -504,6 +504,8 @@ def test_report_compares_locomotion_with_classic_control_and_says_which_counts_w
     assert part.count(" of 1 | ") == 2 and part.count("[–, –] | ") == part.count("[–, –] (1) | ") == 2
     # the plain words count the environment x point cells (once a list of measures printed here instead)
     assert "beyond the seed noise (raw MSE) in 0 of 2 cells and is worse" in text
+    # the direct question is counted per point (2), not per decile cell (16), and overall with environments as unit
+    assert " of the 2 points (MSE(A_l)/MSE(A_s) from " in text and "**Overall**, the 2 environments as the unit" in text
 
 
 LAYOUT_COMMIT = "db956d5"  # the last commit whose scripts and omega_mc.py were self-contained (before machinery.py)
