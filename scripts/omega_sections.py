@@ -119,11 +119,35 @@ def noise_section(results: dict, envs: list[str], settings: dict, cost: dict) ->
         runs = [r for p in results[e] for r in results[e][p]]
         a, se = np.concatenate([r["A_star"] for r in runs]), np.concatenate([r["se"] for r in runs])
         L.append(
-            f"| {e} | {settings[e]['rollouts']} + {settings[e]['rollouts']} | {np.mean(np.abs(a) > 2 * se):.0%} | "
+            f"| {e} | {settings[e]['rollouts']} + {settings[e]['rollouts']} | {resolved_share(results[e]):.0%} | "
             f"{np.mean(np.abs(a) > se):.0%} | {fmt(np.mean(a**2))} | {fmt(np.mean(se**2))} | "
             f"{3 * cost[e]['mc'] / 3600:.2f} |"
         )
+    weak = [e for e in envs if resolved_share(results[e]) <= 0.10]
+    if weak:
+        total, extra = (sum(sum(c.values()) for c in cost.values()) / 3600, 3 * sum(cost[e]["mc"] for e in weak) / 3600)
+        L += [
+            "",
+            f"In {', '.join(weak)} `A*`'s sign is resolved for at most 10% of the samples, twice what chance alone "
+            f"gives. Four times the rollouts there would add {extra:.2f} core-hours to this study's {total:.2f}: "
+            + (
+                f"past the issue's budget of about {BUDGET_HOURS} core-hours, so not run. "
+                if total + extra > BUDGET_HOURS
+                else f"within the issue's budget of about {BUDGET_HOURS} core-hours. "
+            )
+            + "Their sign and r measures say little; their bias² and MSE have the Monte Carlo noise (SE²) taken out, "
+            "so they stay unbiased, only noisier.",
+        ]
     return L + [""]
+
+
+BUDGET_HOURS = 6  # issue 34: the study on top of the first one, about 6 core-hours
+
+
+def resolved_share(points: dict) -> float:
+    a = np.concatenate([r["A_star"] for runs in points.values() for r in runs])
+    se = np.concatenate([r["se"] for runs in points.values() for r in runs])
+    return float(np.mean(np.abs(a) > 2 * se))
 
 
 def cost_table(args: "Args", cost: dict) -> list[str]:
