@@ -109,11 +109,13 @@ def noise_section(results: dict, envs: list[str], settings: dict, cost: dict) ->
         "Per environment, over its points and seeds: the share of samples whose `A*` sign is resolved (|A*| > 2 SE; "
         "about 5% would be by chance alone were every `A*` 0), the share with |A*| > 1 SE (what four times the "
         "rollouts would resolve at 2 SE were `A*` to keep its value: optimistic, since noise inflates |A*|), mean "
-        "`A*²` against mean SE², and what four times the rollouts would add: three times the measured Monte Carlo.",
+        "`A*²` against mean SE², the continuations' noise in `A_l`'s conditional mean (mean Var/M, where they were "
+        "run; beside SE², it says which of the two noises limits the bias estimate), and what four times the "
+        "rollouts would add: three times the measured Monte Carlo.",
         "",
-        "| environment | rollouts (Q + V) | resolved, 2 SE | 1 SE (≈ 4× rollouts) | mean A*² | mean SE² | 4× rollouts add "
-        "(core-hours) |",
-        "|---|---|---|---|---|---|---|",
+        "| environment | rollouts (Q + V) | resolved, 2 SE | 1 SE (≈ 4× rollouts) | mean A*² | mean SE² | mean Var(A_l)/M "
+        "| 4× rollouts add (core-hours) |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for e in envs:
         runs = [r for p in results[e] for r in results[e][p]]
@@ -121,7 +123,12 @@ def noise_section(results: dict, envs: list[str], settings: dict, cost: dict) ->
         L.append(
             f"| {e} | {settings[e]['rollouts']} + {settings[e]['rollouts']} | {resolved_share(results[e]):.0%} | "
             f"{np.mean(np.abs(a) > se):.0%} | {fmt(np.mean(a**2))} | {fmt(np.mean(se**2))} | "
-            f"{3 * cost[e]['mc'] / 3600:.2f} |"
+            + (
+                fmt(np.mean([np.mean(r["Var_A_l"]) / int(r["continued"]) for r in runs]))
+                if "continued" in runs[0]
+                else "–"
+            )
+            + f" | {3 * cost[e]['mc'] / 3600:.2f} |"
         )
     weak = [e for e in envs if resolved_share(results[e]) <= 0.10]
     if weak:
@@ -133,7 +140,7 @@ def noise_section(results: dict, envs: list[str], settings: dict, cost: dict) ->
             + (
                 f"past the issue's budget of about {BUDGET_HOURS} core-hours, so not run. "
                 if total + extra > BUDGET_HOURS
-                else f"within the issue's budget of about {BUDGET_HOURS} core-hours. "
+                else f"within the issue's budget of about {BUDGET_HOURS} core-hours, so worth running (`--rollouts`). "
             )
             + "Their sign and r measures say little; their bias² and MSE have the Monte Carlo noise (SE²) taken out, "
             "so they stay unbiased, only noisier.",

@@ -738,7 +738,7 @@ def test_the_noise_table_by_hand():
     settings = {"E": {"rollouts": 32}}
     row = omega_sections.noise_section(results, ["E"], settings, {"E": {"mc": 1200.0}})[-2]
     # resolved at 2 SE: 3 and -1 (50%); at 1 SE also 1.5 (75%); mean A*² (9 + 2.25 + 1) / 4; 3 x 1200 s = 1 core-hour
-    assert row == "| E | 32 + 32 | 50% | 75% | 3.062 | 0.540 | 1.00 |"
+    assert row == "| E | 32 + 32 | 50% | 75% | 3.062 | 0.540 | – | 1.00 |"
     # an environment whose signs are resolved for at most 10% is named, with what 4x its rollouts would add
     results["F"] = {1.0: [{"A_star": np.array([3.0] + [0.0] * 9), "se": np.ones(10)}]}
     cost = {"E": {"mc": 1200.0, "train": 0.0}, "F": {"mc": 6000.0, "train": 3600.0}}
