@@ -104,19 +104,17 @@ def answer(cells: dict, per: dict, envs: list[str], groups: dict[str, list[str]]
                 "undetermined" if not math.isfinite(lo + hi) else "above" if lo > 0 else "below" if hi < 0 else "within"
             ].append(e)
         verdicts[key] = by
-    against = [k for k in GAPS if env_unit([seed_means(per, e, k) for e in present])[2] < 0]
-    everywhere = r_text(*env_unit([seed_means(per, e, "r bias") for e in present]))
+    pooled_r = {k: env_unit([seed_means(per, e, k) for e in present]) for k in GAPS}
 
     def said(key: str) -> str:
         labels = {
             "above": "above 0 beyond noise (the paper's direction)",
             "below": "below 0 beyond noise (against it)",
             "within": "within noise",
-            "undetermined": "undetermined (under two seeds with a correlation)",
+            "undetermined": "without an interval (fewer than two seeds with a defined r)",
         }
         where = "; ".join(f"{labels[k]} in {listed(v)}" for k, v in verdicts[key].items() if v)
-        all_r = r_text(*env_unit([seed_means(per, e, key) for e in present]))
-        return f"{where}; with the {len(present)} environments as the unit {all_r}"
+        return f"{where}; with the {len(present)} environments as the unit {r_text(*pooled_r[key])}"
 
     top = {cell: bias_variance(top_decile(runs)[0]) for cell, runs in cells.items()}
     n = len(cells)
@@ -128,8 +126,7 @@ def answer(cells: dict, per: dict, envs: list[str], groups: dict[str, list[str]]
         "bias2": sum(m["bias2 A_l"] > m["bias2 A_s"] for m in mean.values()),
         "var": sum(m["var A_l"] > m["var A_s"] for m in mean.values()),
     }
-    shares = {e: nanmean([m["bias2 A_l"] / m["mse A_l"] for (env, _), m in mean.items() if env == e]) for e in present}
-    tracked = {key: by["above"] for key, by in verdicts.items() if by["above"]}
+    shares = {e: share([m for (env, _), m in mean.items() if env == e], "A_l") for e in present}
     L = [
         "## The answer: what ω tracks",
         "",
@@ -146,30 +143,17 @@ def answer(cells: dict, per: dict, envs: list[str], groups: dict[str, list[str]]
         f"both parts' in {count['fused']} (table: Where ω is highest).",
         f"- **What the MSE is made of.** `A_l`'s MSE is above `A_s`'s in {count['mse']} of {n} points; its bias² above "
         f"`A_s`'s in {count['bias2']}, its variance in {count['var']}; bias² is "
-        + ", ".join(f"{shares[e]:.0%} ({e})" for e in present)
-        + " of `A_l`'s MSE, the mean over points (table: What the MSE is made of).",
+        + ", ".join(f"{shares[e]} ({e})" for e in present)
+        + " of `A_l`'s MSE over the points (table: What the MSE is made of).",
         "",
-        (
-            "So ω tracks "
-            + "; ".join(f"the {GAPS[k]} in {listed(v)}" for k, v in tracked.items())
-            + f", and nothing beyond noise elsewhere (all environments, the bias gap: {everywhere})."
-            if tracked
-            else f"So ω tracks neither the bias nor the variance of `A_l` against `A_s`, in any of the {len(present)} "
-            "environments: no gap's correlation with ω is above 0 beyond noise in any of them."
-        )
-        + (
-            " Over the environments as the unit, r is below 0 beyond noise (against the paper) for the "
-            + listed([GAPS[k] for k in against])
-            + "."
-            if against
-            else ""
-        ),
+        conclusion(verdicts, pooled_r, len(present)),
         "",
         *correlation_table(per, envs, groups),
         "",
         "### What the MSE is made of",
         "",
-        "Per environment, the means over its points (each the mean over seeds) of bias² / MSE for each estimator, and "
+        "Per environment, bias² / MSE for each estimator (the ratio of the two means over its points, each point the "
+        "mean over seeds; – where the MSE is not above 0), and "
         "the points where `A_l`'s MSE, bias², variance and centred bias² are above `A_s`'s.",
         "",
         "| environment | points | bias² / MSE "
@@ -181,7 +165,7 @@ def answer(cells: dict, per: dict, envs: list[str], groups: dict[str, list[str]]
         ms = [m for (env, _), m in mean.items() if env == e]
         L.append(
             f"| {e} | {len(ms)} | "
-            + " | ".join(f"{nanmean([m[f'bias2 {k}'] / m[f'mse {k}'] for m in ms]):.0%}" for k in ESTIMATORS)
+            + " | ".join(share(ms, k) for k in ESTIMATORS)
             + " | "
             + " | ".join(
                 f"{sum(m[f'{q} A_l'] > m[f'{q} A_s'] for m in ms)} of {len(ms)}"
@@ -190,6 +174,47 @@ def answer(cells: dict, per: dict, envs: list[str], groups: dict[str, list[str]]
             + " |"
         )
     return L + [""]
+
+
+def conclusion(verdicts: dict, pooled_r: dict, n_envs: int) -> str:
+    """The answer in a sentence or two: per gap, where r(omega, gap) is above 0 beyond noise and where below, and the
+    environments-as-unit intervals that exclude 0; 'undetermined' where no environment has an interval."""
+    above = {k: by["above"] for k, by in verdicts.items() if by["above"]}
+    below = {k: by["below"] for k, by in verdicts.items() if by["below"]}
+    if all(not by["above"] and not by["below"] and not by["within"] for by in verdicts.values()):
+        return "So what ω tracks is undetermined here: no environment has an interval (fewer than two seeds)."
+    words = (
+        "So ω tracks "
+        + "; ".join(f"the {GAPS[k]} in {listed(v)}" for k, v in above.items())
+        + ", as the paper predicts"
+        if above
+        else f"So ω tracks neither the bias nor the variance of `A_l` against `A_s` in any of the {n_envs} environments "
+        "(no gap's r above 0 beyond noise in any)"
+    )
+    if below:
+        words += "; it runs against the paper for " + "; ".join(
+            f"the {GAPS[k]} in {listed(v)}" for k, v in below.items()
+        )
+    sides = {
+        side: [GAPS[k] for k, (_, lo, hi) in pooled_r.items() if (lo > 0 if side == "above" else hi < 0)]
+        for side in ("above", "below")
+    }
+    unit = [
+        f"above 0 for the {listed(v)}" if side == "above" else f"below 0 for the {listed(v)}"
+        for side, v in sides.items()
+        if v
+    ]
+    return words + (
+        f". With the environments as the unit, r is beyond noise {' and '.join(unit)}."
+        if unit
+        else ". With the environments as the unit, no gap's r is beyond noise."
+    )
+
+
+def share(ms: list[dict], name: str) -> str:
+    """bias² / MSE of estimator name over the points ms: the ratio of the means; – where the MSE is not above 0."""
+    bias2, mse = nanmean([m[f"bias2 {name}"] for m in ms]), nanmean([m[f"mse {name}"] for m in ms])
+    return f"{bias2 / mse:.0%}" if mse > 0 else "–"
 
 
 def listed(envs: list[str]) -> str:

@@ -8,6 +8,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
+from omega_bias import listed
 from omega_estimator import ESTIMATORS
 from omega_measures import deciles, fisher_mean, nanmean, r_interval, t_interval, t_quantile
 
@@ -96,7 +97,7 @@ def settings_section(
         + "; the budgets are below the presets' (the paper's thresholds are reached at 18k–99k steps, so the points "
         "span learning and after it).",
         "",
-        *cost_table(args, cost),
+        *cost_table(args, settings, cost),
         *noise_section(results, envs, settings, cost),
     ]
 
@@ -135,8 +136,8 @@ def noise_section(results: dict, envs: list[str], settings: dict, cost: dict) ->
         total, extra = (sum(sum(c.values()) for c in cost.values()) / 3600, 3 * sum(cost[e]["mc"] for e in weak) / 3600)
         L += [
             "",
-            f"In {', '.join(weak)} `A*`'s sign is resolved for at most 10% of the samples, twice what chance alone "
-            f"gives. Four times the rollouts there would add {extra:.2f} core-hours to this study's {total:.2f}: "
+            f"In {listed(weak)} `A*`'s sign is resolved for at most 10% of the samples, at most twice what chance "
+            f"alone gives (about 5%). Four times the rollouts there would add {extra:.2f} core-hours to this study's {total:.2f}: "
             + (
                 f"past the issue's budget of about {BUDGET_HOURS} core-hours, so not run. "
                 if total + extra > BUDGET_HOURS
@@ -157,19 +158,27 @@ def resolved_share(points: dict) -> float:
     return float(np.mean(np.abs(a) > 2 * se))
 
 
-def cost_table(args: "Args", cost: dict) -> list[str]:
+def cost_table(args: "Args", settings: dict, cost: dict) -> list[str]:
     """The measured cost per environment and stage, beside --estimate's projection at this study's M where its output
-    was kept (args.estimate_file: its rows in core-minutes at its M, continuations in proportion to M)."""
+    was kept (args.estimate_file: its rows in core-minutes at its M, continuations in proportion to M); – for an
+    environment the estimate timed at other samples x rollouts, or that it lacks."""
     estimated, header = {}, "Estimated at M = "
     if args.estimate_file.exists():
         text = args.estimate_file.read_text()
         m, n = re.search(r"M = (\d+) continuations", text), re.search(r"at (\d+) seed", text)
         scale = len(args.seeds) / int(n.group(1)) if n else math.nan
+        m_est = int(m.group(1)) if m else -1
+        ratio = args.continuations / m_est if m_est > 0 else 0.0 if m_est == 0 == args.continuations else math.nan
         for row in re.findall(
-            r"^\| (\S+) \| [^|]* \| ([\d.]+) \| ([\d.]+) \| ([\d.]+) \| ([\d.]+) \| [\d.]+ \|$", text, re.M
+            r"^\| (\S+) \| ([^|]*) \| ([\d.]+) \| ([\d.]+) \| ([\d.]+) \| ([\d.]+) \| [\d.]+ \|$", text, re.M
         ):
-            t, b, mc, c = map(float, row[1:])
-            estimated[row[0]] = scale * (t + b + mc + c * args.continuations / int(m.group(1))) if m else math.nan
+            e, counts = (
+                row[0],
+                f"{settings[row[0]]['samples']} × {settings[row[0]]['rollouts']}" if row[0] in settings else "",
+            )
+            t, b, mc, c = map(float, row[2:])
+            estimated[e] = scale * (t + b + mc + c * ratio) if row[1].strip() == counts else math.nan
+        estimated = {e: v for e, v in estimated.items() if e in cost}
         header += f"{args.continuations}, {len(args.seeds)} seed{'s' * (len(args.seeds) > 1)}"
     L = [
         "Cost, measured: core-minutes, one thread, CPU time of the process (a seed retrained when the study resumed on "
@@ -186,14 +195,14 @@ def cost_table(args: "Args", cost: dict) -> list[str]:
         "|---|---|---|---|---|---|" + ("---|" if estimated else ""),
     ]
     rows = {**cost, "all": {k: sum(c[k] for c in cost.values()) for k in ("train", "collect", "mc", "continued")}}
-    if estimated and all(e in estimated for e in cost):
-        estimated["all"] = sum(estimated[e] for e in cost)
+    if estimated:
+        estimated["all"] = sum(estimated.get(e, math.nan) for e in cost)
     for e, c in rows.items():
         L.append(
             f"| {e} | "
             + " | ".join(f"{v / 60:.1f}" for v in c.values())
             + f" | {sum(c.values()) / 60:.1f} |"
-            + (f" {estimated[e]:.1f} |" if e in estimated else " – |" if estimated else "")
+            + ((f" {v:.1f} |" if math.isfinite(v := estimated.get(e, math.nan)) else " – |") if estimated else "")
         )
     return L + [""]
 

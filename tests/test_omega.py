@@ -700,6 +700,7 @@ def test_the_answer_names_the_environments_where_omega_tracks_a_gap():
             r |= {name: np.zeros(40), f"E_{name}": np.full(40, 0.5), f"Var_{name}": np.ones(40)}
             r[f"{name}_batch_mean"] = np.float64(0.0)
         r["E_A_s"] = (omega if rising else 1 - omega) + 0.05 * rng.standard_normal(40)
+        r["E_A_l"] = np.ones(40)
         return r
 
     results = {"E": {1.0: [run(True, s) for s in range(3)]}, "F": {1.0: [run(False, s) for s in range(3, 6)]}}
@@ -707,9 +708,22 @@ def test_the_answer_names_the_environments_where_omega_tracks_a_gap():
     text = "\n".join(answer)
     bias = text.split("**Bias.**")[1].split("Centred")[0]
     assert "above 0 beyond noise (the paper's direction) in E; below 0 beyond noise (against it) in F" in bias
-    assert "So ω tracks the bias gap in E; the centred bias gap in E; the MSE gap in E," in text
+    assert (
+        "So ω tracks the bias gap in E; the centred bias gap in E; the MSE gap in E, as the paper predicts; it runs "
+        "against the paper for the bias gap in F; the centred bias gap in F; the MSE gap in F. With the environments "
+        "as the unit, no gap's r is beyond noise." in text
+    )
+    # the variance gap is 0 everywhere: no r, so no interval, and it is said so
+    assert "r(ω, variance gap) is without an interval (fewer than two seeds with a defined r) in E and F" in text
+    # bias² / MSE of A_l: its bias² 1 (E_A_l = 1, A* = 0) less the noise Var/M + SE², over bias² + Var 1: 43%
+    b2 = 1 - 1 / 4 - 0.01**2
+    assert f"bias² is {b2 / (b2 + 1):.0%} (E), {b2 / (b2 + 1):.0%} (F) of `A_l`'s MSE" in text
     assert "| E | 3 seeds |" in text and "## Bias and variance apart" in tables
-    assert "the fused `A`'s MSE below both parts' in 0" in text  # A's bias is A_l's, so never below A_l's
+    # top decile: A_s's bias (E: omega near 1; F: 1 - omega near 0) against A_l's 1 and the fused A's 0.5
+    assert (
+        "`A_l`'s bias is below `A_s`'s in 0 of 2 environment × point cells (0 centred), and the fused `A`'s MSE below both parts' in 1"
+        in text
+    )
 
 
 def test_the_measured_cost_is_set_beside_the_estimate_scaled_to_the_studys_m_and_seeds(tmp_path):
@@ -724,11 +738,18 @@ def test_the_measured_cost_is_set_beside_the_estimate_scaled_to_the_studys_m_and
     )
     args = omega_mc.Args(seeds=(1, 2), continuations=32, estimate_file=kept)
     cost = {"CartPole-v1": {"train": 60.0, "collect": 6.0, "mc": 600.0, "continued": 240.0}}  # seconds
-    rows = [row for row in omega_sections.cost_table(args, cost) if row.startswith("| CartPole-v1")]
-    # measured 1.0 + 0.1 + 10.0 + 4.0 = 15.1 core-minutes; estimated (2 + 0.5 + 20 + 3 * 32 / 8) * 2 / 3 = 23.0
-    assert rows == ["| CartPole-v1 | 1.0 | 0.1 | 10.0 | 4.0 | 15.1 | 23.0 |"]
+    settings = {"CartPole-v1": {"samples": 256, "rollouts": 48}}
+    rows = [row for row in omega_sections.cost_table(args, settings, cost) if row.startswith("| ")]
+    # measured 1.0 + 0.1 + 10.0 + 4.0 = 15.1 core-minutes; estimated (2 + 0.5 + 20 + 3 * 32 / 8) * 2 / 3 = 23.0;
+    # the file's own 'all' row (its environments, not the study's) is not read
+    assert rows[1:] == [
+        "| CartPole-v1 | 1.0 | 0.1 | 10.0 | 4.0 | 15.1 | 23.0 |",
+        "| all | 1.0 | 0.1 | 10.0 | 4.0 | 15.1 | 23.0 |",
+    ]
+    other = {"CartPole-v1": {"samples": 256, "rollouts": 192}}  # timed at other rollouts: no projection
+    assert omega_sections.cost_table(args, other, cost)[5].endswith("| 15.1 | – |")
     missing = omega_mc.Args(seeds=(1, 2), continuations=32, estimate_file=tmp_path / "none.md")
-    assert omega_sections.cost_table(missing, cost)[4] == "| CartPole-v1 | 1.0 | 0.1 | 10.0 | 4.0 | 15.1 |"
+    assert omega_sections.cost_table(missing, settings, cost)[4] == "| CartPole-v1 | 1.0 | 0.1 | 10.0 | 4.0 | 15.1 |"
 
 
 def test_the_noise_table_by_hand():
