@@ -39,7 +39,7 @@ def write_report(args: "Args", results: dict, settings: dict, command: str, cost
     mse_lines, fused = mse_section(per, envs, points)
     bias_answer, bias_tables = omega_bias.parts(results, envs, points, groups)
     L = [
-        *intro(command),
+        *intro(command, args.continuations),
         *settings_section(args, results, settings, envs, points, cost),
         *bias_answer,
         *bias_tables,
