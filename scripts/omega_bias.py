@@ -16,7 +16,7 @@ import math
 
 import numpy as np
 from omega_estimator import ESTIMATORS
-from omega_measures import correlations, decile_order, fisher_mean, nanmean, r_interval, t_interval
+from omega_measures import correlations, decile_order, fisher_mean, nanmean, r_interval
 
 FIELDS = ("omega", "A_star", "se", *ESTIMATORS, *(f"{p}_{n}" for p in ("E", "Var") for n in ("omega", *ESTIMATORS)))
 CENTRED = tuple(f"Ec_{n}" for n in ESTIMATORS)
@@ -60,13 +60,11 @@ def pooled(runs: list[dict]) -> dict:
     return {"continued": runs[0]["continued"], **{k: np.concatenate([r[k] for r in runs]) for k in FIELDS + CENTRED}}
 
 
-def top_decile(runs: list[dict]) -> tuple[dict, float, float]:
-    """The tenth of a point's pooled samples with the highest omega (ties split at random, as the deciles), and its
-    omega range."""
+def decile_groups(runs: list[dict]) -> list[dict]:
+    """A point's pooled samples sorted by omega (ties split at random) and split into ten equal groups."""
     p = pooled(runs)
-    idx = np.array_split(decile_order(p["omega"]), min(10, len(p["omega"])))[-1]
-    top = {"continued": p["continued"], **{k: p[k][idx] for k in FIELDS + CENTRED}}
-    return top, float(top["omega"].min()), float(top["omega"].max())
+    split = np.array_split(decile_order(p["omega"]), min(10, len(p["omega"])))
+    return [{"continued": p["continued"], **{k: p[k][idx] for k in FIELDS + CENTRED}} for idx in split]
 
 
 def fmt(x: float) -> str:
@@ -87,10 +85,14 @@ def parts(results: dict, envs: list[str], points: list[float], groups: dict[str,
     if not cells:
         return [], []
     per = {cell: [bias_variance(r) for r in runs] for cell, runs in cells.items()}
-    return answer(cells, per, envs, groups), section(cells, per)
+    groups_by_cell = {cell: decile_groups(runs) for cell, runs in cells.items()}
+    top = {
+        cell: (bias_variance(g[-1]), g[-1]["omega"].min(), g[-1]["omega"].max()) for cell, g in groups_by_cell.items()
+    }
+    return answer(cells, per, top, envs, groups), section(cells, per, top, groups_by_cell)
 
 
-def answer(cells: dict, per: dict, envs: list[str], groups: dict[str, list[str]]) -> list[str]:
+def answer(cells: dict, per: dict, top: dict, envs: list[str], groups: dict[str, list[str]]) -> list[str]:
     """The headline: per gap, the environments where r(omega, gap) is above, below or within noise of 0; the top
     decile's counts; what A_l's MSE is made of; then the two tables they come from."""
     present = [e for e in envs if any(env == e for env, _ in cells)]
@@ -116,7 +118,7 @@ def answer(cells: dict, per: dict, envs: list[str], groups: dict[str, list[str]]
         where = "; ".join(f"{labels[k]} in {listed(v)}" for k, v in verdicts[key].items() if v)
         return f"{where}; with the {len(present)} environments as the unit {r_text(*pooled_r[key])}"
 
-    top = {cell: bias_variance(top_decile(runs)[0]) for cell, runs in cells.items()}
+    top = {cell: m for cell, (m, _, _) in top.items()}
     n = len(cells)
     count = {
         "bias": sum(m["bias2 A_l"] < m["bias2 A_s"] for m in top.values()),
@@ -221,7 +223,7 @@ def listed(envs: list[str]) -> str:
     return "none" if not envs else envs[0] if len(envs) == 1 else ", ".join(envs[:-1]) + " and " + envs[-1]
 
 
-def section(cells: dict, per: dict) -> list[str]:
+def section(cells: dict, per: dict, top: dict, groups_by_cell: dict) -> list[str]:
     """The bias and variance tables: per point, centred, the top decile, by decile."""
     M = sorted({int(r["continued"]) for runs in cells.values() for r in runs})
     L = [
@@ -271,9 +273,7 @@ def section(cells: dict, per: dict) -> list[str]:
         "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     held = {"bias": 0, "cbias": 0, "mse": 0}
-    for (e, p), runs in cells.items():
-        top, lo, hi = top_decile(runs)
-        m = bias_variance(top)
+    for (e, p), (m, lo, hi) in top.items():
         lower, clower = m["bias2 A_l"] < m["bias2 A_s"], m["cbias2 A_l"] < m["cbias2 A_s"]
         best = m["mse A"] < min(m["mse A_s"], m["mse A_l"])
         held = {"bias": held["bias"] + lower, "cbias": held["cbias"] + clower, "mse": held["mse"] + best}
@@ -289,7 +289,7 @@ def section(cells: dict, per: dict) -> list[str]:
         f"({held['cbias']} centred), the fused `A`'s MSE below both in {held['mse']} (point estimates; the decile's "
         "samples share one batch and one critic, so the cells of one run are not independent).",
     ]
-    return L + decile_tables(cells)
+    return L + decile_tables(groups_by_cell)
 
 
 GAPS = {"r bias": "bias gap", "r cbias": "centred bias gap", "r var": "variance gap", "r mse": "MSE gap"}
@@ -340,11 +340,10 @@ def correlation_table(per: dict, envs: list[str], groups: dict[str, list[str]]) 
 
 def env_unit(rs_per_env: list[list[float]]) -> tuple[float, float, float]:
     """r with its 95% t interval, the environment as the unit: each environment's Fisher mean first."""
-    fishers = [np.arctanh(np.clip(fisher_mean(rs), -0.999999, 0.999999)) for rs in rs_per_env]
-    return tuple(float(np.tanh(v)) if math.isfinite(v) else math.nan for v in t_interval(fishers))
+    return r_interval([fisher_mean(rs) for rs in rs_per_env])
 
 
-def decile_tables(cells: dict) -> list[str]:
+def decile_tables(groups_by_cell: dict) -> list[str]:
     """Per environment and point, the seeds' samples pooled and split by omega into ten: bias², variance and MSE."""
     L = [
         "",
@@ -354,14 +353,12 @@ def decile_tables(cells: dict) -> list[str]:
         "into ten equal groups: bias², variance and MSE (noise taken out, as above) of each estimator.",
     ]
     head = " | ".join(f"{k} {n}" for k in ("bias²", "variance", "MSE") for n in ESTIMATORS)
-    for (e, p), runs in cells.items():
+    for (e, p), deciles in groups_by_cell.items():
         L += ["", f"{e}, {p:.0%}:", "", f"| decile | ω range | n | {head} |", "|---|---|---|" + "---|" * 12]
-        pool = pooled(runs)
-        for k, idx in enumerate(np.array_split(decile_order(pool["omega"]), min(10, len(pool["omega"]))), 1):
-            m = bias_variance({"continued": pool["continued"], **{f: pool[f][idx] for f in FIELDS + CENTRED}})
-            lo, hi = pool["omega"][idx].min(), pool["omega"][idx].max()
+        for k, g in enumerate(deciles, 1):
+            m = bias_variance(g)
             L.append(
-                f"| {k} | {lo:.3f}–{hi:.3f} | {m['n']} | "
+                f"| {k} | {g['omega'].min():.3f}–{g['omega'].max():.3f} | {m['n']} | "
                 + " | ".join(fmt(m[f"{s} {n}"]) for s in ("bias2", "var", "mse") for n in ESTIMATORS)
                 + " |"
             )

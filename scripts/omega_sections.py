@@ -128,11 +128,13 @@ def noise_section(results: dict, envs: list[str], settings: dict, cost: dict) ->
         "| 4× rollouts add (core-hours) |",
         "|---|---|---|---|---|---|---|---|",
     ]
+    resolved = {}
     for e in envs:
         runs = [r for p in results[e] for r in results[e][p]]
         a, se = np.concatenate([r["A_star"] for r in runs]), np.concatenate([r["se"] for r in runs])
+        resolved[e] = float(np.mean(np.abs(a) > 2 * se))
         L.append(
-            f"| {e} | {settings[e]['rollouts']} + {settings[e]['rollouts']} | {resolved_share(results[e]):.0%} | "
+            f"| {e} | {settings[e]['rollouts']} + {settings[e]['rollouts']} | {resolved[e]:.0%} | "
             f"{np.mean(np.abs(a) > se):.0%} | {fmt(np.mean(a**2))} | {fmt(np.mean(se**2))} | "
             + (
                 fmt(np.mean([np.mean(r["Var_A_l"]) / int(r["continued"]) for r in runs]))
@@ -141,7 +143,7 @@ def noise_section(results: dict, envs: list[str], settings: dict, cost: dict) ->
             )
             + f" | {3 * cost[e]['mc'] / 3600:.2f} |"
         )
-    weak = [e for e in envs if resolved_share(results[e]) <= 0.10]
+    weak = [e for e in envs if resolved[e] <= 0.10]
     if weak:
         total, extra = (sum(sum(c.values()) for c in cost.values()) / 3600, 3 * sum(cost[e]["mc"] for e in weak) / 3600)
         L += [
@@ -160,12 +162,6 @@ def noise_section(results: dict, envs: list[str], settings: dict, cost: dict) ->
 
 
 BUDGET_HOURS = 6  # issue 34: the study on top of the first one, about 6 core-hours
-
-
-def resolved_share(points: dict) -> float:
-    a = np.concatenate([r["A_star"] for runs in points.values() for r in runs])
-    se = np.concatenate([r["se"] for runs in points.values() for r in runs])
-    return float(np.mean(np.abs(a) > 2 * se))
 
 
 def cost_table(args: "Args", settings: dict, cost: dict) -> list[str]:
