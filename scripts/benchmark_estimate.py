@@ -11,7 +11,7 @@ import statistics
 import typing
 from pathlib import Path
 
-from benchmark_plan import ROOT, SWITCHES, Run, script_for
+from benchmark_plan import ABLATIONS, ROOT, SWITCHES, Run, script_for
 
 if typing.TYPE_CHECKING:  # the runner's command line, which imports this module
     from benchmark import Args
@@ -40,13 +40,16 @@ def measured_speeds(
     env_id: str, algo: str, results_dir: Path, throughput_dir: Path
 ) -> list[tuple[str, dict[int, float]]]:
     """Per-seed steps per second of (env_id, algo) by the number of seeds that shared a process, from each source in
-    the order they are trusted: the store's own results; for an arm with a GAE-lambda switch, which changes a number
-    and not the work, the store's results of the arm without it (ppo+lam85+ref runs as fast as ppo+ref); then
-    scripts/throughput.py's measurements of its script (train_sps is the whole process's: divided by its seeds)."""
+    the order they are trusted: the store's own results; for an arm whose name changes a number and not the work (a
+    GAE-lambda switch, a CAPO ablation), the store's results of the arm without it (ppo+lam85+ref runs as fast as
+    ppo+ref, capo-batch-mean+ref as capo+ref); then scripts/throughput.py's measurements of its script (train_sps is
+    the whole process's: divided by its seeds)."""
     sources = [("the store", store_speeds(results_dir / env_id / algo))]
     head, *switches = algo.split("+")
-    if any("gae_lambda" in SWITCHES[s] for s in switches):
-        same_cost = "+".join([head, *(s for s in switches if "gae_lambda" not in SWITCHES[s])])
+    same_cost = "+".join(
+        ["capo" if head in ABLATIONS else head, *(s for s in switches if "gae_lambda" not in SWITCHES[s])]
+    )
+    if same_cost != algo:
         sources.append((f"the store's {same_cost}", store_speeds(results_dir / env_id / same_cost)))
     script = script_for(algo, env_id)
     for name in ("throughput_seeds.json", "throughput_mujoco.json", "throughput.json"):

@@ -391,6 +391,18 @@ def test_a_lambda_arm_is_estimated_from_its_arm_without_the_switch(tmp_path):
     assert benchmark_estimate.group_seconds([tuple(runs)], res, tmp_path) == [(200.0, None)]
 
 
+def test_a_capo_ablation_is_estimated_from_capo_with_the_same_switches(tmp_path):
+    res = tmp_path / "results"
+    store_result(res, "Hopper-v4", "capo+ref", 1, 400.0)
+    store_result(res, "Hopper-v4", "capo", 1, 4000.0)  # without +ref: another setting, not the same work
+    runs = [
+        benchmark_plan.Run(
+            "Hopper-v4", "capo-batch-mean+ref", 1, "capo_continuous.py", ("--total-timesteps", "1000000")
+        )
+    ]
+    assert benchmark_estimate.group_seconds([tuple(runs)], res, tmp_path) == [(2500.0, "the store's capo+ref")]
+
+
 def test_makespan_does_not_split_a_process_across_slots():
     assert benchmark_estimate.makespan([60.0, 60.0, 60.0], workers=2) == 120.0  # not 90: the third runs alone after
     assert (
