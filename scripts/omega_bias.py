@@ -129,6 +129,10 @@ def answer(cells: dict, per: dict, top: dict, envs: list[str], groups: dict[str,
         "var": sum(m["var A_l"] > m["var A_s"] for m in mean.values()),
     }
     shares = {e: share([m for (env, _), m in mean.items() if env == e], "A_l") for e in present}
+    # how much omega varies: its share at 0.99 or above (where the fused A is A_l), per environment over its points,
+    # and the points where nine deciles in ten sit there, so that the deciles differ in samples, not in omega
+    high = {cell: pooled(runs)["omega"] >= 0.99 for cell, runs in cells.items()}
+    flat = sum(h.mean() >= 0.9 for h in high.values())
     L = [
         "## The answer: what ω tracks",
         "",
@@ -143,6 +147,12 @@ def answer(cells: dict, per: dict, top: dict, envs: list[str], groups: dict[str,
         f"- **Where ω is highest** (each point's top ω decile, seeds pooled): `A_l`'s bias is below `A_s`'s in "
         f"{count['bias']} of {n} environment × point cells ({count['cbias']} centred), and the fused `A`'s MSE below "
         f"both parts' in {count['fused']} (table: Where ω is highest).",
+        "- **How much ω varies.** ω ≥ 0.99 for "
+        + ", ".join(
+            f"{np.concatenate([h for (env, _), h in high.items() if env == e]).mean():.0%} ({e})" for e in present
+        )
+        + f" of the samples; in {flat} of {n} points for 90% or more of them, so there the deciles, the top one "
+        "included, differ in their samples, not in ω.",
         f"- **What the MSE is made of.** `A_l`'s MSE is above `A_s`'s in {count['mse']} of {n} points; its bias² above "
         f"`A_s`'s in {count['bias2']}, its variance in {count['var']}; bias² is "
         + ", ".join(f"{shares[e]} ({e})" for e in present)
@@ -186,15 +196,13 @@ def conclusion(verdicts: dict, pooled_r: dict, n_envs: int) -> str:
     if all(not by["above"] and not by["below"] and not by["within"] for by in verdicts.values()):
         return "So what ω tracks is undetermined here: no environment has an interval (fewer than two seeds)."
     words = (
-        "So ω tracks "
-        + "; ".join(f"the {GAPS[k]} in {listed(v)}" for k, v in above.items())
-        + ", as the paper predicts"
+        "So ω tracks, as the paper predicts, " + "; ".join(f"the {GAPS[k]} in {listed(v)}" for k, v in above.items())
         if above
         else f"So ω tracks neither the bias nor the variance of `A_l` against `A_s` in any of the {n_envs} environments "
         "(no gap's r above 0 beyond noise in any)"
     )
     if below:
-        words += "; it runs against the paper for " + "; ".join(
+        words += ". It runs against the paper for " + "; ".join(
             f"the {GAPS[k]} in {listed(v)}" for k, v in below.items()
         )
     sides = {

@@ -709,16 +709,24 @@ def test_the_answer_names_the_environments_where_omega_tracks_a_gap():
     bias = text.split("**Bias.**")[1].split("Centred")[0]
     assert "above 0 beyond noise (the paper's direction) in E; below 0 beyond noise (against it) in F" in bias
     assert (
-        "So ω tracks the bias gap in E; the centred bias gap in E; the MSE gap in E, as the paper predicts; it runs "
+        "So ω tracks, as the paper predicts, the bias gap in E; the centred bias gap in E; the MSE gap in E. It runs "
         "against the paper for the bias gap in F; the centred bias gap in F; the MSE gap in F. With the environments "
         "as the unit, no gap's r is beyond noise." in text
     )
+    # omega = linspace(0, 1, 40): one sample in 40 at 0.99 or above, in each seed of each environment
+    assert "ω ≥ 0.99 for 2% (E), 2% (F) of the samples; in 0 of 2 points for 90% or more of them" in text
     # the variance gap is 0 everywhere: no r, so no interval, and it is said so
     assert "r(ω, variance gap) is without an interval (fewer than two seeds with a defined r) in E and F" in text
     # bias² / MSE of A_l: its bias² 1 (E_A_l = 1, A* = 0) less the noise Var/M + SE², over bias² + Var 1: 43%
     b2 = 1 - 1 / 4 - 0.01**2
     assert f"bias² is {b2 / (b2 + 1):.0%} (E), {b2 / (b2 + 1):.0%} (F) of `A_l`'s MSE" in text
     assert "| E | 3 seeds |" in text and "## Bias and variance apart" in tables
+    # the same runs with omega at 1 in 36 samples of 40: that point's deciles differ in samples only
+    for runs in results.values():
+        for r in runs[1.0]:
+            r["omega"] = np.where(np.arange(40) < 4, 0.5, 1.0)
+    flat = "\n".join(omega_bias.parts(results, ["E", "F"], [1.0], {"g": ["E", "F"]})[0])
+    assert "ω ≥ 0.99 for 90% (E), 90% (F) of the samples; in 2 of 2 points for 90% or more of them" in flat
     # top decile: A_s's bias (E: omega near 1; F: 1 - omega near 0) against A_l's 1 and the fused A's 0.5
     assert (
         "`A_l`'s bias is below `A_s`'s in 0 of 2 environment × point cells (0 centred), and the fused `A`'s MSE below both parts' in 1"
