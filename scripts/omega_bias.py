@@ -16,7 +16,7 @@ import math
 
 import numpy as np
 from omega_estimator import ESTIMATORS
-from omega_measures import correlations, decile_order, fisher_mean, nanmean, r_interval
+from omega_measures import OMEGA_HIGH, correlations, decile_order, fisher_mean, nanmean, r_interval
 
 FIELDS = ("omega", "A_star", "se", *ESTIMATORS, *(f"{p}_{n}" for p in ("E", "Var") for n in ("omega", *ESTIMATORS)))
 CENTRED = tuple(f"Ec_{n}" for n in ESTIMATORS)
@@ -129,9 +129,9 @@ def answer(cells: dict, per: dict, top: dict, envs: list[str], groups: dict[str,
         "var": sum(m["var A_l"] > m["var A_s"] for m in mean.values()),
     }
     shares = {e: share([m for (env, _), m in mean.items() if env == e], "A_l") for e in present}
-    # how much omega varies: its share at 0.99 or above (where the fused A is A_l), per environment over its points,
+    # how much omega varies: its share at OMEGA_HIGH or above (where the fused A is A_l), per environment over its points,
     # and the points where nine deciles in ten sit there, so that the deciles differ in samples, not in omega
-    high = {cell: pooled(runs)["omega"] >= 0.99 for cell, runs in cells.items()}
+    high = {cell: pooled(runs)["omega"] >= OMEGA_HIGH for cell, runs in cells.items()}
     flat = sum(h.mean() >= 0.9 for h in high.values())
     L = [
         "## The answer: what ω tracks",
@@ -147,7 +147,7 @@ def answer(cells: dict, per: dict, top: dict, envs: list[str], groups: dict[str,
         f"- **Where ω is highest** (each point's top ω decile, seeds pooled): `A_l`'s bias is below `A_s`'s in "
         f"{count['bias']} of {n} environment × point cells ({count['cbias']} centred), and the fused `A`'s MSE below "
         f"both parts' in {count['fused']} (table: Where ω is highest).",
-        "- **How much ω varies.** ω ≥ 0.99 for "
+        f"- **How much ω varies.** ω ≥ {OMEGA_HIGH} for "
         + ", ".join(
             f"{np.concatenate([h for (env, _), h in high.items() if env == e]).mean():.0%} ({e})" for e in present
         )

@@ -6,6 +6,8 @@ import math
 import numpy as np
 from omega_estimator import ESTIMATORS
 
+OMEGA_HIGH = 0.99  # at or above it the fused A is A_l to within 1%: the report's "omega high" share
+
 
 def point_measures(r: dict) -> dict:
     """The measures of one (env, point, seed)."""
@@ -30,7 +32,7 @@ def point_measures(r: dict) -> dict:
     d_c = np.abs(r["A_s"] - r["A_s_batch_mean"] - a_star) - np.abs(r["A_l"] - r["A_l_batch_mean"] - a_star)
     m["pearson centred"] = correlations(r["omega"], d_c)[0]
     m["l closer"] = float(np.mean(d > 0))
-    m["omega high"] = float(np.mean(r["omega"] >= 0.99))
+    m["omega high"] = float(np.mean(r["omega"] >= OMEGA_HIGH))
     m["return"] = float(np.mean(r["episode_returns"])) if len(r["episode_returns"]) else math.nan
     return m
 
