@@ -122,10 +122,12 @@ def noise_section(results: dict, envs: list[str], settings: dict, cost: dict) ->
         "rollouts would resolve at 2 SE were `A*` to keep its value: optimistic, since noise inflates |A*|), mean "
         "`A*²` against mean SE², the continuations' noise in `A_l`'s conditional mean (mean Var/M, where they were "
         "run; beside SE², it says which of the two noises limits the bias estimate), and what four times the "
-        "rollouts would add: three times the measured Monte Carlo.",
+        "rollouts would cost: `--rollouts` recomputes a point whole (its stored rollouts are not reused), so four times "
+        "the measured Monte Carlo plus the batches and continuations again, training not counted (the checkpoints "
+        "kept); reusing the stored rollouts would make it three times the Monte Carlo.",
         "",
         "| environment | rollouts (Q + V) | resolved, 2 SE | 1 SE (≈ 4× rollouts) | mean A*² | mean SE² | mean Var(A_l)/M "
-        "| 4× rollouts add (core-hours) |",
+        "| 4× rollouts cost (core-hours) |",
         "|---|---|---|---|---|---|---|---|",
     ]
     resolved = {}
@@ -141,15 +143,16 @@ def noise_section(results: dict, envs: list[str], settings: dict, cost: dict) ->
                 if "continued" in runs[0]
                 else "–"
             )
-            + f" | {3 * cost[e]['mc'] / 3600:.2f} |"
+            + f" | {redo(cost[e]) / 3600:.2f} |"
         )
     weak = [e for e in envs if resolved[e] <= 0.10]
     if weak:
-        total, extra = (sum(sum(c.values()) for c in cost.values()) / 3600, 3 * sum(cost[e]["mc"] for e in weak) / 3600)
+        total, extra = sum(sum(c.values()) for c in cost.values()) / 3600, sum(redo(cost[e]) for e in weak) / 3600
         L += [
             "",
             f"In {listed(weak)} `A*`'s sign is resolved for at most 10% of the samples, at most twice what chance "
-            f"alone gives (about 5%). Four times the rollouts there would add {extra:.2f} core-hours to this study's {total:.2f}: "
+            f"alone gives (about 5%). Four times the rollouts there would cost {extra:.2f} core-hours on top of this study's "
+            f"{total:.2f}: "
             + (
                 f"past the issue's budget of about {BUDGET_HOURS} core-hours, so not run. "
                 if total + extra > BUDGET_HOURS
@@ -159,6 +162,11 @@ def noise_section(results: dict, envs: list[str], settings: dict, cost: dict) ->
             "so they stay unbiased, only noisier.",
         ]
     return L + [""]
+
+
+def redo(cost: dict) -> float:
+    """CPU seconds to recompute an environment's points at four times the rollouts, its checkpoints kept."""
+    return 4 * cost["mc"] + cost.get("collect", 0.0) + cost.get("continued", 0.0)
 
 
 BUDGET_HOURS = 6  # issue 34: the study on top of the first one, about 6 core-hours

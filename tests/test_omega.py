@@ -765,16 +765,18 @@ def test_the_noise_table_by_hand():
 
     results = {"E": {1.0: [{"A_star": np.array([3.0, 1.5, -1.0, 0.0]), "se": np.array([1.0, 1.0, 0.4, 0.0])}]}}
     settings = {"E": {"rollouts": 32}}
-    row = omega_sections.noise_section(results, ["E"], settings, {"E": {"mc": 1200.0}})[-2]
-    # resolved at 2 SE: 3 and -1 (50%); at 1 SE also 1.5 (75%); mean A*² (9 + 2.25 + 1) / 4; 3 x 1200 s = 1 core-hour
-    assert row == "| E | 32 + 32 | 50% | 75% | 3.062 | 0.540 | – | 1.00 |"
+    cost = {"E": {"mc": 900.0, "collect": 600.0, "continued": 2400.0, "train": 7200.0}}
+    row = omega_sections.noise_section(results, ["E"], settings, cost)[-2]
+    # resolved at 2 SE: 3 and -1 (50%); at 1 SE also 1.5 (75%); mean A*² (9 + 2.25 + 1) / 4;
+    # recomputing at 4x: 4 x 900 s of Monte Carlo + the batches 600 s + continuations 2400 s, not training = 1.83 h
+    assert row == "| E | 32 + 32 | 50% | 75% | 3.062 | 0.540 | – | 1.83 |"
     # an environment whose signs are resolved for at most 10% is named, with what 4x its rollouts would add
     results["F"] = {1.0: [{"A_star": np.array([3.0] + [0.0] * 9), "se": np.ones(10)}]}
     cost = {"E": {"mc": 1200.0, "train": 0.0}, "F": {"mc": 6000.0, "train": 3600.0}}
     text = "\n".join(omega_sections.noise_section(results, ["E", "F"], settings | {"F": {"rollouts": 32}}, cost))
     assert (
         "In F `A*`'s sign is resolved for at most 10%" in text
-        and "would add 5.00 core-hours to this study's 3.00" in text
+        and "would cost 6.67 core-hours on top of this study's 3.00" in text
     )
     assert "past the issue's budget of about 6 core-hours, so not run" in text
 
