@@ -76,7 +76,9 @@ def r_text(mean: float, lo: float, hi: float) -> str:
     return head + (f" [{lo:.3f}, {hi:.3f}]" if math.isfinite(lo) and math.isfinite(hi) else " [–]")
 
 
-def parts(results: dict, envs: list[str], points: list[float], groups: dict[str, list[str]]) -> tuple[list, list]:
+def parts(
+    results: dict, envs: list[str], points: list[float], groups: dict[str, list[str]], cost: dict | None = None
+) -> tuple[list, list]:
     """OMEGA.md's answer (what omega tracks, in sentences from the tables beside them) and its part on bias and
     variance, from the points made with --continuations; two empty lists where there are none."""
     cells = {
@@ -89,12 +91,13 @@ def parts(results: dict, envs: list[str], points: list[float], groups: dict[str,
     top = {
         cell: (bias_variance(g[-1]), g[-1]["omega"].min(), g[-1]["omega"].max()) for cell, g in groups_by_cell.items()
     }
-    return answer(cells, per, top, envs, groups), section(cells, per, top, groups_by_cell)
+    return answer(cells, per, top, envs, groups, cost or {}), section(cells, per, top, groups_by_cell)
 
 
-def answer(cells: dict, per: dict, top: dict, envs: list[str], groups: dict[str, list[str]]) -> list[str]:
+def answer(cells: dict, per: dict, top: dict, envs: list[str], groups: dict[str, list[str]], cost: dict) -> list[str]:
     """The headline: per gap, the environments where r(omega, gap) is above, below or within noise of 0; the top
-    decile's counts; what A_l's MSE is made of; then the two tables they come from."""
+    decile's counts; what A_l's MSE is made of; the study's cost (CPU seconds per environment and stage, where given);
+    then the two tables they come from."""
     present = [e for e in envs if any(env == e for env, _ in cells)]
     mean = {cell: {k: nanmean([m[k] for m in ms]) for k in ms[0]} for cell, ms in per.items()}
     verdicts = {}
@@ -160,6 +163,16 @@ def answer(cells: dict, per: dict, top: dict, envs: list[str], groups: dict[str,
         "",
         conclusion(verdicts, pooled_r, len(present)),
         "",
+        *(
+            [
+                f"The study cost {sum(sum(c.values()) for c in cost.values()) / 3600:.2f} core-hours, "
+                f"{sum(c.get('continued', 0.0) for c in cost.values()) / 3600:.2f} of them the continuations that split "
+                "bias from variance (Settings: the cost table).",
+                "",
+            ]
+            if cost
+            else []
+        ),
         *correlation_table(per, envs, groups),
         "",
         "### What the MSE is made of",

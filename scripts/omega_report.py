@@ -37,7 +37,7 @@ def write_report(args: "Args", results: dict, settings: dict, command: str, cost
     }
     answer_lines, answer = correlation_section(args, results, per, envs, points)
     mse_lines, fused = mse_section(per, envs, points)
-    bias_answer, bias_tables = omega_bias.parts(results, envs, points, groups)
+    bias_answer, bias_tables = omega_bias.parts(results, envs, points, groups, cost)
     L = [
         *intro(command, args.continuations),
         *settings_section(args, results, settings, envs, points, cost),

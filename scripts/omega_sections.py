@@ -145,16 +145,24 @@ def noise_section(results: dict, envs: list[str], settings: dict, cost: dict) ->
             )
             + f" | {redo(cost[e]) / 3600:.2f} |"
         )
-    weak = [e for e in envs if resolved[e] <= 0.10]
+    weak = [e for e in envs if resolved[e] <= WEAK]
     if weak:
-        total, extra = sum(sum(c.values()) for c in cost.values()) / 3600, sum(redo(cost[e]) for e in weak) / 3600
+        total, each = sum(sum(c.values()) for c in cost.values()) / 3600, {e: redo(cost[e]) / 3600 for e in weak}
+        extra, cheapest = sum(each.values()), min(weak, key=each.get)
         L += [
             "",
-            f"In {listed(weak)} `A*`'s sign is resolved for at most 10% of the samples, at most twice what chance "
-            f"alone gives (about 5%). Four times the rollouts there would cost {extra:.2f} core-hours on top of this study's "
-            f"{total:.2f}: "
+            f"In {listed(weak)} `A*`'s sign is resolved for at most {WEAK:.0%} of the samples, at most three times what "
+            "chance alone gives (about 5%). Four times the rollouts would cost "
+            + " and ".join(f"{h:.2f}{' core-hours' * (i == 0)} in {e}" for i, (e, h) in enumerate(each.items()))
+            + (f" ({extra:.2f} together)" if len(weak) > 1 else "")
+            + f" on top of this study's {total:.2f}: "
             + (
-                f"past the issue's budget of about {BUDGET_HOURS} core-hours, so not run. "
+                f"past the issue's budget of about {BUDGET_HOURS} core-hours, so not run"
+                + (
+                    f" ({cheapest} alone would bring the study to {total + each[cheapest]:.2f}). "
+                    if len(weak) > 1
+                    else ". "
+                )
                 if total + extra > BUDGET_HOURS
                 else f"within the issue's budget of about {BUDGET_HOURS} core-hours, so worth running (`--rollouts`). "
             )
@@ -169,6 +177,7 @@ def redo(cost: dict) -> float:
     return 4 * cost["mc"] + cost.get("collect", 0.0) + cost.get("continued", 0.0)
 
 
+WEAK = 0.15  # a sign resolved (|A*| > 2 SE) for at most three times the 5% chance gives
 BUDGET_HOURS = 6  # issue 34: the study on top of the first one, about 6 core-hours
 
 
@@ -400,9 +409,11 @@ def groups_section(args: "Args", results: dict, per: dict, points: list[float], 
         "most | mean share A_l closer |",
         "|---|---|---|---|---|---|---|---|",
     ]
+    said = {}
     for name, members in groups.items():
         r_runs = [r for e in members for r in run_correlations(per, points, "pearson", e, len(args.seeds))]
         r_envs = [fisher_mean(run_correlations(per, points, "pearson", e, len(args.seeds))) for e in members]
+        said[name] = (r_interval(r_envs), r_interval(r_runs))
         rows = [row for e in members for p in points if results[e].get(p) for row in deciles(results[e][p])]
         point_cells = [per[e][p] for e in members for p in points if per[e][p]]
         lower = sum(np.mean([m["mse A_l"] for m in ms]) < np.mean([m["mse A_s"] for m in ms]) for ms in point_cells)
@@ -412,7 +423,30 @@ def groups_section(args: "Args", results: dict, per: dict, points: list[float], 
             f"{sum(r['mse A_l'] < r['mse A_s'] for r in rows)} of {len(rows)} | {sum(r['l closer'] > 0.5 for r in rows)} of {len(rows)} | "
             f"{fmt(np.mean([r['l closer'] for r in rows]), 2)} |"
         )
-    return L + [""]
+    unit = "; ".join(f"{side(*env)} in {name} ({rci(*env)})" for name, (env, _) in said.items())
+    lost = [f"{side(*runs)} in {name}" for name, (env, runs) in said.items() if side(*runs) != side(*env)]
+    return L + [
+        "",
+        f"With the environment as the unit, r(ω, D) is {unit}."
+        + (
+            f" Pooled over runs as if independent it would be {'; '.join(lost)}: the seeds of one environment share "
+            "it, so that reading does not survive."
+            if lost
+            else ""
+        ),
+        "",
+    ]
+
+
+def side(r: float, lo: float, hi: float) -> str:
+    """Where an interval lies against 0, in words."""
+    return (
+        "without an interval"
+        if not math.isfinite(lo + hi)
+        else "above 0 beyond noise"
+        if lo > 0
+        else ("below 0 beyond noise" if hi < 0 else "within noise")
+    )
 
 
 def plain_words(

@@ -502,6 +502,8 @@ def test_report_compares_locomotion_with_classic_control_and_says_which_counts_w
     assert part.count(" of 10 | ") == 2 and part.count(" of 6 | ") == 2
     # counted per point too (one point each), and one environment per group gives no environment-unit interval
     assert part.count(" of 1 | ") == 2 and part.count("[–, –] | ") == part.count("[–, –] (1) | ") == 2
+    assert "With the environment as the unit, r(ω, D) is without an interval in classic control (– [–, –]);" in part
+    assert "Pooled over runs" not in part  # one run each: no pooled interval either, so nothing that does not survive
     # the plain words count the environment x point cells (once a list of measures printed here instead)
     assert "beyond the seed noise (raw MSE) in 0 of 2 cells and is worse" in text
     # the direct question is counted per point (2), not per decile cell (16), and overall with environments as unit
@@ -704,8 +706,10 @@ def test_the_answer_names_the_environments_where_omega_tracks_a_gap():
         return r
 
     results = {"E": {1.0: [run(True, s) for s in range(3)]}, "F": {1.0: [run(False, s) for s in range(3, 6)]}}
-    answer, tables = omega_bias.parts(results, ["E", "F"], [1.0], {"g": ["E", "F"]})
+    cost = {"E": {"train": 1800.0, "continued": 3600.0}, "F": {"mc": 1800.0, "continued": 1800.0}}
+    answer, tables = omega_bias.parts(results, ["E", "F"], [1.0], {"g": ["E", "F"]}, cost)
     text = "\n".join(answer)
+    assert "The study cost 2.50 core-hours, 1.50 of them the continuations" in text
     bias = text.split("**Bias.**")[1].split("Centred")[0]
     assert "above 0 beyond noise (the paper's direction) in E; below 0 beyond noise (against it) in F" in bias
     assert (
@@ -770,15 +774,30 @@ def test_the_noise_table_by_hand():
     # resolved at 2 SE: 3 and -1 (50%); at 1 SE also 1.5 (75%); mean A*² (9 + 2.25 + 1) / 4;
     # recomputing at 4x: 4 x 900 s of Monte Carlo + the batches 600 s + continuations 2400 s, not training = 1.83 h
     assert row == "| E | 32 + 32 | 50% | 75% | 3.062 | 0.540 | – | 1.83 |"
-    # an environment whose signs are resolved for at most 10% is named, with what 4x its rollouts would add
+    # an environment whose signs are resolved for at most 15% is named, with what 4x its rollouts would cost
     results["F"] = {1.0: [{"A_star": np.array([3.0] + [0.0] * 9), "se": np.ones(10)}]}
     cost = {"E": {"mc": 1200.0, "train": 0.0}, "F": {"mc": 6000.0, "train": 3600.0}}
     text = "\n".join(omega_sections.noise_section(results, ["E", "F"], settings | {"F": {"rollouts": 32}}, cost))
     assert (
-        "In F `A*`'s sign is resolved for at most 10%" in text
-        and "would cost 6.67 core-hours on top of this study's 3.00" in text
+        "In F `A*`'s sign is resolved for at most 15%" in text
+        and "would cost 6.67 core-hours in F on top of this study's 3.00" in text
     )
-    assert "past the issue's budget of about 6 core-hours, so not run" in text
+    assert "past the issue's budget of about 6 core-hours, so not run." in text
+    # two such environments: each one's cost, their sum, and what the cheaper alone would bring the study to
+    results["G"], cost["G"] = results["F"], {"mc": 1800.0}
+    text = "\n".join(
+        omega_sections.noise_section(
+            results, ["E", "F", "G"], settings | {"F": settings["E"], "G": settings["E"]}, cost
+        )
+    )
+    assert (
+        "In F and G" in text
+        and "cost 6.67 core-hours in F and 2.00 in G (8.67 together) on top of this study's 3.50" in text
+    )
+    assert "so not run (G alone would bring the study to 5.50)" in text
+    # within the budget: said worth running
+    text = "\n".join(omega_sections.noise_section(results, ["G"], settings | {"G": settings["E"]}, {"G": cost["G"]}))
+    assert "cost 2.00 core-hours in G on top of this study's 0.50: within the issue's budget" in text
 
 
 def test_the_cost_projection_by_hand():
@@ -823,3 +842,10 @@ def test_the_estimate_times_the_study_and_the_study_reuses_its_training(tmp_path
     for bad, message in (({"estimate": -1}, "--estimate must be"), ({"continuations": 1}, "--continuations must be")):
         with pytest.raises(SystemExit, match=message):
             omega_mc.main(omega_mc.Args(**{**vars(args), **bad}))
+
+
+def test_an_interval_is_placed_against_zero_in_words():
+    from omega_sections import side
+
+    assert side(0.1, 0.01, 0.2) == "above 0 beyond noise" and side(-0.1, -0.2, -0.01) == "below 0 beyond noise"
+    assert side(0.0, -0.1, 0.1) == "within noise" and side(0.1, math.nan, math.nan) == "without an interval"
