@@ -20,6 +20,7 @@ from omega_measures import OMEGA_HIGH, correlations, decile_order, fisher_mean, 
 
 FIELDS = ("omega", "A_star", "se", *ESTIMATORS, *(f"{p}_{n}" for p in ("E", "Var") for n in ("omega", *ESTIMATORS)))
 CENTRED = tuple(f"Ec_{n}" for n in ESTIMATORS)
+CBIAS = tuple(f"cbias2 {n}" for n in ESTIMATORS)
 
 
 def centred(r: dict) -> dict:
@@ -32,6 +33,9 @@ def bias_variance(r: dict) -> dict:
     and the correlation of omega with |bias_s| - |bias_l| over them."""
     M, a_star, se2 = int(r["continued"]), r["A_star"], r["se"] ** 2
     out = {"n": len(a_star), "signal": float(np.mean(a_star**2 - se2))}
+    # omega itself given the sample: the batch's omega is one draw of it (its window runs into the sampled future)
+    out |= {"omega": float(np.mean(r["omega"])), "E omega": float(np.mean(r["E_omega"]))}
+    out |= {"Var omega": float(np.mean(r["Var_omega"])), "r omega": correlations(r["omega"], r["E_omega"])[0]}
     c = centred(r)
     for name in ESTIMATORS:
         noise = r[f"Var_{name}"] / M + se2
@@ -121,6 +125,7 @@ def answer(cells: dict, per: dict, top: dict, envs: list[str], groups: dict[str,
         where = "; ".join(f"{labels[k]} in {listed(v)}" for k, v in verdicts[key].items() if v)
         return f"{where}; with the {len(present)} environments as the unit {r_text(*pooled_r[key])}"
 
+    pinned = sum(lo >= OMEGA_HIGH for _, lo, _ in top.values())
     top = {cell: m for cell, (m, _, _) in top.items()}
     n = len(cells)
     count = {
@@ -154,14 +159,15 @@ def answer(cells: dict, per: dict, top: dict, envs: list[str], groups: dict[str,
         + ", ".join(
             f"{np.concatenate([h for (env, _), h in high.items() if env == e]).mean():.0%} ({e})" for e in present
         )
-        + f" of the samples; in {flat} of {n} points for 90% or more of them, so there the deciles, the top one "
-        "included, differ in their samples, not in ω.",
+        + f" of the samples (per point: table r(ω, D), its ω ≥ {OMEGA_HIGH} column); in {flat} of {n} points for 90% "
+        "or more of them, so there the deciles, the top one included, differ in their samples, not in ω; the top "
+        f"decile is at ω ≥ {OMEGA_HIGH} throughout in {pinned} of {n}.",
         f"- **What the MSE is made of.** `A_l`'s MSE is above `A_s`'s in {count['mse']} of {n} points; its bias² above "
         f"`A_s`'s in {count['bias2']}, its variance in {count['var']}; bias² is "
         + ", ".join(f"{shares[e]} ({e})" for e in present)
         + " of `A_l`'s MSE over the points (table: What the MSE is made of).",
         "",
-        conclusion(verdicts, pooled_r, len(present)),
+        " ".join([conclusion(verdicts, pooled_r, len(present)), *caveat(verdicts, high)]),
         "",
         *(
             [
@@ -227,11 +233,34 @@ def conclusion(verdicts: dict, pooled_r: dict, n_envs: int) -> str:
         for side, v in sides.items()
         if v
     ]
+    within = [GAPS[k] for k, (_, lo, hi) in pooled_r.items() if lo <= 0 <= hi]
     return words + (
-        f". With the environments as the unit, r is beyond noise {' and '.join(unit)}."
+        f". With the environments as the unit, r is beyond noise {' and '.join(unit)}"
+        + (f", within noise for the {listed(within)}." if within else ".")
         if unit
         else ". With the environments as the unit, no gap's r is beyond noise."
     )
+
+
+def caveat(verdicts: dict, high: dict) -> list[str]:
+    """What weighs on the verdicts beyond noise: how many of the environment x gap intervals exclude 0 against the
+    5% that would by chance, and the environments among them where omega is at OMEGA_HIGH for 90% or more of the
+    samples, so that r rests on the rest."""
+    tested = sum(len(v) for by in verdicts.values() for side, v in by.items() if side != "undetermined")
+    named = sorted({e for by in verdicts.values() for e in by["above"] + by["below"]})
+    if not named:
+        return []
+    shares = {e: np.concatenate([h for (env, _), h in high.items() if env == e]).mean() for e in named}
+    L = [
+        f"Of the {tested} environment × gap intervals, {sum(len(by['above']) + len(by['below']) for by in verdicts.values())} "
+        f"exclude 0; at 95%, about {0.05 * tested:.1f} would by chance alone."
+    ]
+    L += [
+        f"In {e}, ω ≥ {OMEGA_HIGH} for {v:.0%} of the samples: its r rests on the other {1 - v:.0%}."
+        for e, v in shares.items()
+        if v >= 0.9
+    ]
+    return L
 
 
 def share(ms: list[dict], name: str) -> str:
@@ -273,14 +302,22 @@ def section(cells: dict, per: dict, top: dict, groups_by_cell: dict) -> list[str
     L += [
         "",
         "Centred bias² (each conditional mean less its estimator's batch mean, Eq. 15's centring, then as above): the "
-        "bias the policy gradient still sees once the batch's shared part is taken out.",
+        "bias the policy gradient still sees once the batch's shared part is taken out. Beside it, ω itself given the "
+        "sample: the batch's mean ω, the mean of E[ω | s, a] and of Var(ω | s, a) over the continuations, and "
+        "r(ω, E[ω | s, a]) over the batch (mean over seeds on Fisher's z): how much of a sample's ω its state and "
+        "action fix, and how much is the draw of the steps after it.",
         "",
-        "| environment | point | " + " | ".join(f"centred bias² {n}" for n in ESTIMATORS) + " |",
-        "|---|---|" + "---|" * len(ESTIMATORS),
+        "| environment | point | "
+        + " | ".join(f"centred bias² {n}" for n in ESTIMATORS)
+        + " | ω | E[ω | s, a] | Var(ω | s, a) | r(ω, E[ω | s, a]) |",
+        "|---|---|" + "---|" * (len(ESTIMATORS) + 4),
     ]
     for (e, p), ms in per.items():
+        r_omega = fisher_mean([m["r omega"] for m in ms])
         L.append(
-            f"| {e} | {p:.0%} | " + " | ".join(fmt(nanmean([m[f"cbias2 {n}"] for m in ms])) for n in ESTIMATORS) + " |"
+            f"| {e} | {p:.0%} | "
+            + " | ".join(fmt(nanmean([m[k] for m in ms])) for k in (*CBIAS, "omega", "E omega", "Var omega"))
+            + (f" | {r_omega:.3f} |" if math.isfinite(r_omega) else " | – |")
         )
     L += [
         "",

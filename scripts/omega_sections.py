@@ -145,10 +145,24 @@ def noise_section(results: dict, envs: list[str], settings: dict, cost: dict) ->
             )
             + f" | {redo(cost[e]) / 3600:.2f} |"
         )
+    limit = {}
+    for e in envs:
+        runs = [r for p in results[e] for r in results[e][p]]
+        if "continued" in runs[0]:
+            m_noise = np.mean([np.mean(r["Var_A_l"]) / int(r["continued"]) for r in runs])
+            side = "continuations" if m_noise > np.mean([np.mean(r["se"] ** 2) for r in runs]) else "rollouts"
+            limit.setdefault(side, []).append(e)
+    if limit:
+        L += [
+            "",
+            "The larger of the two noises in the bias estimate, Var(A_l)/M against SE²: "
+            + "; ".join(f"the {k} in {listed(v)}" for k, v in sorted(limit.items(), reverse=True))
+            + " (where it is the continuations, more of them, not more rollouts, would sharpen the bias).",
+        ]
     weak = [e for e in envs if resolved[e] <= WEAK]
     if weak:
         total, each = sum(sum(c.values()) for c in cost.values()) / 3600, {e: redo(cost[e]) / 3600 for e in weak}
-        extra, cheapest = sum(each.values()), min(weak, key=each.get)
+        extra = sum(each.values())
         L += [
             "",
             f"In {listed(weak)} `A*`'s sign is resolved for at most {WEAK:.0%} of the samples, at most three times what "
@@ -159,15 +173,16 @@ def noise_section(results: dict, envs: list[str], settings: dict, cost: dict) ->
             + (
                 f"past the issue's budget of about {BUDGET_HOURS} core-hours, so not run"
                 + (
-                    f" ({cheapest} alone would bring the study to {total + each[cheapest]:.2f}). "
+                    " (alone, " + ", ".join(f"{e} would bring it to {total + h:.2f}" for e, h in each.items()) + "). "
                     if len(weak) > 1
                     else ". "
                 )
                 if total + extra > BUDGET_HOURS
                 else f"within the issue's budget of about {BUDGET_HOURS} core-hours, so worth running (`--rollouts`). "
             )
-            + "Their sign and r measures say little; their bias² and MSE have the Monte Carlo noise (SE²) taken out, "
-            "so they stay unbiased, only noisier.",
+            + "There the sign agreement rests on few resolved samples and A*'s noise dilutes every per-sample "
+            "comparison with it (r(ω, D), the bias gaps); their bias² and MSE have the Monte Carlo noise (SE²) taken "
+            "out, so they stay unbiased, only noisier.",
         ]
     return L + [""]
 
@@ -185,7 +200,7 @@ def cost_table(args: "Args", settings: dict, cost: dict) -> list[str]:
     """The measured cost per environment and stage, beside --estimate's projection at this study's M where its output
     was kept (args.estimate_file: its rows in core-minutes at its M, continuations in proportion to M); – for an
     environment the estimate timed at other samples x rollouts, or that it lacks."""
-    estimated, header = {}, "Estimated at M = "
+    estimated, doubled, header = {}, {}, "Estimated at M = "
     if args.estimate_file.exists():
         text = args.estimate_file.read_text()
         m, n = re.search(r"M = (\d+) continuations", text), re.search(r"at (\d+) seed", text)
@@ -201,6 +216,7 @@ def cost_table(args: "Args", settings: dict, cost: dict) -> list[str]:
             )
             t, b, mc, c = map(float, row[2:])
             estimated[e] = scale * (t + b + mc + c * ratio) if row[1].strip() == counts else math.nan
+            doubled[e] = estimated[e] + scale * c * ratio
         estimated = {e: v for e, v in estimated.items() if e in cost}
         header += f"{args.continuations}, {len(args.seeds)} seed{'s' * (len(args.seeds) > 1)}"
     L = [
@@ -227,6 +243,18 @@ def cost_table(args: "Args", settings: dict, cost: dict) -> list[str]:
             + f" | {sum(c.values()) / 60:.1f} |"
             + ((f" {v:.1f} |" if math.isfinite(v := estimated.get(e, math.nan)) else " – |") if estimated else "")
         )
+    if estimated and math.isfinite(estimated["all"]) and args.continuations > 0:
+        at_2m = sum(doubled[e] for e in cost) / 60
+        L += [
+            "",
+            f"Why M = {args.continuations}: the projection is {estimated['all'] / 60:.2f} core-hours at it and "
+            f"{at_2m:.2f} at {2 * args.continuations}, "
+            + (
+                f"so it is the largest power of two within the issue's budget of about {BUDGET_HOURS} core-hours."
+                if estimated["all"] / 60 <= BUDGET_HOURS < at_2m
+                else f"so it is not the largest power of two within the issue's budget of about {BUDGET_HOURS} core-hours."
+            ),
+        ]
     return L + [""]
 
 

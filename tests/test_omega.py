@@ -715,10 +715,14 @@ def test_the_answer_names_the_environments_where_omega_tracks_a_gap():
     assert (
         "So ω tracks, as the paper predicts, the bias gap in E; the centred bias gap in E; the MSE gap in E. It runs "
         "against the paper for the bias gap in F; the centred bias gap in F; the MSE gap in F. With the environments "
-        "as the unit, no gap's r is beyond noise." in text
+        "as the unit, no gap's r is beyond noise. Of the 6 environment × gap intervals, 6 exclude 0; at 95%, about 0.3 "
+        "would by chance alone." in text
     )
     # omega = linspace(0, 1, 40): one sample in 40 at 0.99 or above, in each seed of each environment
-    assert "ω ≥ 0.99 for 2% (E), 2% (F) of the samples; in 0 of 2 points for 90% or more of them" in text
+    assert (
+        "ω ≥ 0.99 for 2% (E), 2% (F) of the samples (per point" in text and "in 0 of 2 points for 90% or more" in text
+    )
+    assert "throughout in 0 of 2." in text and "rests on the other" not in text
     # the variance gap is 0 everywhere: no r, so no interval, and it is said so
     assert "r(ω, variance gap) is without an interval (fewer than two seeds with a defined r) in E and F" in text
     # bias² / MSE of A_l: its bias² 1 (E_A_l = 1, A* = 0) less the noise Var/M + SE², over bias² + Var 1: 43%
@@ -730,7 +734,10 @@ def test_the_answer_names_the_environments_where_omega_tracks_a_gap():
         for r in runs[1.0]:
             r["omega"] = np.where(np.arange(40) < 4, 0.5, 1.0)
     flat = "\n".join(omega_bias.parts(results, ["E", "F"], [1.0], {"g": ["E", "F"]})[0])
-    assert "ω ≥ 0.99 for 90% (E), 90% (F) of the samples; in 2 of 2 points for 90% or more of them" in flat
+    assert (
+        "ω ≥ 0.99 for 90% (E), 90% (F) of the samples (per point" in flat and "in 2 of 2 points for 90% or more" in flat
+    )
+    assert "the top decile is at ω ≥ 0.99 throughout in 2 of 2." in flat and "In E, ω ≥ 0.99 for 90% of the" in flat
     # top decile: A_s's bias (E: omega near 1; F: 1 - omega near 0) against A_l's 1 and the fused A's 0.5
     assert (
         "`A_l`'s bias is below `A_s`'s in 0 of 2 environment × point cells (0 centred), and the fused `A`'s MSE below both parts' in 1"
@@ -758,6 +765,17 @@ def test_the_measured_cost_is_set_beside_the_estimate_scaled_to_the_studys_m_and
         "| CartPole-v1 | 1.0 | 0.1 | 10.0 | 4.0 | 15.1 | 23.0 |",
         "| all | 1.0 | 0.1 | 10.0 | 4.0 | 15.1 | 23.0 |",
     ]
+    # why M: twice the continuations would add 3 x 32 / 8 x 2 / 3 = 8 core-minutes, still far below the budget
+    why = omega_sections.cost_table(args, settings, cost)[-2]
+    assert why == (
+        "Why M = 32: the projection is 0.38 core-hours at it and 0.52 at 64, so it is not the largest power of two "
+        "within the issue's budget of about 6 core-hours."
+    )
+    kept.write_text(kept.read_text().replace("| 3.0 | 25.5 |", "| 100.0 | 122.5 |"))  # (22.5 + 400) x 2 / 3 = 281.7
+    assert omega_sections.cost_table(args, settings, cost)[-2] == (
+        "Why M = 32: the projection is 4.69 core-hours at it and 9.14 at 64, so it is the largest power of two within "
+        "the issue's budget of about 6 core-hours."
+    )
     other = {"CartPole-v1": {"samples": 256, "rollouts": 192}}  # timed at other rollouts: no projection
     assert omega_sections.cost_table(args, other, cost)[5].endswith("| 15.1 | – |")
     missing = omega_mc.Args(seeds=(1, 2), continuations=32, estimate_file=tmp_path / "none.md")
@@ -794,7 +812,17 @@ def test_the_noise_table_by_hand():
         "In F and G" in text
         and "cost 6.67 core-hours in F and 2.00 in G (8.67 together) on top of this study's 3.50" in text
     )
-    assert "so not run (G alone would bring the study to 5.50)" in text
+    assert "so not run (alone, F would bring it to 10.17, G would bring it to 5.50)" in text
+    # with continuations: which noise is the larger, Var(A_l)/M (here 8 / 4 = 2) or SE² (1 in F, 0.25 in H)
+    more = {"continued": 4, "Var_A_l": np.full(10, 8.0)}
+    results["F"][1.0][0] |= more
+    results["H"] = {1.0: [{"A_star": np.full(10, 3.0), "se": np.full(10, 0.5), **more, "Var_A_l": np.full(10, 0.5)}]}
+    text = "\n".join(
+        omega_sections.noise_section(
+            results, ["F", "H"], settings | {"F": settings["E"], "H": settings["E"]}, cost | {"H": {"mc": 0.0}}
+        )
+    )
+    assert "Var(A_l)/M against SE²: the rollouts in H; the continuations in F (where it is the continuations" in text
     # within the budget: said worth running
     text = "\n".join(omega_sections.noise_section(results, ["G"], settings | {"G": settings["E"]}, {"G": cost["G"]}))
     assert "cost 2.00 core-hours in G on top of this study's 0.50: within the issue's budget" in text
