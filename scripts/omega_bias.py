@@ -309,7 +309,7 @@ def section(cells: dict, per: dict, top: dict, groups_by_cell: dict) -> list[str
         "",
         "| environment | point | "
         + " | ".join(f"centred bias² {n}" for n in ESTIMATORS)
-        + " | ω | E[ω | s, a] | Var(ω | s, a) | r(ω, E[ω | s, a]) |",
+        + r" | ω | E[ω \| s, a] | Var(ω \| s, a) | r(ω, E[ω \| s, a]) |",
         "|---|---|" + "---|" * (len(ESTIMATORS) + 4),
     ]
     for (e, p), ms in per.items():

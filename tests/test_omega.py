@@ -3,6 +3,7 @@ Carlo advantage against known answers, the estimators against the training scrip
 the batch's bookkeeping, and the refusal of an environment whose state cannot be restored."""
 
 import math
+import re
 import sys
 import zlib
 from pathlib import Path
@@ -626,6 +627,10 @@ def test_a_point_with_continuations_keeps_each_estimators_conditional_mean_and_v
     table = text.split("CartPole-v1, 100%:")[1].split("\n\n")[1]
     rows = [row for row in table.splitlines() if row[:3] in {f"| {k}" for k in range(10)}]
     assert len(rows) == 6 and [int(row.split("|")[3]) for row in rows] == [1] * 6
+    # every table's header has as many columns as its rule (a bare | inside a cell, as in E[ω | s, a], splits it)
+    lines = text.splitlines()
+    for i in (i for i, line in enumerate(lines) if line.startswith("|---")):
+        assert len(re.split(r"(?<!\\)\|", lines[i - 1])) - 1 == lines[i].count("|"), lines[i - 1]
     with pytest.raises(SystemExit, match="continued 5, not 0"):  # stored with M = 5, asked for without
         omega_mc.main(omega_mc.Args(**{**vars(args), "continuations": 0, "report_only": True}))
 
