@@ -16,7 +16,7 @@ import math
 
 import numpy as np
 from omega_estimator import ESTIMATORS
-from omega_measures import OMEGA_HIGH, correlations, decile_order, fisher_mean, nanmean, r_interval
+from omega_measures import OMEGA_HIGH, correlations, decile_order, fisher_mean, nanmean, placed, r_interval
 
 FIELDS = ("omega", "A_star", "se", *ESTIMATORS, *(f"{p}_{n}" for p in ("E", "Var") for n in ("omega", *ESTIMATORS)))
 CENTRED = tuple(f"Ec_{n}" for n in ESTIMATORS)
@@ -108,10 +108,7 @@ def answer(cells: dict, per: dict, top: dict, envs: list[str], groups: dict[str,
     for key in GAPS:
         by = {"above": [], "below": [], "within": [], "undetermined": []}
         for e in present:
-            _, lo, hi = r_interval(seed_means(per, e, key))
-            by[
-                "undetermined" if not math.isfinite(lo + hi) else "above" if lo > 0 else "below" if hi < 0 else "within"
-            ].append(e)
+            by[placed(*r_interval(seed_means(per, e, key))[1:])].append(e)
         verdicts[key] = by
     pooled_r = {k: env_unit([seed_means(per, e, k) for e in present]) for k in GAPS}
 
@@ -225,15 +222,14 @@ def conclusion(verdicts: dict, pooled_r: dict, n_envs: int) -> str:
             f"the {GAPS[k]} in {listed(v)}" for k, v in below.items()
         )
     sides = {
-        side: [GAPS[k] for k, (_, lo, hi) in pooled_r.items() if (lo > 0 if side == "above" else hi < 0)]
-        for side in ("above", "below")
+        side: [GAPS[k] for k, (_, lo, hi) in pooled_r.items() if placed(lo, hi) == side] for side in ("above", "below")
     }
     unit = [
         f"above 0 for the {listed(v)}" if side == "above" else f"below 0 for the {listed(v)}"
         for side, v in sides.items()
         if v
     ]
-    within = [GAPS[k] for k, (_, lo, hi) in pooled_r.items() if lo <= 0 <= hi]
+    within = [GAPS[k] for k, (_, lo, hi) in pooled_r.items() if placed(lo, hi) == "within"]
     return words + (
         f". With the environments as the unit, r is beyond noise {' and '.join(unit)}"
         + (f", within noise for the {listed(within)}." if within else ".")

@@ -105,6 +105,11 @@ def r_interval(r) -> tuple[float, float, float]:
     return tuple(float(np.tanh(v)) if math.isfinite(v) else math.nan for v in t_interval(z))
 
 
+def placed(lo: float, hi: float) -> str:
+    """Where a 95% interval lies against 0: 'above', 'below', 'within', or 'undetermined' where it has no bounds."""
+    return "undetermined" if not math.isfinite(lo + hi) else "above" if lo > 0 else "below" if hi < 0 else "within"
+
+
 def fisher_mean(r) -> float:
     """The mean of correlations on Fisher's z scale."""
     z = [np.arctanh(np.clip(v, -0.999999, 0.999999)) for v in r if np.isfinite(v)]

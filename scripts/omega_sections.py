@@ -10,7 +10,7 @@ from typing import TYPE_CHECKING, NamedTuple
 import numpy as np
 from omega_bias import listed
 from omega_estimator import ESTIMATORS
-from omega_measures import deciles, fisher_mean, nanmean, r_interval, t_interval, t_quantile
+from omega_measures import deciles, fisher_mean, nanmean, placed, r_interval, t_interval, t_quantile
 
 if TYPE_CHECKING:
     from omega_mc import Args
@@ -130,28 +130,22 @@ def noise_section(results: dict, envs: list[str], settings: dict, cost: dict) ->
         "| 4× rollouts cost (core-hours) |",
         "|---|---|---|---|---|---|---|---|",
     ]
-    resolved = {}
+    resolved, limit = {}, {}
     for e in envs:
         runs = [r for p in results[e] for r in results[e][p]]
         a, se = np.concatenate([r["A_star"] for r in runs]), np.concatenate([r["se"] for r in runs])
-        resolved[e] = float(np.mean(np.abs(a) > 2 * se))
+        resolved[e], se2 = float(np.mean(np.abs(a) > 2 * se)), float(np.mean(se**2))
+        m_noise = (
+            np.mean([np.mean(r["Var_A_l"]) / int(r["continued"]) for r in runs]) if "continued" in runs[0] else None
+        )
+        if m_noise is not None:
+            limit.setdefault("continuations" if m_noise > se2 else "rollouts", []).append(e)
         L.append(
             f"| {e} | {settings[e]['rollouts']} + {settings[e]['rollouts']} | {resolved[e]:.0%} | "
-            f"{np.mean(np.abs(a) > se):.0%} | {fmt(np.mean(a**2))} | {fmt(np.mean(se**2))} | "
-            + (
-                fmt(np.mean([np.mean(r["Var_A_l"]) / int(r["continued"]) for r in runs]))
-                if "continued" in runs[0]
-                else "–"
-            )
+            f"{np.mean(np.abs(a) > se):.0%} | {fmt(np.mean(a**2))} | {fmt(se2)} | "
+            + ("–" if m_noise is None else fmt(m_noise))
             + f" | {redo(cost[e]) / 3600:.2f} |"
         )
-    limit = {}
-    for e in envs:
-        runs = [r for p in results[e] for r in results[e][p]]
-        if "continued" in runs[0]:
-            m_noise = np.mean([np.mean(r["Var_A_l"]) / int(r["continued"]) for r in runs])
-            side = "continuations" if m_noise > np.mean([np.mean(r["se"] ** 2) for r in runs]) else "rollouts"
-            limit.setdefault(side, []).append(e)
     if limit:
         L += [
             "",
@@ -468,13 +462,12 @@ def groups_section(args: "Args", results: dict, per: dict, points: list[float], 
 
 def side(r: float, lo: float, hi: float) -> str:
     """Where an interval lies against 0, in words."""
-    return (
-        "without an interval"
-        if not math.isfinite(lo + hi)
-        else "above 0 beyond noise"
-        if lo > 0
-        else ("below 0 beyond noise" if hi < 0 else "within noise")
-    )
+    return {
+        "undetermined": "without an interval",
+        "above": "above 0 beyond noise",
+        "below": "below 0 beyond noise",
+        "within": "within noise",
+    }[placed(lo, hi)]
 
 
 def plain_words(
