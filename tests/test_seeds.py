@@ -320,3 +320,146 @@ def test_a_seeds_first_observations_follow_its_environment_seeds(name):
     rollout = m.Rollout(envs, 4, 0.99, False, False, [4, 5])
     expected = [gym.make("CartPole-v1").reset(seed=e)[0] for s in (4, 5) for e in machinery.env_seeds(s, 3)]
     assert np.array_equal(rollout.next_obs, np.stack(expected))
+
+
+def capo_path(m, mp, K):
+    """Records every step of CAPO's update as (K, ...) per seed: omega, A_s, A_l and the fused A (Eq. 10-14), eps_t
+    (Eq. 17), each minibatch's traced loss and what it logs (Eq. 19-21), each gradient norm before clipping, and
+    Adam's state at the end."""
+    rec = dict(path=[], losses=[], norms=[], adam=[])
+
+    def by_seed(x):  # (num_steps, K num_envs) -> (K, num_steps, num_envs); a (K,) or scalar result -> (K, -1)
+        return x.unflatten(1, (K, -1)).transpose(0, 1) if x.dim() == 2 and x.shape[0] > K else x.reshape(K, -1)
+
+    fuse, clip_range, per_seed, clip_norm = m.fuse_advantages, m.clip_range, m.Seeds.per_seed, m.Seeds.clip_grad_norm_
+
+    def recording_fuse(adv_s, adv_l, omega):
+        fused = fuse(adv_s, adv_l, omega)
+        rec["path"].append(dict(A_s=by_seed(adv_s), A_l=by_seed(adv_l), omega=by_seed(omega), A=by_seed(fused)))
+        return fused
+
+    def recording_clip_range(omega, eps_min, eps_max):
+        eps = clip_range(omega, eps_min, eps_max)
+        rec["path"][-1]["eps"] = by_seed(eps)
+        return eps
+
+    def recording_per_seed(self, fn):
+        batched = per_seed(self, fn)
+
+        def call(*xs):
+            out = batched(*xs)
+            if isinstance(out, tuple):  # the minibatch loss: (loss, logged)
+                rec["losses"].append(torch.cat([by_seed(o.detach()) for o in out], 1))
+            return out
+
+        return call
+
+    def recording_clip_norm(self, max_norm):
+        norms = clip_norm(self, max_norm)
+        rec["norms"].append(norms.detach().clone().reshape(K))
+        return norms
+
+    adam = torch.optim.Adam
+
+    class RecordingAdam(adam):
+        def __init__(self, params, **k):
+            super().__init__(params, **k)
+            rec["adam"].append(self)
+
+    mp.setattr(m, "fuse_advantages", recording_fuse)
+    mp.setattr(m, "clip_range", recording_clip_range)
+    mp.setattr(m.Seeds, "per_seed", recording_per_seed)
+    mp.setattr(m.Seeds, "clip_grad_norm_", recording_clip_norm)
+    mp.setattr(torch.optim, "Adam", RecordingAdam)
+    return rec
+
+
+PACKING_CASES = {  # the paper's settings, and the [env.ref] settings of the Humanoid-v4 cell (CleanRL's PPO)
+    "paper": dict(max_grad_norm=0.05),
+    "ref": dict(
+        truncation="terminal", clip_vloss=True, vf_coef=0.25, norm_adv_scope="minibatch", ent_coef=0.0, norm_stats="env"
+    ),
+}
+
+
+@pytest.mark.parametrize("K", [1, 2, 5])
+@pytest.mark.parametrize("settings", ["paper", "ref"])
+def test_a_k_seed_capo_update_is_each_seeds_single_seed_update(K, settings, tmp_path, monkeypatch):
+    """Seeds 4..4+K-1 trained together, then each alone on the batches and permutations its slice saw. omega, both
+    GAEs, the fused A and eps_t are the same numbers bit for bit (column-wise math over the same data); each
+    minibatch's loss and logged terms, each gradient norm, Adam's moments and the final parameters agree to float
+    tolerance (vmap and the traced graph may round differently; nothing else may differ)."""
+    n = 2
+    m, args = make_args("capo_continuous", tmp_path / "together", num_seeds=K, seed=4, **PACKING_CASES[settings])
+    args = dataclasses.replace(args, total_timesteps=3 * args.num_envs * args.num_steps)
+    with monkeypatch.context() as mp:
+        rec = recording(m, mp)
+        together = capo_path(m, mp, K)
+        agents = m.main(args)
+    iterations, steps = len(rec["batches"]), len(together["norms"])
+    assert iterations == 3 and steps == 3 * args.update_epochs * args.num_minibatches == len(together["losses"])
+    for k in range(K):
+        columns = slice(k * n, (k + 1) * n)
+        batches = [{key: v[:, columns] for key, v in b.items()} for b in rec["batches"]]
+        with monkeypatch.context() as mp:
+            replaying(m, mp, batches, rec["perms"][k::K])
+            alone = capo_path(m, mp, 1)
+            [agent] = m.main(dataclasses.replace(args, num_seeds=1, seed=4 + k, run_dir=str(tmp_path / f"alone{k}")))
+        for i, (mine, its) in enumerate(zip(together["path"], alone["path"])):
+            assert mine.keys() == its.keys() == {"A_s", "A_l", "omega", "A", "eps"}
+            for key in mine:
+                assert torch.equal(mine[key][k], its[key][0]), f"seed {k}, iteration {i}: {key}"
+        omega = together["path"][0]["omega"][k]
+        assert 0 <= omega.min() < omega.max() <= 1  # omega varies within a seed's batch
+        for step, (mine, its) in enumerate(zip(together["losses"], alone["losses"])):
+            torch.testing.assert_close(mine[k], its[0], rtol=1e-4, atol=1e-6, msg=f"seed {k}, loss of step {step}")
+        torch.testing.assert_close(
+            torch.stack([x[k] for x in together["norms"]]), torch.cat(alone["norms"]), rtol=1e-4, atol=1e-7
+        )
+        [opt_k], [opt_1] = together["adam"], alone["adam"]
+        for p_k, p_1 in zip(opt_k.param_groups[0]["params"], opt_1.param_groups[0]["params"]):
+            mine, its = opt_k.state[p_k], opt_1.state[p_1]
+            assert int(mine["step"]) == int(its["step"]) == steps
+            for moment in ("exp_avg", "exp_avg_sq"):
+                m_k = mine[moment][k] if K > 1 else mine[moment]
+                torch.testing.assert_close(m_k, its[moment], rtol=1e-3, atol=1e-9, msg=f"seed {k}: Adam's {moment}")
+        for (key, a), b in zip(agent.state_dict().items(), agents[k].state_dict().values()):
+            torch.testing.assert_close(b, a, rtol=1e-4, atol=1e-6, msg=f"seed {k}: {key}")
+    if settings == "paper":  # the clip acts at every step (max_grad_norm 0.05)
+        assert (torch.stack(together["norms"]) > args.max_grad_norm).all()
+
+
+def test_each_seeds_action_noise_is_its_own_standard_normal_stream(tmp_path, monkeypatch):
+    """In a 5-seed process the actions are drawn from one shared random stream: each seed's noise z = (a - mean) / std
+    is still standard normal, uncorrelated with every other seed's and with its own previous step. (vmap's
+    randomness 'same' would give correlation 1 between seeds; a draw frozen into the traced graph, 1 between steps.)"""
+    K = 5
+    m, args = make_args(
+        "capo_continuous",
+        tmp_path,
+        num_seeds=K,
+        env_id="BipedalWalker-v3",
+        num_envs=1,
+        num_steps=512,
+        total_timesteps=512,
+        num_minibatches=4,
+        update_epochs=1,
+    )
+    with monkeypatch.context() as mp:
+        rec = recording(m, mp)
+        m.main(args)
+    [batch] = rec["batches"]
+    z = []
+    for k, initial in enumerate(rec["initial"]):
+        agent = m.Agent(24, 4)
+        agent.load_state_dict(initial)
+        with torch.no_grad():  # the first rollout acts with the initial parameters, log-std 0
+            z.append((batch["actions"][:, k] - agent.actor_mean(batch["obs"][:, k])).flatten())
+    z = torch.stack(z)  # (K, 512 steps x 4 action dimensions)
+    bound = 4 / z.shape[1] ** 0.5  # 4 standard errors of a mean or a correlation
+    assert z.mean(1).abs().max() < bound and (z.var(1) - 1).abs().max() < 0.15
+    r = torch.corrcoef(z)
+    assert (r - torch.eye(K)).abs().max() < bound
+    steps = z.view(K, 512, 4)
+    lag1 = [torch.corrcoef(torch.stack([s[:-1].flatten(), s[1:].flatten()]))[0, 1] for s in steps]
+    assert max(abs(x) for x in lag1) < bound

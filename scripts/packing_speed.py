@@ -1,0 +1,113 @@
+"""Which packing of a sweep gives the most runs per hour here: --seeds-per-process K against --workers W.
+
+    python scripts/packing_speed.py --env Humanoid-v4 --algo capo+ref --packings 1x1 1x2 5x1 5x2 10x1 10x2
+
+For each packing KxW, W processes of K seeds each train at once (the sweep's command for the arm, one torch thread
+each), twice: for `short` and for `long` iterations per seed. The difference of the two wall times is the cost of the
+extra iterations alone (start-up, tracing and the final save cancel), so the figure is the steady speed a 1M-step
+run sees: aggregate steps per second over the W x K seeds, and runs per hour of the preset's budget. Packings are
+measured in turn, so their ratios compare like with like on one machine. A benchmark that prints figures, not a test.
+"""
+
+import json
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import tyro
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from benchmark_plan import ROOT, parse_arm, preset_flags, preset_values, read_presets, script_for  # noqa: E402
+
+
+@dataclass
+class Args:
+    env: str = "Humanoid-v4"
+    """environment (a key of the presets file)"""
+    algo: str = "capo+ref"
+    """the arm, as the sweep names it"""
+    packings: tuple[str, ...] = ("1x1", "1x2", "5x1", "5x2", "10x1", "10x2")
+    """KxW: K seeds per process, W processes at once"""
+    short: int = 2
+    """iterations per seed of the short measurement"""
+    long: int = 6
+    """iterations per seed of the long measurement"""
+    presets: Path = ROOT / "scripts" / "presets.toml"
+    """the per-environment settings"""
+    json: Path | None = None
+    """also write the figures as JSON here"""
+
+
+def parse_packing(text: str) -> tuple[int, int]:
+    k, _, w = text.partition("x")
+    if not (k.isdigit() and w.isdigit() and int(k) >= 1 and int(w) >= 1):
+        sys.exit(f"error: --packings {text}: expected KxW with two positive integers, e.g. 5x2.")
+    return int(k), int(w)
+
+
+def timed(commands: list[list[str]]) -> float:
+    """Wall seconds until every command, started together, has finished; one sentence if one fails."""
+    start = time.perf_counter()
+    procs = [subprocess.Popen(c, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True) for c in commands]
+    for c, p in zip(commands, procs):
+        if p.wait() != 0:
+            sys.exit(f"error: {' '.join(c[:4])} ... failed: {p.stderr.read().strip().splitlines()[-1:]}")
+    return time.perf_counter() - start
+
+
+def main(args: Args) -> list[dict]:
+    presets = read_presets(args.presets)
+    if args.env not in presets:
+        sys.exit(f"error: --env {args.env} has no entry in {args.presets}.")
+    parse_arm(args.algo)
+    if not 1 <= args.short < args.long:
+        sys.exit(f"error: --short {args.short} must be at least 1 and below --long {args.long}.")
+    values, flags = preset_values(presets[args.env], args.algo, None), preset_flags(presets[args.env], args.algo, None)
+    i = flags.index("--total-timesteps")
+    del flags[i : i + 2]
+    budget, batch = values["total_timesteps"], values.get("num_envs", 1) * values.get("num_steps", 2048)
+    script = ROOT / script_for(args.algo, args.env)
+    rows = []
+    for k, w in map(parse_packing, args.packings):
+        walls = {}
+        with tempfile.TemporaryDirectory() as tmp:
+            for n in (args.short, args.long):
+                walls[n] = timed(
+                    [
+                        [sys.executable, str(script), "--env-id", args.env, *flags, "--total-timesteps", str(n * batch)]
+                        + ["--seed", str(1 + i * k), "--num-seeds", str(k), "--num-threads", "1"]
+                        + ["--run-dir", tmp, "--run-name", f"p{n}_{i}_{{seed}}"]
+                        for i in range(w)
+                    ]
+                )
+        sps = k * w * (args.long - args.short) * batch / (walls[args.long] - walls[args.short])
+        rows.append(
+            dict(
+                env=args.env,
+                algo=args.algo,
+                seeds_per_process=k,
+                workers=w,
+                wall_short_s=round(walls[args.short], 1),
+                wall_long_s=round(walls[args.long], 1),
+                aggregate_sps=round(sps),
+                runs_per_hour=round(3600 * sps / budget, 2),
+            )
+        )
+        r = rows[-1]
+        print(
+            f"{args.env} {args.algo} K={k} W={w}: {r['aggregate_sps']} steps/s over {k * w} seeds, "
+            f"{r['runs_per_hour']} runs of {budget} steps per hour (walls {r['wall_short_s']} s, {r['wall_long_s']} s)",
+            flush=True,
+        )
+    best = max(rows, key=lambda r: r["runs_per_hour"])
+    print(f"fastest: --seeds-per-process {best['seeds_per_process']} --workers {best['workers']}")
+    if args.json:
+        args.json.write_text(json.dumps(dict(iterations=[args.short, args.long], rows=rows), indent=1) + "\n")
+    return rows
+
+
+if __name__ == "__main__":
+    main(tyro.cli(Args))
