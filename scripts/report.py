@@ -57,6 +57,7 @@ import tyro
 from report_beyond import beyond_figure, beyond_readme_rows, beyond_section
 from report_cells import count_line, count_section, every_cell, expected_cells, load
 from report_figures import PROFILE_NOTE, plot, profile_figure
+from report_humanoid import gain_figure, gain_section, packing_section
 from report_sections import (
     ablation_section,
     completeness_section,
@@ -110,6 +111,9 @@ class Args:
     """resamples of every bootstrap interval"""
     beyond_envs: tuple[str, ...] = BEYOND_ENVS
     """environments beyond the paper (MuJoCo), reported in a part of their own under the reference PPO only"""
+    packed_dir: Path = ROOT / "benchmark" / "packed"
+    """a store of its own: MuJoCo cells trained again with several seeds per process, held against the main store's
+    cells run one seed per process (issue 42's packing check)"""
     readme: Path | None = None
     """a file whose block between README_START and README_END gets the short verdict table; default: the project's
     README.md when --out is the default report (benchmark/RESULTS.md), else none"""
@@ -123,6 +127,8 @@ def main(args: Args) -> None:
     figures, figure_notes = plot(args, s)
     _, beyond, beyond_stale = load(args, args.beyond_envs)  # scored apart: never in the paper's tables or IQM
     if (fig := beyond_figure(args, beyond)) is not None:
+        figures.append(fig)
+    if (fig := gain_figure(args, beyond)) is not None:
         figures.append(fig)
     if (fig := profile_figure(args, s, beyond)) is not None:
         figures.append(fig)
@@ -153,6 +159,8 @@ def main(args: Args) -> None:
     lines += completeness_section(args, s, expected, stale, presets)
     lines += wall_time_section(args, s, stale)
     lines += beyond_section(args, beyond, beyond_stale)
+    lines += packing_section(args, beyond)
+    lines += gain_section(args, beyond)
     lines += count_section(every_cell(args, s, beyond))
     lines += [
         "",

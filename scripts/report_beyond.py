@@ -28,7 +28,7 @@ from report_cells import (
 from report_figures import draw_curves, panels, save
 from report_sections import ablation_section, evaluation_text, wall_time_section
 from report_stats import finite, welch_from_stats
-from report_store import BEYOND_ABLATIONS, BEYOND_ARMS, BEYOND_SEEDS
+from report_store import BEYOND_ABLATIONS, BEYOND_ARMS, BEYOND_SEEDS, EXTENDED_AFTER_LOOK
 from report_verdict import short_outcome, stale_arms
 
 if TYPE_CHECKING:
@@ -99,11 +99,14 @@ def beyond_paragraph(args: Args, s: Scored, env_id: str) -> str:
         )
     first = {a: [s.finals[env_id, a, k] for k in s.seeds(env_id, a) if k <= 10] for a in BEYOND_ARMS}
     early = difference(first["capo+ref"], first["ppo+ref"]) if env_id in BEYOND_SEEDS and d.n_a > 10 else None
+    look = EXTENDED_AFTER_LOOK.get(env_id)
     if early is not None:
         text.append(
             f"At seeds 1-10 alone CAPO − PPO was {early.diff:+.2f} {interval(early.lo, early.hi)} (n = {early.n_a}, "
-            f"{early.n_b}): {held(early, d)}."
+            f"{early.n_b}): {held(early, d)}{f' (seeds 11-20 were {look})' if look else ''}."
         )
+    elif look and d.n_a <= 10:
+        text.append(f"Seeds 11-20 are to come ({look.replace('ran and reported', 'ran, to be reported')}).")
     if d.direction != 0 or env_id in BEYOND_ABLATIONS:
         control = s.difference(env_id, "capo+ref", "capo-batch-mean+ref")
         rank = poi(s, "capo+ref", "capo-batch-mean+ref", [env_id], args.bootstrap) if control else None

@@ -20,6 +20,7 @@ from report_stats import (
     welch_from_stats,
 )
 from report_store import (
+    EXTENDED_AFTER_LOOK,
     FOLLOW_UPS,
     GRID_EXTRAS_ENV,
     PAPER_SEEDS,
@@ -89,41 +90,65 @@ def chance_line(diffs: list[Difference]) -> str:
     cells are separate runs, so with no difference anywhere the count is about Binomial(N, 0.05)."""
     n, up, down = len(diffs), sum(d.direction == 1 for d in diffs), sum(d.direction == -1 for d in diffs)
     k = up + down
-    p = 1 - sum(math.comb(n, i) * 0.05**i * 0.95 ** (n - i) for i in range(k))
-    odds = f", and {k} or more would with probability {p:.2f}" if k else ""
+    odds = f", and {k} or more would with probability {at_least(k, n, 0.05):.2f}" if k else ""
+    sides = " and ".join(
+        f"{c} or more {where} with probability {at_least(c, n, 0.025):.2f}"
+        for c, where in ((up, "above"), (down, "below"))
+        if c
+    )
     return (
         f"Of {'these' if n != 1 else 'this'} {n} comparison{'s' * (n != 1)}, {k} exclude{'s' * (k == 1)} 0 ({up} with CAPO "
         f"higher, {down} lower). Each is a 5% test, so were CAPO and PPO alike everywhere about {0.05 * n:.2f} would "
-        f"exclude 0 by chance{odds}."
+        f"exclude 0 by chance{odds}. Each side alone is a 2.5% test: about {0.025 * n:.2f} would lie above by chance and "
+        f"as many below{f', {sides}' if sides else ''}."
     )
 
 
-def every_cell(args, s: Scored, beyond: Scored) -> list[tuple[str, str, Difference]]:
-    """Every CAPO - PPO comparison the store holds: the paper's grid in both settings, then MuJoCo (reference PPO)."""
+def at_least(k: int, n: int, p: float) -> float:
+    """P(X >= k) for X ~ Binomial(n, p)."""
+    return 1 - sum(math.comb(n, i) * p**i * (1 - p) ** (n - i) for i in range(k))
+
+
+def every_cell(args, s: Scored, beyond: Scored) -> list[tuple[str, str, Difference, tuple | None]]:
+    """Every CAPO - PPO comparison the store holds, with P(CAPO > PPO) and its interval: the paper's grid in both
+    settings, then MuJoCo (reference PPO)."""
     cells = [
-        (e, SETTINGS[c], d)
+        (e, SETTINGS[c], d, poi(s, f"capo{c}", f"ppo{c}", [e], args.bootstrap))
         for e in args.envs
         if e in PAPER_TABLE2
         for c in SETTINGS
         if (d := s.difference(e, f"capo{c}", f"ppo{c}"))
     ]
     return cells + [
-        (e, SETTINGS["+ref"], d) for e in args.beyond_envs if (d := beyond.difference(e, "capo+ref", "ppo+ref"))
+        (e, SETTINGS["+ref"], d, poi(beyond, "capo+ref", "ppo+ref", [e], args.bootstrap))
+        for e in args.beyond_envs
+        if (d := beyond.difference(e, "capo+ref", "ppo+ref"))
     ]
 
 
-def count_line(cells: list[tuple[str, str, Difference]]) -> str:
+def count_line(cells: list[tuple[str, str, Difference, tuple | None]]) -> str:
     """The count of every_cell in one sentence, for the README."""
-    n, up, down = len(cells), sum(d.direction == 1 for *_, d in cells), sum(d.direction == -1 for *_, d in cells)
+    n, up, down = len(cells), sum(c[2].direction == 1 for c in cells), sum(c[2].direction == -1 for c in cells)
+    odds = "".join(
+        f", {k} or more {where} with probability {at_least(k, n, 0.025):.2f}"
+        for k, where in ((up, "above"), (down, "below"))
+        if k
+    )
     return (
         f"Over every CAPO − PPO cell held ({n}: the paper's grid in both settings and MuJoCo): CAPO above PPO beyond "
-        f"noise in {up}, within noise in {n - up - down}, below in {down}; chance alone would put about {0.05 * n:.1f} "
-        f'outside noise, half each way (RESULTS.md, "Every CAPO − PPO cell, counted").'
+        f"noise in {up}, within noise in {n - up - down}, below in {down}; chance alone would put about {0.025 * n:.2f} "
+        f'on each side{odds} (RESULTS.md, "Every CAPO − PPO cell, counted").'
     )
 
 
-def count_section(cells: list[tuple[str, str, Difference]]) -> list[str]:
-    """Every cell's CAPO - PPO, counted the way a reviewer weighing a change to PPO reads it."""
+def poi_side(p: tuple | None) -> int | None:
+    """Which side of 0.5 an interval of P(a > b) lies: 1 above, -1 below, 0 where it holds 0.5; None without one."""
+    return None if p is None else 1 if p[1] > 0.5 else -1 if p[2] < 0.5 else 0
+
+
+def count_section(cells: list[tuple[str, str, Difference, tuple | None]]) -> list[str]:
+    """Every cell's CAPO - PPO, counted the way a reviewer weighing a change to PPO reads it: by the difference of means,
+    then by P(CAPO > PPO); a cell whose seeds were extended after a look at fewer says so."""
     lines = [
         "",
         "## Every CAPO − PPO cell, counted",
@@ -131,23 +156,47 @@ def count_section(cells: list[tuple[str, str, Difference]]) -> list[str]:
         "Each cell of the paper's grid in both settings and each MuJoCo cell (reference PPO): final-stage return, "
         "Welch's 95% interval. A change to PPO earns its place by matching or beating PPO nearly everywhere (CleanRL "
         "took RPO after it matched or beat PPO on 57 of 61 environments); a cell is counted *above* or *below* only "
-        "where its interval excludes 0.",
+        "where its interval excludes 0. The second reading counts the same cells by P(CAPO > PPO), the share of seed "
+        "pairs in which CAPO scores higher, where its 95% interval excludes 0.5.",
         "",
     ]
     if not cells:
         return lines + ["No cell holds both arms yet."]
-    n, up, down = len(cells), sum(d.direction == 1 for *_, d in cells), sum(d.direction == -1 for *_, d in cells)
-    lines += ["| outcome | cells | which |", "|---|---|---|"]
+    n, up, down = len(cells), sum(c[2].direction == 1 for c in cells), sum(c[2].direction == -1 for c in cells)
+
+    def named(e: str, setting: str, d: Difference) -> str:
+        look = EXTENDED_AFTER_LOOK.get(e) if setting == SETTINGS["+ref"] and d.n_a > 10 else None
+        return f"{e} ({setting}{f'; seeds 11-20 {look}' if look else ''})"
+
+    lines += ["| outcome | by the difference of means | which | by P(CAPO > PPO) | which |", "|---|---|---|---|---|"]
     for name, direction in (("above PPO beyond noise", 1), ("within noise", 0), ("below PPO beyond noise", -1)):
-        which = [f"{e} ({setting})" for e, setting, d in cells if d.direction == direction]
-        lines.append(f"| {name} | {len(which)} | {', '.join(which) if direction else ''} |")
+        which = [named(e, setting, d) for e, setting, d, _ in cells if d.direction == direction]
+        by_rank = [named(e, setting, d) for e, setting, d, p in cells if poi_side(p) == direction]
+        lines.append(
+            f"| {name} | {len(which)} | {', '.join(which) if direction else ''} | {len(by_rank)} | "
+            f"{', '.join(by_rank) if direction else ''} |"
+        )
+    looked = [
+        named(e, setting, d)
+        for e, setting, d, _ in cells
+        if setting == SETTINGS["+ref"] and d.n_a > 10 and e in EXTENDED_AFTER_LOOK
+    ]
     lines += [
         "",
-        chance_line([d for *_, d in cells]),
+        chance_line([c[2] for c in cells]),
         "",
         f"Read as a reviewer would: CAPO matches or beats PPO (within noise or above) in {n - down} of {n} cells, is "
-        f"above it beyond noise in {up}, below in {down}; with no difference anywhere about {0.025 * n:.1f} cells would "
-        "land on each side by chance, and the cells' intervals are separate 5% tests, not corrected for their number.",
+        f"above it beyond noise in {up}, below in {down}; with no difference anywhere about {0.025 * n:.2f} cells would "
+        "land on each side by chance, and the cells' intervals are separate tests, not corrected for their number. "
+        "P(CAPO > PPO)'s interval comes from a bootstrap over few seeds and is optimistic (report definitions), so its "
+        "count leans outside 0.5 more often than its nominal 5%."
+        + (
+            f" Seeds were extended after a look at n = 10 in {'; '.join(looked)}: that n was chosen after seeing the "
+            "cell's data, but only a hit was extended, so the extension could take a hit away and not add one; it does "
+            "not lift the count above its chance line."
+            if looked
+            else ""
+        ),
     ]
     return lines
 

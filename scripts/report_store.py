@@ -61,8 +61,16 @@ BEYOND_ENVS = ("Hopper-v4", "Walker2d-v4", "HalfCheetah-v4", "InvertedPendulum-v
 BEYOND_ARMS = ("ppo+ref", "capo+ref")
 # issue 33: HalfCheetah-v4, the MuJoCo cell whose CAPO - PPO excluded 0 at 10 seeds, at 20 seeds (its batch-mean control
 # too) and CAPO's halves at 10
-BEYOND_SEEDS = {"HalfCheetah-v4": 20}
-BEYOND_ABLATIONS = {"HalfCheetah-v4": ("capo-adv-only+ref", "capo-clip-only+ref", "capo-shuffled+ref")}
+BEYOND_SEEDS = {"HalfCheetah-v4": 20, "Humanoid-v4": 20}
+# Cells whose seeds 11-20 were added after seeds 1-10 showed CAPO - PPO beyond noise, and how that was decided
+EXTENDED_AFTER_LOOK = {
+    "HalfCheetah-v4": "added after the hit, decided then",
+    "Humanoid-v4": "added after the hit, planned before any of them ran and reported whatever they give",
+}
+BEYOND_ABLATIONS = {
+    "HalfCheetah-v4": ("capo-adv-only+ref", "capo-clip-only+ref", "capo-shuffled+ref"),
+    "Humanoid-v4": ("capo-adv-only+ref", "capo-clip-only+ref"),
+}
 
 
 # The two settings of the verdict: CAPO and PPO at the paper's literal settings, and both under the reference PPO.

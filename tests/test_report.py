@@ -306,22 +306,52 @@ def test_chance_line_counts_the_cells_that_exclude_0_against_binomial_chance():
         report_cells.Difference(0, -1, 1, 10, 10),
     )
     # 3 cells, 2 exclude 0: P(X >= 2) for X ~ Binomial(3, 0.05) = 3 x 0.05^2 x 0.95 + 0.05^3 = 0.00725
+    # each side alone: P(X >= 1) for X ~ Binomial(3, 0.025) = 1 - 0.975^3 = 0.0731
     assert report_cells.chance_line([up, down, none]) == (
         "Of these 3 comparisons, 2 exclude 0 (1 with CAPO higher, 1 lower). Each is a 5% test, so were CAPO and PPO alike "
-        "everywhere about 0.15 would exclude 0 by chance, and 2 or more would with probability 0.01."
+        "everywhere about 0.15 would exclude 0 by chance, and 2 or more would with probability 0.01. Each side alone is "
+        "a 2.5% test: about 0.08 would lie above by chance and as many below, 1 or more above with probability 0.07 and "
+        "1 or more below with probability 0.07."
     )
-    # 12 cells, 2 exclude 0: 1 - 0.95^12 - 12 x 0.05 x 0.95^11 = 0.118
+    # 12 cells, 2 exclude 0: 1 - 0.95^12 - 12 x 0.05 x 0.95^11 = 0.118; each side 1 - 0.975^12 = 0.262
     assert report_cells.chance_line([up, down] + [none] * 10).endswith(
-        "about 0.60 would exclude 0 by chance, and 2 or more would with probability 0.12."
+        "about 0.60 would exclude 0 by chance, and 2 or more would with probability 0.12. Each side alone is a 2.5% "
+        "test: about 0.30 would lie above by chance and as many below, 1 or more above with probability 0.26 and 1 or "
+        "more below with probability 0.26."
     )
-    # 20 cells, 1 excludes 0: P(X >= 1) = 1 - 0.95^20 = 0.64 (P(X = 1) alone would be 0.38)
+    # 20 cells, 1 excludes 0: P(X >= 1) = 1 - 0.95^20 = 0.64 (P(X = 1) alone would be 0.38); above alone 1 - 0.975^20 = 0.40
     assert report_cells.chance_line([up] + [none] * 19).endswith(
-        "about 1.00 would exclude 0 by chance, and 1 or more would with probability 0.64."
+        "about 1.00 would exclude 0 by chance, and 1 or more would with probability 0.64. Each side alone is a 2.5% "
+        "test: about 0.50 would lie above by chance and as many below, 1 or more above with probability 0.40."
     )
+    # 18 cells, 2 above: 1 - 0.975^18 - 18 x 0.025 x 0.975^17 = 0.0741
+    assert report_cells.chance_line([up, up] + [none] * 16).endswith("2 or more above with probability 0.07.")
     assert report_cells.chance_line([none] * 4).endswith(
-        "0 exclude 0 (0 with CAPO higher, 0 lower). Each is a 5% test, so were CAPO "
-        "and PPO alike everywhere about 0.20 would exclude 0 by chance."
+        "0 exclude 0 (0 with CAPO higher, 0 lower). Each is a 5% test, so were CAPO and PPO alike everywhere about "
+        "0.20 would exclude 0 by chance. Each side alone is a 2.5% test: about 0.10 would lie above by chance and as "
+        "many below."
     )
+
+
+def test_the_count_reads_each_cell_by_its_difference_and_by_p_capo_above_ppo(monkeypatch):
+    """A cell above by its means but holding 0.5 by P(CAPO > PPO) lands in different rows of the two readings; a
+    cell extended after a look says so once it holds more than 10 seeds, not before."""
+    D = report_cells.Difference
+    monkeypatch.setattr(report_cells, "EXTENDED_AFTER_LOOK", {"B-v0": "added after the hit, decided then"})
+    cells = [
+        ("A-v0", "reference PPO", D(5, 1, 9, 10, 10), (0.7, 0.45, 0.9)),  # above by means, holds 0.5 by rank
+        ("B-v0", "reference PPO", D(1, -1, 3, 20, 20), (0.8, 0.6, 0.95)),  # within noise, above by rank, extended
+        ("C-v0", "paper's settings", D(-5, -9, -1, 10, 10), (0.2, 0.05, 0.4)),  # below by both
+        ("B-v0", "paper's settings", D(0, -1, 1, 20, 20), None),  # no P: counted by its means only
+    ]
+    lines = report_cells.count_section(cells)
+    b = "B-v0 (reference PPO; seeds 11-20 added after the hit, decided then)"
+    assert "| above PPO beyond noise | 1 | A-v0 (reference PPO) | 1 | " + b + " |" in lines
+    assert "| within noise | 2 |  | 1 |  |" in lines
+    assert "| below PPO beyond noise | 1 | C-v0 (paper's settings) | 1 | C-v0 (paper's settings) |" in lines
+    assert f"Seeds were extended after a look at n = 10 in {b}:" in lines[-1]
+    short = report_cells.count_section([(*cells[1][:2], D(1, -1, 3, 10, 10), cells[1][3])])
+    assert "Seeds were extended" not in short[-1] and "B-v0 (reference PPO) |" in "\n".join(short)
 
 
 def test_readme_gets_the_short_verdict_between_its_markers(tmp_path, monkeypatch):
@@ -349,8 +379,8 @@ def test_readme_gets_the_short_verdict_between_its_markers(tmp_path, monkeypatch
         "| Acrobot-v1 | +13.26 [9.52, 17.00] | +0.00 [-6.08, 6.08] (n = 2, 2) | +0.00 [-6.08, 6.08] (n = 2, 2) | "
         "no difference in either setting |\n\n"
         "Over every CAPO − PPO cell held (3: the paper's grid in both settings and MuJoCo): CAPO above PPO beyond noise in 1, "
-        "within noise in 2, below in 0; chance alone would put about 0.2 outside noise, half each way (RESULTS.md, "
-        '"Every CAPO − PPO cell, counted").\n'
+        "within noise in 2, below in 0; chance alone would put about 0.08 on each side, 1 or more above with "
+        'probability 0.07 (RESULTS.md, "Every CAPO − PPO cell, counted").\n'
         f"{report_verdict.README_END}\nafter\n"
     )
     project_readme = (ROOT / "README.md").read_bytes()
@@ -583,7 +613,8 @@ def test_mujoco_part_by_hand_apart_from_the_papers_tables(tmp_path):
     )
     assert (
         "Over every CAPO − PPO cell held (2: the paper's grid in both settings and MuJoCo): CAPO above PPO beyond noise in 1, "
-        "within noise in 1, below in 0; chance alone would put about 0.1 outside noise"
+        "within noise in 1, below in 0; chance alone would put about 0.05 on each side, 1 or more above with "
+        "probability 0.05"
     ) in readme
     # the batch-mean control, as high as CAPO: said in the paragraph and the README row
     for seed, extra in ((1, 0.0), (2, 10.0), (3, 20.0)):
@@ -632,7 +663,8 @@ def test_halfcheetah_paragraph_says_whether_its_difference_stands_and_which_half
     )
     a, b = report_stats.welch_ci(np.array(hi * 5), np.array(lo * 5))
     assert (
-        f"At seeds 1-10 alone CAPO − PPO was +10.00 [{a:.2f}, {b:.2f}] (n = 10, 10): beyond noise; at n = 12 it holds."
+        f"At seeds 1-10 alone CAPO − PPO was +10.00 [{a:.2f}, {b:.2f}] (n = 10, 10): beyond noise; at n = 12 it holds "
+        "(seeds 11-20 were added after the hit, decided then)."
         in text
     )
     a, b = report_stats.welch_ci(np.array(hi * 5), np.array(lo * 6))

@@ -1,0 +1,214 @@
+"""Humanoid-v4, the one cell where CAPO beats PPO in both measures (issue 42): whether packing seeds into one process
+is neutral (the packed store against the one-seed-per-process cells), what the gain is made of (episode length and
+reward per step, omega and eps_t over training), and its figure."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+from report_cells import Difference, Scored, difference, fmt, interval, load, seed_list
+from report_figures import draw_curves, save
+from report_store import BEYOND_ARMS, ROOT
+
+if TYPE_CHECKING:
+    from report import Args
+
+GAIN_ENV = "Humanoid-v4"
+GAIN_ARMS = ("ppo+ref", "capo+ref", "capo-batch-mean+ref")
+POINTS = (0.1, 0.4, 0.7, 1.0)  # shares of the budget at which omega and eps_t are read
+
+
+def paired(a: dict[int, float], b: dict[int, float]) -> Difference | None:
+    """mean over the seeds both hold of a[s] - b[s], with the t interval of that mean; None below 2 shared seeds."""
+    from scipy import stats
+
+    d = np.array([a[s] - b[s] for s in sorted(a.keys() & b.keys()) if math.isfinite(a[s] - b[s])])
+    if len(d) < 2:
+        return None
+    half = stats.t.ppf(0.975, len(d) - 1) * d.std(ddof=1) / math.sqrt(len(d))
+    return Difference(float(d.mean()), float(d.mean() - half), float(d.mean() + half), len(d), len(d))
+
+
+def by_seed(s: Scored, env_id: str, arm: str, seeds=None) -> dict[int, float]:
+    return {k: s.finals[env_id, arm, k] for k in s.seeds(env_id, arm) if seeds is None or k in seeds}
+
+
+def packing(r: dict) -> int:
+    """How many seeds trained in the process that made this run (meta.process.seeds; 1 for an imported run)."""
+    return len(r["meta"].get("process", {}).get("seeds", [0]))
+
+
+def shown(path: Path) -> str:
+    """A path as the report names it: from the project's root where it lies inside it."""
+    return path.resolve().relative_to(ROOT).as_posix() if path.resolve().is_relative_to(ROOT) else str(path)
+
+
+def said(d: Difference | None) -> str:
+    if d is None:
+        return "too few seeds"
+    return f"{d.diff:+.2f} {interval(d.lo, d.hi)} (n = {d.n_a}{'' if d.n_a == d.n_b else f', {d.n_b}'})"
+
+
+def packing_section(args: Args, one: Scored) -> list[str]:
+    """Each arm's packed runs (args.packed_dir) against the same cell run one seed per process (the main store), Welch
+    over all of each and paired by seed; CAPO − PPO in each condition and the difference between the two conditions."""
+    lines = ["", "### Packing: seeds trained together against one seed per process", ""]
+    packed = (
+        load(dataclasses.replace(args, results_dir=args.packed_dir), args.beyond_envs)[1]
+        if args.packed_dir.is_dir()
+        else None
+    )
+    envs = [e for e in args.beyond_envs if packed and all(packed.seeds(e, a) for a in BEYOND_ARMS)]
+    if not envs:
+        return lines + [f"Not run yet (the packed runs go to `{shown(args.packed_dir)}`)."]
+    lines += [
+        "Seed s of a process that trains K seeds together is meant to be an equally valid run of the same algorithm: "
+        "its initial parameters, environments and update are its single run's (`tests/test_seeds.py` checks the "
+        "update step by step for K = 1, 2, 5), only its random stream is shared with the process. Here the same "
+        f"seeds are trained again packed, into a store of their own (`{shown(args.packed_dir)}`), "
+        "and held against the cells run one seed per process: per arm over all seeds of each (Welch) and paired by "
+        "seed (packed − one per process on the seeds both hold, t interval); then CAPO − PPO in each condition on the "
+        "packed seeds, and how much packing moves it (paired by seed).",
+        "",
+        "| environment | arm | packed (seeds per process) | one per process | packed − one, Welch 95% | paired by seed | identical seeds |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    verdicts = []
+    for env_id in envs:
+        solo = {a: [k for k in one.seeds(env_id, a) if packing(one.runs[env_id, a, k]) == 1] for a in BEYOND_ARMS}
+        moved = []
+        for arm in BEYOND_ARMS:
+            p, o = by_seed(packed, env_id, arm), by_seed(one, env_id, arm, solo[arm])
+            w, pd = difference(list(p.values()), list(o.values())), paired(p, o)
+            same = sum(
+                packed.runs[env_id, arm, k]["returns"] == one.runs[env_id, arm, k]["returns"]
+                for k in p.keys() & o.keys()
+            )
+            ks = sorted({packing(packed.runs[env_id, arm, k]) for k in p})
+            lines.append(
+                f"| {env_id} | {arm} | {fmt(np.mean(list(p.values())))} (n = {len(p)}, seeds {seed_list(sorted(p))}, "
+                f"K = {', '.join(map(str, ks))}) | {fmt(np.mean(list(o.values())))} (n = {len(o)}) | {said(w)} | "
+                f"{said(pd)} | {same} of {len(p.keys() & o.keys())} |"
+            )
+            moved += [f"{arm} ({how})" for how, d in (("Welch", w), ("paired", pd)) if d is not None and d.direction]
+        seeds = set(packed.seeds(env_id, "capo+ref")) & set(packed.seeds(env_id, "ppo+ref"))
+        cp = {c: by_seed(packed, env_id, c, seeds) for c in ("capo+ref", "ppo+ref")}
+        co = {c: by_seed(one, env_id, c, seeds & set(solo[c])) for c in ("capo+ref", "ppo+ref")}
+        gap_p = paired(cp["capo+ref"], cp["ppo+ref"])
+        gap_o = paired(co["capo+ref"], co["ppo+ref"])
+        both = seeds & set(solo["capo+ref"]) & set(solo["ppo+ref"])
+        shift = paired(
+            {k: cp["capo+ref"][k] - cp["ppo+ref"][k] for k in both},
+            {k: co["capo+ref"][k] - co["ppo+ref"][k] for k in both},
+        )
+        verdict = (
+            f"no arm's packed runs differ from its one-per-process runs beyond noise, and packing moves CAPO − PPO by {said(shift)}, "
+            + ("within noise" if shift is None or not shift.direction else "beyond noise")
+            if not moved and (shift is None or not shift.direction)
+            else f"packing differs beyond noise in {', '.join(moved) or 'CAPO − PPO'} (CAPO − PPO moved by {said(shift)})"
+        )
+        verdicts.append(verdict)
+        lines += [
+            "",
+            f"**{env_id}.** CAPO − PPO paired by seed on seeds {seed_list(sorted(seeds))}: packed {said(gap_p)}; one seed per "
+            f"process {said(gap_o)}. On this evidence {verdict}. The intervals are wide at these n: a difference smaller than "
+            "their half-width would not show.",
+        ]
+    return lines
+
+
+def episode_shape(r: dict, final_fraction: float) -> tuple[float, float]:
+    """A one-env run's final-stage mean episode length and reward per step: with one env, consecutive episode ends
+    are an episode apart, so an episode's length is its end step minus the previous end step."""
+    steps, returns = np.array(r["returns"], dtype=float).reshape(-1, 2).T
+    lengths = np.diff(np.concatenate([[0.0], steps]))
+    last = steps > (1 - final_fraction) * r["meta"]["args"]["total_timesteps"]
+    return float(lengths[last].mean()), float((returns[last] / lengths[last]).mean())
+
+
+def mechanism_at(r: dict, share: float) -> tuple[float, float]:
+    """(mean omega, mean eps_t) of the iteration at `share` of the budget (read_events' columns: step, omega_mean,
+    omega_std, eps_mean)."""
+    rows = np.array(r["mechanism"]["rows"], dtype=float)
+    i = int(np.argmin(np.abs(rows[:, 0] - share * r["meta"]["args"]["total_timesteps"])))
+    return float(rows[i, 1]), float(rows[i, 3])
+
+
+def gain_section(args: Args, s: Scored) -> list[str]:
+    """What the Humanoid-v4 gain is made of, from what the store records: episodes' length and reward per step in the
+    final stage per arm, and omega and eps_t over training on every MuJoCo body."""
+    lines = ["", f"### What the {GAIN_ENV} gain is made of", ""]
+    one_env = {
+        (e, a): [k for k in s.seeds(e, a) if s.runs[e, a, k]["meta"]["args"].get("num_envs") == 1]
+        for e in args.beyond_envs
+        for a in GAIN_ARMS
+    }
+    lines += [
+        "Final-stage episodes (those ending in the last 30% of the budget, the final-stage return's): mean length and "
+        "mean reward per step (return / length), seed-mean ± sample std over seeds. A higher return from longer "
+        "episodes at the same reward per step means the policy falls less often, not that it moves better.",
+        "",
+        "| environment | arm | episode length | reward per step | seeds |",
+        "|---|---|---|---|---|",
+    ]
+    for env_id in args.beyond_envs:
+        for arm in GAIN_ARMS:
+            if not one_env[env_id, arm]:
+                continue
+            shape = np.array([episode_shape(s.runs[env_id, arm, k], args.final_fraction) for k in one_env[env_id, arm]])
+            sd = shape.std(0, ddof=1) if len(shape) > 1 else np.full(2, np.nan)
+            lines.append(
+                f"| {env_id} | {arm} | {shape[:, 0].mean():.1f} ± {sd[0]:.1f} | {shape[:, 1].mean():.3f} ± {sd[1]:.3f} | "
+                f"{seed_list(one_env[env_id, arm])} |"
+            )
+    header = " | ".join(f"ω at {p:.0%}" for p in POINTS) + " | " + " | ".join(f"ε at {p:.0%}" for p in POINTS)
+    lines += [
+        "",
+        "CAPO's batch-mean ω and ε_t (the logged `capo/omega_mean`, `capo/eps_mean`) at shares of the budget, "
+        "seed-mean over `capo+ref`'s seeds, on every MuJoCo body: does CAPO's mechanism look different where it wins?",
+        "",
+        f"| environment | {header} | seeds |",
+        "|---|" + "---|" * (2 * len(POINTS) + 1),
+    ]
+    for env_id in args.beyond_envs:
+        seeds = [k for k in s.seeds(env_id, "capo+ref") if "mechanism" in s.runs[env_id, "capo+ref", k]]
+        if not seeds:
+            continue
+        at = np.array([[mechanism_at(s.runs[env_id, "capo+ref", k], p) for p in POINTS] for k in seeds]).mean(0)
+        lines.append(
+            f"| {env_id} | "
+            + " | ".join(f"{x:.3f}" for x in at[:, 0])
+            + " | "
+            + " | ".join(f"{x:.3f}" for x in at[:, 1])
+            + f" | {seed_list(seeds)} |"
+        )
+    if (GAIN_ENV, "capo+ref") in s.curves:
+        lines += [
+            "",
+            f"![{GAIN_ENV.lower()}_returns]("
+            + Path(os.path.relpath(args.figures_dir, args.out.parent)).as_posix()
+            + f"/{GAIN_ENV.lower()}_returns.png)",
+        ]
+    return lines
+
+
+def gain_figure(args: Args, s: Scored) -> Path | None:
+    """Humanoid-v4's learning curves of PPO, CAPO and its batch-mean control, seed-mean with ± std bands."""
+    arms = [(a, s.curves[GAIN_ENV, a]) for a in GAIN_ARMS if (GAIN_ENV, a) in s.curves]
+    if not arms:
+        return None
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7.0, 4.5))
+    draw_curves(ax, s.grids[GAIN_ENV], arms)
+    ax.set(title=f"{GAIN_ENV}: reference PPO, CAPO and its batch-mean control", ylabel="episodic return")
+    fig.tight_layout()
+    return save(args, fig, f"{GAIN_ENV.lower()}_returns.png")
