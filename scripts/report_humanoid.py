@@ -131,12 +131,12 @@ def episode_shape(r: dict, final_fraction: float) -> tuple[float, float]:
     return float(lengths[last].mean()), float((returns[last] / lengths[last]).mean())
 
 
-def mechanism_at(r: dict, share: float) -> tuple[float, float]:
-    """(mean omega, mean eps_t) of the iteration at `share` of the budget (read_events' columns: step, omega_mean,
-    omega_std, eps_mean)."""
+def mechanism_at(r: dict, share: float) -> tuple[float, float, float]:
+    """(mean omega, its std within the batch, mean eps_t) of the iteration nearest `share` of the budget (read_events'
+    columns: step, omega_mean, omega_std, eps_mean)."""
     rows = np.array(r["mechanism"]["rows"], dtype=float)
     i = int(np.argmin(np.abs(rows[:, 0] - share * r["meta"]["args"]["total_timesteps"])))
-    return float(rows[i, 1]), float(rows[i, 3])
+    return float(rows[i, 1]), float(rows[i, 2]), float(rows[i, 3])
 
 
 def gain_section(args: Args, s: Scored) -> list[str]:
@@ -148,6 +148,8 @@ def gain_section(args: Args, s: Scored) -> list[str]:
         for e in args.beyond_envs
         for a in GAIN_ARMS
     }
+    if not any(one_env.values()):
+        return lines + ["No one-env MuJoCo run yet."]
     lines += [
         "Final-stage episodes (those ending in the last 30% of the budget, the final-stage return's): mean length and "
         "mean reward per step (return / length), seed-mean ± sample std over seeds. A higher return from longer "
@@ -166,27 +168,71 @@ def gain_section(args: Args, s: Scored) -> list[str]:
                 f"| {env_id} | {arm} | {shape[:, 0].mean():.1f} ± {sd[0]:.1f} | {shape[:, 1].mean():.3f} ± {sd[1]:.3f} | "
                 f"{seed_list(one_env[env_id, arm])} |"
             )
+    shapes = {
+        a: np.array(
+            [episode_shape(s.runs[GAIN_ENV, a, k], args.final_fraction) for k in one_env.get((GAIN_ENV, a), [])]
+        )
+        for a in ("capo+ref", "ppo+ref")
+    }
+    if all(len(v) > 1 for v in shapes.values()):
+        c, p = shapes["capo+ref"], shapes["ppo+ref"]
+        length, per_step = difference(c[:, 0], p[:, 0]), difference(c[:, 1], p[:, 1])
+        reading = {
+            (
+                1,
+                0,
+            ): "CAPO's gain is longer episodes at a reward per step the seeds cannot tell apart: it falls less often",
+            (1, 1): "CAPO's episodes are both longer and better per step",
+            (0, 1): "CAPO's gain is reward per step, not episode length",
+            (0, 0): "neither episode length nor reward per step alone is told apart",
+        }.get((length.direction, per_step.direction), "the two parts pull apart")
+        lines += [
+            "",
+            f"On {GAIN_ENV}, CAPO − PPO in final-stage episode length {said(length)}, in reward per step {said(per_step)}: "
+            f"{reading}.",
+        ]
     header = " | ".join(f"ω at {p:.0%}" for p in POINTS) + " | " + " | ".join(f"ε at {p:.0%}" for p in POINTS)
     lines += [
         "",
-        "CAPO's batch-mean ω and ε_t (the logged `capo/omega_mean`, `capo/eps_mean`) at shares of the budget, "
-        "seed-mean over `capo+ref`'s seeds, on every MuJoCo body: does CAPO's mechanism look different where it wins?",
+        "CAPO's ω and ε_t at shares of the budget, on every MuJoCo body: the batch's mean ω (and, in brackets, its std "
+        "over the batch's samples) and mean ε_t, as logged (`capo/omega_mean`, `capo/omega_std`, `capo/eps_mean`), "
+        "seed-mean over `capo+ref`'s seeds. Does CAPO's mechanism look different where it wins?",
         "",
         f"| environment | {header} | seeds |",
         "|---|" + "---|" * (2 * len(POINTS) + 1),
     ]
+    means = {}
     for env_id in args.beyond_envs:
         seeds = [k for k in s.seeds(env_id, "capo+ref") if "mechanism" in s.runs[env_id, "capo+ref", k]]
         if not seeds:
             continue
-        at = np.array([[mechanism_at(s.runs[env_id, "capo+ref", k], p) for p in POINTS] for k in seeds]).mean(0)
+        at = means[env_id] = np.array(
+            [[mechanism_at(s.runs[env_id, "capo+ref", k], p) for p in POINTS] for k in seeds]
+        ).mean(0)
         lines.append(
             f"| {env_id} | "
-            + " | ".join(f"{x:.3f}" for x in at[:, 0])
+            + " | ".join(f"{m:.3f} ({sd:.3f})" for m, sd in at[:, :2])
             + " | "
-            + " | ".join(f"{x:.3f}" for x in at[:, 1])
+            + " | ".join(f"{x:.3f}" for x in at[:, 2])
             + f" | {seed_list(seeds)} |"
         )
+    wins = {e for e in means if (d := s.difference(e, "capo+ref", "ppo+ref")) is not None and d.direction == 1}
+    rest = [means[e][:, 0] for e in means if e not in wins]
+    if GAIN_ENV in wins and rest:
+        lo, hi = min(x.min() for x in rest), max(x.max() for x in rest)
+        own = means[GAIN_ENV][:, 0]
+        inside = lo <= own.min() and own.max() <= hi
+        lines += [
+            "",
+            f"On {GAIN_ENV} the batch-mean ω runs {own.min():.3f}–{own.max():.3f} over these points, "
+            f"{'inside' if inside else 'outside'} the {lo:.3f}–{hi:.3f} of the bodies where CAPO does not beat PPO beyond "
+            f"noise ({', '.join(e for e in means if e not in wins)}): "
+            + (
+                "CAPO's average horizon and clip there are within what the other bodies get, so they alone do not set it apart."
+                if inside
+                else "its average horizon and clip differ from theirs."
+            ),
+        ]
     if (GAIN_ENV, "capo+ref") in s.curves:
         lines += [
             "",

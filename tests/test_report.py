@@ -664,8 +664,7 @@ def test_halfcheetah_paragraph_says_whether_its_difference_stands_and_which_half
     a, b = report_stats.welch_ci(np.array(hi * 5), np.array(lo * 5))
     assert (
         f"At seeds 1-10 alone CAPO − PPO was +10.00 [{a:.2f}, {b:.2f}] (n = 10, 10): beyond noise; at n = 12 it holds "
-        "(seeds 11-20 were added after the hit, decided then)."
-        in text
+        "(seeds 11-20 were added after the hit, decided then)." in text
     )
     a, b = report_stats.welch_ci(np.array(hi * 5), np.array(lo * 6))
     assert (
@@ -942,3 +941,66 @@ def test_report_sensitivity_and_reference_sections(tmp_path):
         and "| yes, lower |" in text
     )
     assert (tmp_path / "fig" / "sensitivity.png").stat().st_size > 1000
+
+
+# --- Humanoid-v4: packing, what the gain is made of (scripts/report_humanoid.py) ----------------------------
+import report_humanoid  # noqa: E402
+
+
+def test_episode_shape_reads_lengths_off_one_envs_episode_ends():
+    # one env: episodes end at steps 100, 250, 450, 800 -> lengths 100, 150, 200, 350; the final stage (after 700 of
+    # 1000) holds the last one only: length 350, return 700, 2.0 per step
+    r = {
+        "returns": [[100, 50.0], [250, 150.0], [450, 100.0], [800, 700.0]],
+        "meta": {"args": {"total_timesteps": 1000}},
+    }
+    assert report_humanoid.episode_shape(r, 0.3) == (350.0, 2.0)
+    # at the last 60% (after step 400): lengths 200, 350 -> 275; per step 0.5 and 2.0 -> 1.25
+    assert report_humanoid.episode_shape(r, 0.6) == (275.0, 1.25)
+
+
+def test_mechanism_is_read_at_the_iteration_nearest_each_share_of_the_budget():
+    rows = [[2048 * i, 0.1 * i, 0.3, 0.08 + 0.017 * i] for i in range(1, 6)]  # step, omega_mean, omega_std, eps_mean
+    r = {"mechanism": {"rows": rows}, "meta": {"args": {"total_timesteps": 10240}}}
+    assert report_humanoid.mechanism_at(r, 0.4) == pytest.approx((0.2, 0.3, 0.114))  # 4096 is nearest 4096
+    assert report_humanoid.mechanism_at(r, 0.25) == pytest.approx((0.1, 0.3, 0.097))  # 2560: 2048 is nearer than 4096
+    assert report_humanoid.mechanism_at(r, 1.0) == pytest.approx((0.5, 0.3, 0.165))
+
+
+def test_paired_difference_is_the_t_interval_of_the_per_seed_differences():
+    from scipy import stats
+
+    a, b = {1: 10.0, 2: 12.0, 3: 20.0, 9: 5.0}, {1: 8.0, 2: 11.0, 3: 14.0, 4: 0.0}  # seeds 1-3 shared: d = 2, 1, 6
+    d = report_humanoid.paired(a, b)
+    half = stats.t.ppf(0.975, 2) * np.std([2, 1, 6], ddof=1) / math.sqrt(3)
+    assert (d.diff, d.n_a) == (3.0, 3) and d.lo == pytest.approx(3 - half) and d.hi == pytest.approx(3 + half)
+    assert report_humanoid.paired({1: 1.0}, {1: 0.0}) is None
+
+
+def test_packing_section_holds_the_packed_store_against_the_one_seed_per_process_cells(tmp_path, monkeypatch):
+    monkeypatch.setattr(report_store, "BEYOND_SEEDS", {})
+    res, packed = tmp_path / "results", tmp_path / "packed"
+    write_scores(res, "CartPole-v1", "capo", [1, 2])
+    write_scores(res, "CartPole-v1", "ppo", [1, 2])
+    one, five = ({"process": {"seeds": s, "wall_time_s": 1.0}} for s in ([1], [1, 2, 3]))
+    # one seed per process: CAPO 20, 22, 24 and PPO 10, 11, 12; packed (3 per process): CAPO 21, 22, 26, PPO 10, 12, 12
+    for store, meta, capo, ppo in ((res, one, [20, 22, 24], [10, 11, 12]), (packed, five, [21, 22, 26], [10, 12, 12])):
+        write_scores(store, "Humanoid-v4", "capo+ref", capo, **meta)
+        write_scores(store, "Humanoid-v4", "ppo+ref", ppo, **meta)
+    text = run_report(tmp_path, beyond_envs=("Humanoid-v4",), packed_dir=packed)
+    part = section(text, "### Packing: seeds trained together")
+    lo, hi = report_stats.welch_ci(np.array([21.0, 22, 26]), np.array([20.0, 22, 24]))
+    t = report_humanoid.paired({1: 21, 2: 22, 3: 26}, {1: 20, 2: 22, 3: 24})  # d = 1, 0, 2
+    assert (
+        f"| Humanoid-v4 | capo+ref | 23.00 (n = 3, seeds 1-3, K = 3) | 22.00 (n = 3) | +1.00 [{lo:.2f}, {hi:.2f}] (n = 3) | "
+        f"+1.00 [{t.lo:.2f}, {t.hi:.2f}] (n = 3) | 1 of 3 |" in part  # seed 2 scored 22 in both: the same returns
+    )
+    # CAPO − PPO paired: packed 11, 10, 14 (11.67); one per process 10, 11, 12 (11); packing moves it by 1, -1, 2
+    shift = report_humanoid.paired({1: 11, 2: 10, 3: 14}, {1: 10, 2: 11, 3: 12})
+    assert "packed +11.67 [" in part and "one seed per process +11.00 [" in part
+    assert f"packing moves CAPO − PPO by +0.67 [{shift.lo:.2f}, {shift.hi:.2f}] (n = 3), within noise" in part
+    assert "no arm's packed runs differ from its one-per-process runs beyond noise" in part
+    # with no packed store the section says so
+    assert "Not run yet" in section(
+        run_report(tmp_path, beyond_envs=("Humanoid-v4",), packed_dir=tmp_path / "none"), "### Packing"
+    )
