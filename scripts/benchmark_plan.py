@@ -24,7 +24,16 @@ PAPER_ENVS = (
     "BipedalWalker-v3",
 )
 # beyond the paper (the mujoco extra): never in its tables or IQM
-MUJOCO_ENVS = ("Hopper-v4", "Walker2d-v4", "HalfCheetah-v4", "InvertedPendulum-v4", "Humanoid-v4", "Pusher-v5")
+MUJOCO_ENVS = (
+    "Hopper-v4",
+    "Walker2d-v4",
+    "HalfCheetah-v4",
+    "InvertedPendulum-v4",
+    "Humanoid-v4",
+    "Pusher-v5",
+    "Humanoid-v5",
+    "Ant-v4",
+)
 CONTINUOUS = {"MountainCarContinuous-v0", "LunarLanderContinuous-v3", "BipedalWalker-v3", *MUJOCO_ENVS}
 ALGOS = ("capo", "ppo", "a2c")
 # Ablation arms (scripts/ablations.sh): CAPO with one switch thrown; each uses CAPO's presets.

@@ -24,6 +24,18 @@ python scripts/benchmark.py --envs InvertedPendulum-v4 --algos capo-batch-mean+r
 python scripts/benchmark.py --envs HalfCheetah-v4 --algos ppo+ref capo+ref capo-batch-mean+ref --seeds 11 12 13 14 15 16 17 18 19 20 "$@"
 python scripts/benchmark.py --envs HalfCheetah-v4 --algos capo-adv-only+ref capo-clip-only+ref capo-shuffled+ref --seeds "${seeds10[@]}" "$@"
 python scripts/benchmark.py --envs Humanoid-v4 --algos ppo+ref capo+ref --seeds "${seeds10[@]}" "$@"
+# issue 42, in its order. First whether packing seeds is neutral for CAPO: Humanoid-v4's seeds 1-10 again, 5 seeds per
+# process (scripts/packing_speed.py: 9.89 runs an hour at 5 x 2 workers against 6.19 at one seed per process), into a
+# store of their own that RESULTS.md holds against the one-seed-per-process cells. Then seeds 11-20 one per process,
+# as 1-10 ran (planned at n = 10, before any of them); the batch-mean control; Humanoid-v5 and Ant-v4; the two halves,
+# packed only if the packing check (RESULTS.md, "Packing") finds packed and one-per-process runs alike.
+seeds20=(11 12 13 14 15 16 17 18 19 20)
+python scripts/benchmark.py --envs Humanoid-v4 --algos ppo+ref capo+ref --seeds "${seeds10[@]}" --seeds-per-process 5 \
+    --results-dir benchmark/packed "$@"
+python scripts/benchmark.py --envs Humanoid-v4 --algos ppo+ref capo+ref --seeds "${seeds20[@]}" --seeds-per-process 1 "$@"
+python scripts/benchmark.py --envs Humanoid-v4 --algos capo-batch-mean+ref --seeds "${seeds10[@]}" "${seeds20[@]}" --seeds-per-process 5 "$@"
+python scripts/benchmark.py --envs Humanoid-v5 Ant-v4 --algos ppo+ref capo+ref --seeds "${seeds10[@]}" --seeds-per-process 5 "$@"
+python scripts/benchmark.py --envs Humanoid-v4 --algos capo-adv-only+ref capo-clip-only+ref --seeds "${seeds10[@]}" --seeds-per-process 5 "$@"
 python scripts/report.py
 # omega against Monte Carlo truth, classic control and locomotion at reduced counts, with M = 32 continuations of each
 # sample (issue 34: bias and variance apart; M matches the MuJoCo rollouts, so E[estimate | s, a]'s noise is about A*'s).

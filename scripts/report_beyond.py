@@ -56,6 +56,21 @@ CLEANRL_OTHER_VERSION = {"Pusher-v5": "Pusher-v4, mujoco 2.x"}
 CLEANRL_SEEDS, CLEANRL_LAST_EPISODES = 3, 100
 
 
+# Where CleanRL's table has no row (read at vwxyzjn/cleanrl fe8d8a03 and DLR-RM/rl-baselines3-zoo 22e3ff24): why none
+NONE_PUBLISHED = {
+    "Humanoid-v5": "neither CleanRL's PPO tables nor RL Zoo's benchmark.md has any -v5 MuJoCo row",
+    "Ant-v4": "CleanRL's only Ant-v4 PPO figure, on its RPO page, is at 8M steps; RL Zoo's at 1M is Ant-v3, one agent",
+}
+
+
+def published(env_id: str) -> str:
+    """CleanRL's published figure for env_id as mean ± population std, or that there is none for this version."""
+    if env_id not in CLEANRL_MUJOCO:
+        return "none published for this version"
+    mean, std = CLEANRL_MUJOCO[env_id]
+    return f"{mean:.2f} ± {std:.2f}"
+
+
 def last_episodes_mean(r: dict, last: int = CLEANRL_LAST_EPISODES) -> float:
     """Open RL Benchmark's score of a run: the mean of its last `last` episodic returns (all of them if fewer)."""
     returns = [v for _, v in r["returns"]]
@@ -66,7 +81,7 @@ def beyond_anchor(s: Scored, env_id: str) -> tuple[np.ndarray, Difference | None
     """ppo+ref by CleanRL's table metric, and ours − CleanRL's published mean with Welch's interval (its population std
     made a sample std at n = 3)."""
     ours = finite([last_episodes_mean(s.runs[env_id, "ppo+ref", seed]) for seed in s.seeds(env_id, "ppo+ref")])
-    if len(ours) < 2:
+    if len(ours) < 2 or env_id not in CLEANRL_MUJOCO:
         return ours, None
     mean, pop_std = CLEANRL_MUJOCO[env_id]
     std = pop_std * math.sqrt(CLEANRL_SEEDS / (CLEANRL_SEEDS - 1))
@@ -129,7 +144,11 @@ def beyond_paragraph(args: Args, s: Scored, env_id: str) -> str:
     if env_id in BEYOND_ABLATIONS:
         text.append(halves_text(args, s, env_id, d))
     ours, anchor = beyond_anchor(s, env_id)
-    if anchor is not None:
+    if env_id not in CLEANRL_MUJOCO:
+        text.append(
+            f"No published PPO figure matches {env_id} at 1M steps ({NONE_PUBLISHED[env_id]}), so ours stands alone."
+        )
+    elif anchor is not None:
         text.append(
             f"Our PPO by CleanRL's metric is {ours.mean():.2f} against CleanRL's published {CLEANRL_MUJOCO[env_id][0]:.2f}"
             f"{f' (for {CLEANRL_OTHER_VERSION[env_id]}, another version)' if env_id in CLEANRL_OTHER_VERSION else ''}: "
@@ -211,7 +230,8 @@ def beyond_section(args: Args, s: Scored, stale: dict) -> list[str]:
         "The paper says CAPO's advantage is largest in high-dimensional locomotion; it reports no MuJoCo result. Here "
         f"{', '.join(args.beyond_envs)} (gymnasium's -v4, the versions of CleanRL's published table, but Pusher-v5: gymnasium refuses Pusher-v4 under "
         "mujoco 3, and CleanRL's Pusher-v4 figure, made under mujoco 2.x, is set beside it as another version; "
-        '`pip install -e ".[mujoco]"`) '
+        "Humanoid-v5 and Ant-v4 ask how far Humanoid-v4's result reaches, to the maintained version of the same task "
+        'and to another high-dimensional body; `pip install -e ".[mujoco]"`) '
         "at 1M steps under the reference PPO only (`ppo+ref`, `capo+ref`: CleanRL's `ppo_continuous_action.py` "
         "settings for both, `[env.ref]` of the presets), same seeds. These environments never enter the paper's "
         "tables, its IQM or the sections above.",
@@ -274,13 +294,12 @@ def beyond_section(args: Args, s: Scored, stale: dict) -> list[str]:
     ]
     for env_id in args.beyond_envs:
         ours, anchor = beyond_anchor(s, env_id)
-        mean, std = CLEANRL_MUJOCO[env_id]
         verdict = "" if anchor is None else {1: "yes, higher", -1: "yes, lower", 0: "no"}[anchor.direction]
         # np.std: ddof 0, as CleanRL's
         ours_text = f"{ours.mean():.2f} ± {ours.std():.2f} (n={len(ours)})" if len(ours) else "not run"
         other = f" ({CLEANRL_OTHER_VERSION[env_id]}: another version)" if env_id in CLEANRL_OTHER_VERSION else ""
         lines.append(
-            f"| {env_id} | {mean:.2f} ± {std:.2f}{other} | {ours_text} | "
+            f"| {env_id} | {published(env_id)}{other} | {ours_text} | "
             f"{'' if anchor is None else f'{anchor.diff:+.2f}'} | {'' if anchor is None else f'{interval(anchor.lo, anchor.hi)} (n={anchor.n_a}, 3)'} | {verdict} |"
         )
     n = {e: BEYOND_SEEDS.get(e, 10) for e in args.beyond_envs}
@@ -332,13 +351,12 @@ def beyond_readme_rows(args: Args, s: Scored, stale: dict) -> list[str]:
     for env_id in args.beyond_envs:
         d = s.difference(env_id, "capo+ref", "ppo+ref")
         old = " stale" if stale_arms(s, stale, env_id, BEYOND_ARMS) else ""
-        mean, std = CLEANRL_MUJOCO[env_id]
         other = f" ({CLEANRL_OTHER_VERSION[env_id]})" if env_id in CLEANRL_OTHER_VERSION else ""
         ours, anchor = beyond_anchor(s, env_id)
         ours_text = f"{ours.mean():.2f} ± {ours.std():.2f} (n = {len(ours)})" if len(ours) else "not run"
         if anchor is not None:
             ours_text += {1: ", above it", -1: ", below it", 0: ", within noise of it"}[anchor.direction]
-        head = f"| {env_id} | {mean:.2f} ± {std:.2f}{other} | {ours_text} |"
+        head = f"| {env_id} | {published(env_id)}{other} | {ours_text} |"
         if d is None:
             rows.append(f"{head} {s.why_not_compared(env_id, 'capo+ref', 'ppo+ref')} | not measured yet |")
             continue

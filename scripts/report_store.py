@@ -6,7 +6,7 @@ import re
 import sys
 from pathlib import Path
 
-from benchmark_plan import PAPER_ENVS  # the runner's: one list of the paper's environments
+from benchmark_plan import MUJOCO_ENVS, PAPER_ENVS  # the runner's: one list of each
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -55,7 +55,7 @@ RL_ZOO_PPO = {
 
 
 # Beyond the paper (issue 25): MuJoCo locomotion under the reference PPO only, never in the paper's tables or its IQM.
-BEYOND_ENVS = ("Hopper-v4", "Walker2d-v4", "HalfCheetah-v4", "InvertedPendulum-v4", "Humanoid-v4", "Pusher-v5")
+BEYOND_ENVS = MUJOCO_ENVS
 
 
 BEYOND_ARMS = ("ppo+ref", "capo+ref")

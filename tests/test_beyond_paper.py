@@ -16,7 +16,16 @@ import benchmark_store  # noqa: E402
 
 import benchmark  # noqa: E402
 
-MUJOCO = ("Hopper-v4", "Walker2d-v4", "HalfCheetah-v4", "InvertedPendulum-v4", "Humanoid-v4", "Pusher-v5")
+MUJOCO = (
+    "Hopper-v4",
+    "Walker2d-v4",
+    "HalfCheetah-v4",
+    "InvertedPendulum-v4",
+    "Humanoid-v4",
+    "Pusher-v5",
+    "Humanoid-v5",
+    "Ant-v4",
+)
 
 
 def python(*argv, cwd=None, timeout=600):
@@ -93,7 +102,7 @@ def test_the_mujoco_presets_are_cleanrls_continuous_ppo():
         args = benchmark_store.full_args(run)
         assert {k: args[k] for k in cleanrl} == cleanrl, run.name
         assert benchmark.checkpoint_every(run.env_id, benchmark.Args()) == (
-            100_000 if run.env_id == "Humanoid-v4" else 200_000
+            100_000 if run.env_id.startswith("Humanoid") else 200_000
         )
     assert benchmark_plan.MUJOCO_ENVS == MUJOCO
     capo = benchmark_store.full_args(grid[1])
@@ -147,3 +156,12 @@ def test_an_environment_without_presets_is_kept_out_of_the_committed_store_and_a
         "error: --envs nosuchmodule:Thing-v0 cannot be made by gymnasium (ModuleNotFoundError"
     )
     assert "Traceback" not in r.stderr
+
+
+def test_every_mujoco_environment_has_a_published_figure_or_says_why_not():
+    sys.path.insert(0, str(ROOT / "scripts"))
+    import report_beyond
+    import report_store
+
+    published, none = set(report_beyond.CLEANRL_MUJOCO), set(report_beyond.NONE_PUBLISHED)
+    assert not published & none and published | none == set(report_store.BEYOND_ENVS) == set(MUJOCO)
