@@ -33,6 +33,12 @@ needs_mujoco = pytest.mark.skipif(
 )
 
 
+# --capture-video's test runs with the video extra (moviepy) and skips, saying why, without it
+needs_video = pytest.mark.skipif(
+    importlib.util.find_spec("moviepy") is None, reason='needs the video extra: pip install -e ".[video]"'
+)
+
+
 def script(name):
     return importlib.import_module(name)
 

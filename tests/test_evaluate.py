@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from conftest import script
+from conftest import needs_video, script
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "scripts"))
@@ -75,6 +75,7 @@ def cli(args, cwd):
     return subprocess.run([sys.executable, *args], capture_output=True, text=True, cwd=cwd, timeout=300)
 
 
+@needs_video
 def test_capture_video_writes_a_video(tmp_path):
     result = cli(
         [
