@@ -4,9 +4,10 @@
 
 For each packing KxW, W processes of K seeds each train at once (the sweep's command for the arm, one torch thread
 each), twice: for `short` and for `long` iterations per seed. The difference of the two wall times is the cost of the
-extra iterations alone (start-up, tracing and the final save cancel), so the figure is the steady speed a 1M-step
-run sees: aggregate steps per second over the W x K seeds, and runs per hour of the preset's budget. Packings are
-measured in turn, so their ratios compare like with like on one machine. A benchmark that prints figures, not a test.
+extra iterations alone (start-up, tracing and the final save cancel): aggregate steps per second over the W x K
+seeds at that point of training, and runs per hour of the preset's budget at that speed. Later iterations can be
+slower or faster (Humanoid's episodes lengthen), so only the packings' ratios carry over to whole runs. Packings are
+measured in turn, once each; repeat the command to see its noise. A benchmark that prints figures, not a test.
 """
 
 import json
@@ -48,13 +49,26 @@ def parse_packing(text: str) -> tuple[int, int]:
     return int(k), int(w)
 
 
-def timed(commands: list[list[str]]) -> float:
-    """Wall seconds until every command, started together, has finished; one sentence if one fails."""
+def timed(commands: list[list[str]], logs: Path) -> float:
+    """Wall seconds until every command, started together, has finished; if one fails, the others are stopped and
+    one sentence says which failed and how its log ends."""
     start = time.perf_counter()
-    procs = [subprocess.Popen(c, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True) for c in commands]
-    for c, p in zip(commands, procs):
-        if p.wait() != 0:
-            sys.exit(f"error: {' '.join(c[:4])} ... failed: {p.stderr.read().strip().splitlines()[-1:]}")
+    files = [open(logs / f"{i}.log", "w") for i in range(len(commands))]  # a pipe could fill and stall a child
+    procs = [subprocess.Popen(c, stdout=subprocess.DEVNULL, stderr=f) for c, f in zip(commands, files)]
+    try:
+        for i, p in enumerate(procs):
+            if p.wait() != 0:
+                last = (logs / f"{i}.log").read_text().strip().splitlines()[-1:] or ["(nothing)"]
+                sys.exit(
+                    f"error: {Path(commands[i][1]).name} exited with code {p.returncode}; its last line: {last[0]}"
+                )
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                p.kill()
+                p.wait()
+        for f in files:
+            f.close()
     return time.perf_counter() - start
 
 
@@ -71,7 +85,7 @@ def main(args: Args) -> list[dict]:
     budget, batch = values["total_timesteps"], values.get("num_envs", 1) * values.get("num_steps", 2048)
     script = ROOT / script_for(args.algo, args.env)
     rows = []
-    for k, w in map(parse_packing, args.packings):
+    for k, w in [parse_packing(p) for p in args.packings]:  # every packing checked before any is measured
         walls = {}
         with tempfile.TemporaryDirectory() as tmp:
             for n in (args.short, args.long):
@@ -81,7 +95,8 @@ def main(args: Args) -> list[dict]:
                         + ["--seed", str(1 + i * k), "--num-seeds", str(k), "--num-threads", "1"]
                         + ["--run-dir", tmp, "--run-name", f"p{n}_{i}_{{seed}}"]
                         for i in range(w)
-                    ]
+                    ],
+                    Path(tmp),
                 )
         sps = k * w * (args.long - args.short) * batch / (walls[args.long] - walls[args.short])
         rows.append(

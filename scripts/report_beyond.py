@@ -146,7 +146,7 @@ def beyond_paragraph(args: Args, s: Scored, env_id: str) -> str:
     ours, anchor = beyond_anchor(s, env_id)
     if env_id not in CLEANRL_MUJOCO:
         text.append(
-            f"No published PPO figure matches {env_id} at 1M steps ({NONE_PUBLISHED[env_id]}), so ours stands alone."
+            f"No published PPO figure matches {env_id} at 1M steps ({NONE_PUBLISHED.get(env_id, 'none known')}), so ours stands alone."
         )
     elif anchor is not None:
         text.append(

@@ -192,8 +192,8 @@ def count_section(cells: list[tuple[str, str, Difference, tuple | None]]) -> lis
         "count leans outside 0.5 more often than its nominal 5%."
         + (
             f" Seeds were extended after a look at n = 10 in {'; '.join(looked)}: that n was chosen after seeing the "
-            "cell's data, but only a hit was extended, so the extension could take a hit away and not add one; it does "
-            "not lift the count above its chance line."
+            "cell's data, but a cell is counted beyond noise at n = 20 only if it was beyond noise at n = 10 too, so "
+            "extending only hits keeps each cell's chance of a false hit at or below its test's level."
             if looked
             else ""
         ),

@@ -81,7 +81,7 @@ def packing_section(args: Args, one: Scored) -> list[str]:
     verdicts = []
     for env_id in envs:
         solo = {a: [k for k in one.seeds(env_id, a) if packing(one.runs[env_id, a, k]) == 1] for a in BEYOND_ARMS}
-        moved = []
+        moved, checks = [], []
         for arm in BEYOND_ARMS:
             p, o = by_seed(packed, env_id, arm), by_seed(one, env_id, arm, solo[arm])
             w, pd = difference(list(p.values()), list(o.values())), paired(p, o)
@@ -96,6 +96,7 @@ def packing_section(args: Args, one: Scored) -> list[str]:
                 f"{said(pd)} | {same} of {len(p.keys() & o.keys())} |"
             )
             moved += [f"{arm} ({how})" for how, d in (("Welch", w), ("paired", pd)) if d is not None and d.direction]
+            checks += [w, pd]
         seeds = set(packed.seeds(env_id, "capo+ref")) & set(packed.seeds(env_id, "ppo+ref"))
         cp = {c: by_seed(packed, env_id, c, seeds) for c in ("capo+ref", "ppo+ref")}
         co = {c: by_seed(one, env_id, c, seeds & set(solo[c])) for c in ("capo+ref", "ppo+ref")}
@@ -106,12 +107,20 @@ def packing_section(args: Args, one: Scored) -> list[str]:
             {k: cp["capo+ref"][k] - cp["ppo+ref"][k] for k in both},
             {k: co["capo+ref"][k] - co["ppo+ref"][k] for k in both},
         )
-        verdict = (
-            f"no arm's packed runs differ from its one-per-process runs beyond noise, and packing moves CAPO − PPO by {said(shift)}, "
-            + ("within noise" if shift is None or not shift.direction else "beyond noise")
-            if not moved and (shift is None or not shift.direction)
-            else f"packing differs beyond noise in {', '.join(moved) or 'CAPO − PPO'} (CAPO − PPO moved by {said(shift)})"
-        )
+        judged = [d for d in (*checks, shift) if d is not None]
+        if shift is None or len(judged) < len(checks) + 1:
+            verdict = "there are too few seeds to judge packing (each comparison needs 2 or more on both sides)"
+        elif not moved and not shift.direction:
+            verdict = (
+                f"no arm's packed runs differ from its one-per-process runs beyond noise, and packing moves CAPO − PPO "
+                f"by {said(shift)}, within noise"
+            )
+        else:
+            verdict = (
+                f"packing differs beyond noise in {', '.join(moved + ['CAPO − PPO'] * bool(shift.direction))} "
+                f"(CAPO − PPO moved by {said(shift)}); of these {len(judged)} separate 5% tests about "
+                f"{0.05 * len(judged):.2f} would exclude 0 by chance"
+            )
         verdicts.append(verdict)
         lines += [
             "",
@@ -124,9 +133,15 @@ def packing_section(args: Args, one: Scored) -> list[str]:
 
 def episode_shape(r: dict, final_fraction: float) -> tuple[float, float]:
     """A one-env run's final-stage mean episode length and reward per step: with one env, consecutive episode ends
-    are an episode apart, so an episode's length is its end step minus the previous end step."""
+    are an episode apart, so an episode's length is its end step minus the previous end step. A run resumed from a
+    checkpoint at step S (meta.process.resumed_from_step) restarted its env from a reset at S and dropped the episode
+    it was in: the first episode ending after S began at S."""
     steps, returns = np.array(r["returns"], dtype=float).reshape(-1, 2).T
-    lengths = np.diff(np.concatenate([[0.0], steps]))
+    starts = np.concatenate([[0.0], steps[:-1]])
+    resumed = r["meta"].get("process", {}).get("resumed_from_step")
+    if resumed is not None:
+        starts = np.where((starts <= resumed) & (steps > resumed), float(resumed), starts)
+    lengths = steps - starts
     last = steps > (1 - final_fraction) * r["meta"]["args"]["total_timesteps"]
     return float(lengths[last].mean()), float((returns[last] / lengths[last]).mean())
 
@@ -151,7 +166,7 @@ def gain_section(args: Args, s: Scored) -> list[str]:
     if not any(one_env.values()):
         return lines + ["No one-env MuJoCo run yet."]
     lines += [
-        "Final-stage episodes (those ending in the last 30% of the budget, the final-stage return's): mean length and "
+        f"Final-stage episodes (those ending in the last {args.final_fraction:.0%} of the budget, the final-stage return's): mean length and "
         "mean reward per step (return / length), seed-mean ± sample std over seeds. A higher return from longer "
         "episodes at the same reward per step means the policy falls less often, not that it moves better.",
         "",
@@ -177,15 +192,17 @@ def gain_section(args: Args, s: Scored) -> list[str]:
     if all(len(v) > 1 for v in shapes.values()):
         c, p = shapes["capo+ref"], shapes["ppo+ref"]
         length, per_step = difference(c[:, 0], p[:, 0]), difference(c[:, 1], p[:, 1])
-        reading = {
-            (
-                1,
-                0,
-            ): "CAPO's gain is longer episodes at a reward per step the seeds cannot tell apart: it falls less often",
-            (1, 1): "CAPO's episodes are both longer and better per step",
-            (0, 1): "CAPO's gain is reward per step, not episode length",
-            (0, 0): "neither episode length nor reward per step alone is told apart",
-        }.get((length.direction, per_step.direction), "the two parts pull apart")
+        win = s.difference(GAIN_ENV, "capo+ref", "ppo+ref")
+        words = {1: "longer", -1: "shorter", 0: "not told apart in length"}, {1: "more", -1: "less", 0: "the same"}
+        reading = (
+            f"CAPO's episodes are {words[0][length.direction]}, with {words[1][per_step.direction]} reward per step "
+            + ("as far as the seeds can tell" if per_step.direction == 0 else "beyond noise")
+            + (
+                ": where CAPO wins, it falls less often"
+                if win is not None and win.direction == 1 and length.direction == 1 and per_step.direction == 0
+                else ""
+            )
+        )
         lines += [
             "",
             f"On {GAIN_ENV}, CAPO − PPO in final-stage episode length {said(length)}, in reward per step {said(per_step)}: "

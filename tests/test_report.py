@@ -957,6 +957,10 @@ def test_episode_shape_reads_lengths_off_one_envs_episode_ends():
     assert report_humanoid.episode_shape(r, 0.3) == (350.0, 2.0)
     # at the last 60% (after step 400): lengths 200, 350 -> 275; per step 0.5 and 2.0 -> 1.25
     assert report_humanoid.episode_shape(r, 0.6) == (275.0, 1.25)
+    # resumed from a checkpoint at step 600: the env restarted at 600, so the episode ending at 800 is 200 steps long
+    r["meta"]["process"] = {"resumed_from_step": 600}
+    assert report_humanoid.episode_shape(r, 0.3) == (200.0, 3.5)
+    assert report_humanoid.episode_shape(r, 0.6) == (200.0, 0.5 * 0.5 + 0.5 * 3.5)
 
 
 def test_mechanism_is_read_at_the_iteration_nearest_each_share_of_the_budget():
@@ -1000,6 +1004,12 @@ def test_packing_section_holds_the_packed_store_against_the_one_seed_per_process
     assert "packed +11.67 [" in part and "one seed per process +11.00 [" in part
     assert f"packing moves CAPO − PPO by +0.67 [{shift.lo:.2f}, {shift.hi:.2f}] (n = 3), within noise" in part
     assert "no arm's packed runs differ from its one-per-process runs beyond noise" in part
+    # one packed seed per arm: nothing can be judged, and the section says so instead of a verdict
+    for arm in ("capo+ref", "ppo+ref"):
+        for seed in (2, 3):
+            (packed / "Humanoid-v4" / arm / f"seed{seed}.json").unlink()
+    few = section(run_report(tmp_path, beyond_envs=("Humanoid-v4",), packed_dir=packed), "### Packing")
+    assert "there are too few seeds to judge packing" in few and "no arm's packed runs differ" not in few
     # with no packed store the section says so
     assert "Not run yet" in section(
         run_report(tmp_path, beyond_envs=("Humanoid-v4",), packed_dir=tmp_path / "none"), "### Packing"

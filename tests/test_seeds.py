@@ -374,21 +374,29 @@ def capo_path(m, mp, K):
     return rec
 
 
-PACKING_CASES = {  # the paper's settings, and the [env.ref] settings of the Humanoid-v4 cell (CleanRL's PPO)
+REF = dict(
+    truncation="terminal", clip_vloss=True, vf_coef=0.25, norm_adv_scope="minibatch", ent_coef=0.0, norm_stats="env"
+)
+PACKING_CASES = {  # the paper's settings, the [env.ref] settings of the Humanoid-v4 cell, and its batch-mean control
     "paper": dict(max_grad_norm=0.05),
-    "ref": dict(
-        truncation="terminal", clip_vloss=True, vf_coef=0.25, norm_adv_scope="minibatch", ent_coef=0.0, norm_stats="env"
-    ),
+    "ref": REF,
+    "batch-mean+ref": dict(REF, omega_source="batch-mean"),
+    "shuffled": dict(omega_source="shuffled"),
 }
+MECHANISM = ("capo/omega_mean", "capo/omega_std", "capo/eps_mean")
+LOSSES = ("losses/policy_loss", "losses/value_loss", "losses/entropy", "losses/clipfrac", "losses/grad_norm")
 
 
 @pytest.mark.parametrize("K", [1, 2, 5])
-@pytest.mark.parametrize("settings", ["paper", "ref"])
+@pytest.mark.parametrize("settings", list(PACKING_CASES))
 def test_a_k_seed_capo_update_is_each_seeds_single_seed_update(K, settings, tmp_path, monkeypatch):
-    """Seeds 4..4+K-1 trained together, then each alone on the batches and permutations its slice saw. omega, both
-    GAEs, the fused A and eps_t are the same numbers bit for bit (column-wise math over the same data); each
-    minibatch's loss and logged terms, each gradient norm, Adam's moments and the final parameters agree to float
-    tolerance (vmap and the traced graph may round differently; nothing else may differ)."""
+    """Seeds 4..4+K-1 trained together, then each alone on the batches and permutations its slice saw. The first
+    rollout's values and log-probabilities are each seed's own agent's; omega (after the ablation, per seed), both
+    GAEs, the fused A and eps_t are the same numbers bit for bit (column-wise math over the same data), and what each
+    seed logs of them agrees to float rounding (with the batch-mean ablation, a mean over a seed's columns of the
+    packed batch may round differently, so there they agree to float rounding too); each minibatch's loss and logged
+    terms, each gradient norm, Adam's moments and the final parameters agree to float tolerance (vmap and the traced
+    graph may round differently; nothing else may differ). K = 1 checks the replay itself."""
     n = 2
     m, args = make_args("capo_continuous", tmp_path / "together", num_seeds=K, seed=4, **PACKING_CASES[settings])
     args = dataclasses.replace(args, total_timesteps=3 * args.num_envs * args.num_steps)
@@ -398,6 +406,15 @@ def test_a_k_seed_capo_update_is_each_seeds_single_seed_update(K, settings, tmp_
         agents = m.main(args)
     iterations, steps = len(rec["batches"]), len(together["norms"])
     assert iterations == 3 and steps == 3 * args.update_epochs * args.num_minibatches == len(together["losses"])
+    first = rec["batches"][0]
+    for k, initial in enumerate(rec["initial"]):  # the rollout acted with each seed's own agent
+        agent = m.Agent(3, 1)
+        agent.load_state_dict(initial)
+        obs, actions = first["obs"][:, k * n : (k + 1) * n], first["actions"][:, k * n : (k + 1) * n]
+        with torch.no_grad():
+            logprob, value = agent.log_prob(actions, agent.actor_mean(obs)), agent.get_value(obs)
+        torch.testing.assert_close(first["values"][:, k * n : (k + 1) * n], value, rtol=1e-5, atol=1e-6)
+        torch.testing.assert_close(first["logprobs"][:, k * n : (k + 1) * n], logprob, rtol=1e-5, atol=1e-5)
     for k in range(K):
         columns = slice(k * n, (k + 1) * n)
         batches = [{key: v[:, columns] for key, v in b.items()} for b in rec["batches"]]
@@ -405,14 +422,28 @@ def test_a_k_seed_capo_update_is_each_seeds_single_seed_update(K, settings, tmp_
             replaying(m, mp, batches, rec["perms"][k::K])
             alone = capo_path(m, mp, 1)
             [agent] = m.main(dataclasses.replace(args, num_seeds=1, seed=4 + k, run_dir=str(tmp_path / f"alone{k}")))
+        assert len(alone["path"]) == len(together["path"]) == iterations and len(alone["losses"]) == steps
         for i, (mine, its) in enumerate(zip(together["path"], alone["path"])):
             assert mine.keys() == its.keys() == {"A_s", "A_l", "omega", "A", "eps"}
             for key in mine:
-                assert torch.equal(mine[key][k], its[key][0]), f"seed {k}, iteration {i}: {key}"
+                if settings.startswith("batch-mean"):  # the mean of a strided column block may round differently
+                    torch.testing.assert_close(mine[key][k], its[key][0], rtol=1e-6, atol=1e-7)
+                else:
+                    assert torch.equal(mine[key][k], its[key][0]), f"seed {k}, iteration {i}: {key}"
         omega = together["path"][0]["omega"][k]
-        assert 0 <= omega.min() < omega.max() <= 1  # omega varies within a seed's batch
+        assert 0 <= omega.min() <= omega.max() <= 1 and (settings.startswith("batch-mean") or omega.min() < omega.max())
         for step, (mine, its) in enumerate(zip(together["losses"], alone["losses"])):
             torch.testing.assert_close(mine[k], its[0], rtol=1e-4, atol=1e-6, msg=f"seed {k}, loss of step {step}")
+        logged, own = (
+            read_scalars(tmp_path / "together" / f"run{4 + k}"),
+            read_scalars(tmp_path / f"alone{k}" / f"run{4 + k}"),
+        )
+        for tag in MECHANISM + LOSSES:  # each seed logs its own (a mean over a strided view may round differently)
+            assert [s for s, _ in logged[tag]] == [s for s, _ in own[tag]] and len(own[tag]) == iterations, (k, tag)
+        for tag in MECHANISM:
+            assert [v for _, v in logged[tag]] == pytest.approx([v for _, v in own[tag]], rel=1e-6, abs=1e-6), (k, tag)
+        for tag in LOSSES:
+            assert [v for _, v in logged[tag]] == pytest.approx([v for _, v in own[tag]], rel=1e-4, abs=1e-6), (k, tag)
         torch.testing.assert_close(
             torch.stack([x[k] for x in together["norms"]]), torch.cat(alone["norms"]), rtol=1e-4, atol=1e-7
         )
@@ -422,11 +453,30 @@ def test_a_k_seed_capo_update_is_each_seeds_single_seed_update(K, settings, tmp_
             assert int(mine["step"]) == int(its["step"]) == steps
             for moment in ("exp_avg", "exp_avg_sq"):
                 m_k = mine[moment][k] if K > 1 else mine[moment]
-                torch.testing.assert_close(m_k, its[moment], rtol=1e-3, atol=1e-9, msg=f"seed {k}: Adam's {moment}")
+                scale = its[moment].abs().max().item()  # relative to the tensor: entries near 0 carry rounding only
+                torch.testing.assert_close(m_k, its[moment], rtol=1e-3, atol=1e-4 * scale, msg=f"seed {k}: {moment}")
         for (key, a), b in zip(agent.state_dict().items(), agents[k].state_dict().values()):
             torch.testing.assert_close(b, a, rtol=1e-4, atol=1e-6, msg=f"seed {k}: {key}")
     if settings == "paper":  # the clip acts at every step (max_grad_norm 0.05)
         assert (torch.stack(together["norms"]) > args.max_grad_norm).all()
+    if settings == "batch-mean+ref":  # one omega per seed and iteration: its own batch's mean
+        omega = together["path"][0]["omega"]
+        assert all(torch.unique(omega[k]).numel() == 1 for k in range(K))
+        assert K == 1 or torch.unique(omega[:, 0, 0]).numel() > 1  # the seeds' means differ: one over all would show
+
+
+def test_bootstrap_values_of_a_few_envs_use_each_rows_own_seed():
+    """A time limit bootstraps from V(final obs) of the envs it cut, with their seeds' critics (Seeds.get_value with
+    `seed`): rows from seeds 3, 0, 4, 4, 1 of a 5-seed Seeds get each seed's own value."""
+    m = script("capo_continuous")
+    agents = [machinery.seeded(s, lambda: m.Agent(3, 1)) for s in range(5)]
+    seeds, x = m.Seeds(agents), torch.randn(5, 3)
+    rows = np.array([3, 0, 4, 4, 1])
+    with torch.no_grad():
+        got = seeds.get_value(x, rows)
+        want = torch.stack([agents[k].get_value(x[i : i + 1])[0] for i, k in enumerate(rows)])
+    torch.testing.assert_close(got, want, rtol=1e-6, atol=1e-7)
+    assert not torch.allclose(got[2], agents[0].get_value(x[2:3])[0].detach())  # the seeds' critics do differ
 
 
 def test_each_seeds_action_noise_is_its_own_standard_normal_stream(tmp_path, monkeypatch):
