@@ -122,11 +122,17 @@ def packing_section(args: Args, one: Scored) -> list[str]:
                 f"{0.05 * len(judged):.2f} would exclude 0 by chance"
             )
         verdicts.append(verdict)
+        processes = {
+            (a, tuple(r["meta"]["process"]["seeds"])): r["meta"]["process"]["wall_time_s"]
+            for (e, a, _), r in packed.runs.items()
+            if e == env_id and "wall_time_s" in r["meta"].get("process", {})
+        }
         lines += [
             "",
             f"**{env_id}.** CAPO − PPO paired by seed on seeds {seed_list(sorted(seeds))}: packed {said(gap_p)}; one seed per "
             f"process {said(gap_o)}. On this evidence {verdict}. The intervals are wide at these n: a difference smaller than "
-            "their half-width would not show.",
+            f"their half-width would not show. The packed runs took {len(processes)} processes, "
+            f"{sum(processes.values()) / 3600:.2f} core-hours (one torch thread each).",
         ]
     return lines
 

@@ -1004,6 +1004,7 @@ def test_packing_section_holds_the_packed_store_against_the_one_seed_per_process
     assert "packed +11.67 [" in part and "one seed per process +11.00 [" in part
     assert f"packing moves CAPO − PPO by +0.67 [{shift.lo:.2f}, {shift.hi:.2f}] (n = 3), within noise" in part
     assert "no arm's packed runs differ from its one-per-process runs beyond noise" in part
+    assert "The packed runs took 2 processes, 0.00 core-hours" in part  # one process per arm, 1 s each
     # one packed seed per arm: nothing can be judged, and the section says so instead of a verdict
     for arm in ("capo+ref", "ppo+ref"):
         for seed in (2, 3):
