@@ -98,6 +98,11 @@ def main(args: Args) -> list[dict]:
                     ],
                     Path(tmp),
                 )
+        if walls[args.long] <= walls[args.short]:
+            sys.exit(
+                f"error: {k}x{w}: {args.long} iterations took no longer than {args.short} ({walls[args.long]:.1f} s "
+                f"against {walls[args.short]:.1f} s): the machine's noise is larger than the work; raise --long."
+            )
         sps = k * w * (args.long - args.short) * batch / (walls[args.long] - walls[args.short])
         rows.append(
             dict(
