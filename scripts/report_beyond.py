@@ -118,7 +118,7 @@ def beyond_paragraph(args: Args, s: Scored, env_id: str) -> str:
     if early is not None:
         text.append(
             f"At seeds 1-10 alone CAPO − PPO was {early.diff:+.2f} {interval(early.lo, early.hi)} (n = {early.n_a}, "
-            f"{early.n_b}): {held(early, d)}{f' (seeds 11-20 were {look})' if look else ''}."
+            f"{early.n_b}): {held(early, d)}{f' (seeds 11-20 were {look}{in_so_far(env_id, d)})' if look else ''}."
         )
     elif look and d.n_a <= 10:
         text.append(f"Seeds 11-20 are to come ({look.replace('ran and reported', 'ran, to be reported')}).")
@@ -209,6 +209,12 @@ def halves_text(args: Args, s: Scored, env_id: str, d: Difference) -> str:
         f"{text} `capo-shuffled+ref` (omega permuted across the batch) − CAPO is {shuffled.diff:+.2f} "
         f"{interval(shuffled.lo, shuffled.hi)} (n = {shuffled.n_a}, {shuffled.n_b}): it {told[shuffled.direction]}."
     )
+
+
+def in_so_far(env_id: str, d: Difference) -> str:
+    """'; 11 of 20 in so far' while a cell's planned seeds are not all in, else nothing."""
+    target = BEYOND_SEEDS.get(env_id, 10)
+    return f"; {min(d.n_a, d.n_b)} of {target} in so far" if min(d.n_a, d.n_b) < target else ""
 
 
 def held(early: Difference, d: Difference) -> str:

@@ -664,7 +664,7 @@ def test_halfcheetah_paragraph_says_whether_its_difference_stands_and_which_half
     a, b = report_stats.welch_ci(np.array(hi * 5), np.array(lo * 5))
     assert (
         f"At seeds 1-10 alone CAPO − PPO was +10.00 [{a:.2f}, {b:.2f}] (n = 10, 10): beyond noise; at n = 12 it holds "
-        "(seeds 11-20 were added after the hit, decided then)." in text
+        "(seeds 11-20 were added after the hit, decided then; 12 of 20 in so far)." in text
     )
     a, b = report_stats.welch_ci(np.array(hi * 5), np.array(lo * 6))
     assert (
