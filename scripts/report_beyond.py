@@ -22,6 +22,7 @@ from report_cells import (
     mean_std,
     outcome,
     poi,
+    poi_side,
     poi_text,
     seed_list,
 )
@@ -121,20 +122,20 @@ def beyond_paragraph(args: Args, s: Scored, env_id: str) -> str:
             f"{early.n_b}): {held(early, d)}{f' (seeds 11-20 were {look}{in_so_far(env_id, d)})' if look else ''}."
         )
     elif look and d.n_a <= 10:
-        text.append(f"Seeds 11-20 are to come ({look.replace('ran and reported', 'ran, to be reported')}).")
+        text.append(f"Seeds 11-20 are to come ({look}).")
     if d.direction != 0 or env_id in BEYOND_ABLATIONS:
         control = s.difference(env_id, "capo+ref", "capo-batch-mean+ref")
         rank = poi(s, "capo+ref", "capo-batch-mean+ref", [env_id], args.bootstrap) if control else None
         meaning = f": {CONTROL_MEANING[control.direction]}" if control and d.direction == 1 else ""
         if control and d.direction == 0:
             edge = poi(s, "capo+ref", "ppo+ref", [env_id], args.bootstrap)
-            against = {side(edge): "on the same side", 0: "holds 0.5", -side(edge): "lies on the other side"}
+            against = {poi_side(edge): "on the same side", 0: "holds 0.5", -poi_side(edge): "lies on the other side"}
             meaning = (
                 ": with CAPO told from PPO by neither measure there is no difference for the per-sample omega to carry"
-                if side(edge) == 0
-                else f": only the rank measure separates CAPO from PPO (P(CAPO > PPO) {'above' if side(edge) == 1 else 'below'} "
-                f"0.5 beyond noise, the means within noise); P(CAPO > its batch-mean control) {against[side(rank)]}, so the "
-                f"per-sample omega {'is' if side(rank) == side(edge) else 'is not'} shown to make that difference rather "
+                if poi_side(edge) == 0
+                else f": only the rank measure separates CAPO from PPO (P(CAPO > PPO) {'above' if poi_side(edge) == 1 else 'below'} "
+                f"0.5 beyond noise, the means within noise); P(CAPO > its batch-mean control) {against[poi_side(rank)]}, so the "
+                f"per-sample omega {'is' if poi_side(rank) == poi_side(edge) else 'is not'} shown to make that difference rather "
                 "than its batch average"
             )
         text.append(
@@ -164,11 +165,6 @@ HALVES = (
 )
 
 
-def side(p: tuple[float, float, float]) -> int:
-    """Which side of 0.5 an interval of P(a > b) lies: 1 above, -1 below, 0 where it holds 0.5."""
-    return 1 if p[1] > 0.5 else -1 if p[2] < 0.5 else 0
-
-
 def halves_text(args: Args, s: Scored, env_id: str, d: Difference) -> str:
     """Which half of CAPO shows, on its own, what CAPO shows against PPO beyond noise: the difference of means where
     Welch's interval excludes 0, else P(CAPO > PPO) where its interval excludes 0.5; and omega shuffled across the batch."""
@@ -177,7 +173,7 @@ def halves_text(args: Args, s: Scored, env_id: str, d: Difference) -> str:
         why = [f"`{a}` {s.why_not_compared(env_id, a, 'ppo+ref')}" for a in missing]
         return f"Which half: not known yet ({'; '.join(why)})."
     rank = poi(s, "capo+ref", "ppo+ref", [env_id], args.bootstrap)
-    effect = "CAPO − PPO" if d.direction else "P(CAPO > PPO)" if side(rank) else None
+    effect = "CAPO − PPO" if d.direction else "P(CAPO > PPO)" if poi_side(rank) else None
     parts, shows = [], []
     for arm, what in HALVES:
         h, p = s.difference(env_id, arm, "ppo+ref"), poi(s, arm, "ppo+ref", [env_id], args.bootstrap)
@@ -185,7 +181,9 @@ def halves_text(args: Args, s: Scored, env_id: str, d: Difference) -> str:
             f"{what}, `{arm}` − PPO {h.diff:+.2f} {interval(h.lo, h.hi)} (n = {h.n_a}, {h.n_b}), "
             f"P(> PPO) {p[0]:.2f} {interval(p[1], p[2])}"
         )
-        if (d.direction and h.direction == d.direction) or (not d.direction and side(rank) and side(p) == side(rank)):
+        if (d.direction and h.direction == d.direction) or (
+            not d.direction and poi_side(rank) and poi_side(p) == poi_side(rank)
+        ):
             shows.append(arm)
     apart = "the halves are not compared with each other, and each has its own seeds against PPO's"
     if effect is None:

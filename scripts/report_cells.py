@@ -91,17 +91,22 @@ def chance_line(diffs: list[Difference]) -> str:
     n, up, down = len(diffs), sum(d.direction == 1 for d in diffs), sum(d.direction == -1 for d in diffs)
     k = up + down
     odds = f", and {k} or more would with probability {at_least(k, n, 0.05):.2f}" if k else ""
-    sides = " and ".join(
-        f"{c} or more {where} with probability {at_least(c, n, 0.025):.2f}"
-        for c, where in ((up, "above"), (down, "below"))
-        if c
-    )
+    sides = " and ".join(one_sided(up, down, n))
     return (
         f"Of {'these' if n != 1 else 'this'} {n} comparison{'s' * (n != 1)}, {k} exclude{'s' * (k == 1)} 0 ({up} with CAPO "
         f"higher, {down} lower). Each is a 5% test, so were CAPO and PPO alike everywhere about {0.05 * n:.2f} would "
         f"exclude 0 by chance{odds}. Each side alone is a 2.5% test: about {0.025 * n:.2f} would lie above by chance and "
         f"as many below{f', {sides}' if sides else ''}."
     )
+
+
+def one_sided(up: int, down: int, n: int) -> list[str]:
+    """For each side with cells on it, how likely chance alone puts that many or more there (each side a 2.5% test)."""
+    return [
+        f"{c} or more {where} with probability {at_least(c, n, 0.025):.2f}"
+        for c, where in ((up, "above"), (down, "below"))
+        if c
+    ]
 
 
 def at_least(k: int, n: int, p: float) -> float:
@@ -129,11 +134,7 @@ def every_cell(args, s: Scored, beyond: Scored) -> list[tuple[str, str, Differen
 def count_line(cells: list[tuple[str, str, Difference, tuple | None]]) -> str:
     """The count of every_cell in one sentence, for the README."""
     n, up, down = len(cells), sum(c[2].direction == 1 for c in cells), sum(c[2].direction == -1 for c in cells)
-    odds = "".join(
-        f", {k} or more {where} with probability {at_least(k, n, 0.025):.2f}"
-        for k, where in ((up, "above"), (down, "below"))
-        if k
-    )
+    odds = "".join(f", {x}" for x in one_sided(up, down, n))
     return (
         f"Over every CAPO − PPO cell held ({n}: the paper's grid in both settings and MuJoCo): CAPO above PPO beyond "
         f"noise in {up}, within noise in {n - up - down}, below in {down}; chance alone would put about {0.025 * n:.2f} "
@@ -164,9 +165,13 @@ def count_section(cells: list[tuple[str, str, Difference, tuple | None]]) -> lis
         return lines + ["No cell holds both arms yet."]
     n, up, down = len(cells), sum(c[2].direction == 1 for c in cells), sum(c[2].direction == -1 for c in cells)
 
+    def look(e: str, setting: str, d: Difference) -> str | None:
+        """How seeds 11-20 came to be added to this cell, once they are there."""
+        return EXTENDED_AFTER_LOOK.get(e) if setting == SETTINGS["+ref"] and d.n_a > 10 else None
+
     def named(e: str, setting: str, d: Difference) -> str:
-        look = EXTENDED_AFTER_LOOK.get(e) if setting == SETTINGS["+ref"] and d.n_a > 10 else None
-        return f"{e} ({setting}{f'; seeds 11-20 {look}' if look else ''})"
+        how = look(e, setting, d)
+        return f"{e} ({setting}{f'; seeds 11-20 {how}' if how else ''})"
 
     lines += ["| outcome | by the difference of means | which | by P(CAPO > PPO) | which |", "|---|---|---|---|---|"]
     for name, direction in (("above PPO beyond noise", 1), ("within noise", 0), ("below PPO beyond noise", -1)):
@@ -176,11 +181,7 @@ def count_section(cells: list[tuple[str, str, Difference, tuple | None]]) -> lis
             f"| {name} | {len(which)} | {', '.join(which) if direction else ''} | {len(by_rank)} | "
             f"{', '.join(by_rank) if direction else ''} |"
         )
-    looked = [
-        named(e, setting, d)
-        for e, setting, d, _ in cells
-        if setting == SETTINGS["+ref"] and d.n_a > 10 and e in EXTENDED_AFTER_LOOK
-    ]
+    looked = [named(e, setting, d) for e, setting, d, _ in cells if look(e, setting, d)]
     lines += [
         "",
         chance_line([c[2] for c in cells]),

@@ -8,15 +8,11 @@ import dataclasses
 import math
 import os
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 import numpy as np
 from report_cells import Difference, Scored, difference, fmt, interval, load, seed_list
 from report_figures import draw_curves, save
 from report_store import BEYOND_ARMS, ROOT
-
-if TYPE_CHECKING:
-    from report import Args
 
 GAIN_ENV = "Humanoid-v4"
 GAIN_ARMS = ("ppo+ref", "capo+ref", "capo-batch-mean+ref")
@@ -54,7 +50,7 @@ def said(d: Difference | None) -> str:
     return f"{d.diff:+.2f} {interval(d.lo, d.hi)} (n = {d.n_a}{'' if d.n_a == d.n_b else f', {d.n_b}'})"
 
 
-def packing_section(args: Args, one: Scored) -> list[str]:
+def packing_section(args, one: Scored) -> list[str]:
     """Each arm's packed runs (args.packed_dir) against the same cell run one seed per process (the main store), Welch
     over all of each and paired by seed; CAPO − PPO in each condition and the difference between the two conditions."""
     lines = ["", "### Packing: seeds trained together against one seed per process", ""]
@@ -160,7 +156,7 @@ def mechanism_at(r: dict, share: float) -> tuple[float, float, float]:
     return float(rows[i, 1]), float(rows[i, 2]), float(rows[i, 3])
 
 
-def gain_section(args: Args, s: Scored) -> list[str]:
+def gain_section(args, s: Scored) -> list[str]:
     """What the Humanoid-v4 gain is made of, from what the store records: episodes' length and reward per step in the
     final stage per arm, and omega and eps_t over training on every MuJoCo body."""
     lines = ["", f"### What the {GAIN_ENV} gain is made of", ""]
@@ -179,24 +175,19 @@ def gain_section(args: Args, s: Scored) -> list[str]:
         "| environment | arm | episode length | reward per step | seeds |",
         "|---|---|---|---|---|",
     ]
-    for env_id in args.beyond_envs:
-        for arm in GAIN_ARMS:
-            if not one_env[env_id, arm]:
-                continue
-            shape = np.array([episode_shape(s.runs[env_id, arm, k], args.final_fraction) for k in one_env[env_id, arm]])
-            sd = shape.std(0, ddof=1) if len(shape) > 1 else np.full(2, np.nan)
-            lines.append(
-                f"| {env_id} | {arm} | {shape[:, 0].mean():.1f} ± {sd[0]:.1f} | {shape[:, 1].mean():.3f} ± {sd[1]:.3f} | "
-                f"{seed_list(one_env[env_id, arm])} |"
-            )
     shapes = {
-        a: np.array(
-            [episode_shape(s.runs[GAIN_ENV, a, k], args.final_fraction) for k in one_env.get((GAIN_ENV, a), [])]
-        )
-        for a in ("capo+ref", "ppo+ref")
+        cell: np.array([episode_shape(s.runs[(*cell, k)], args.final_fraction) for k in seeds])
+        for cell, seeds in one_env.items()
+        if seeds
     }
-    if all(len(v) > 1 for v in shapes.values()):
-        c, p = shapes["capo+ref"], shapes["ppo+ref"]
+    for (env_id, arm), shape in shapes.items():
+        sd = shape.std(0, ddof=1) if len(shape) > 1 else np.full(2, np.nan)
+        lines.append(
+            f"| {env_id} | {arm} | {shape[:, 0].mean():.1f} ± {sd[0]:.1f} | {shape[:, 1].mean():.3f} ± {sd[1]:.3f} | "
+            f"{seed_list(one_env[env_id, arm])} |"
+        )
+    if all(len(shapes.get((GAIN_ENV, a), ())) > 1 for a in ("capo+ref", "ppo+ref")):
+        c, p = shapes[GAIN_ENV, "capo+ref"], shapes[GAIN_ENV, "ppo+ref"]
         length, per_step = difference(c[:, 0], p[:, 0]), difference(c[:, 1], p[:, 1])
         win = s.difference(GAIN_ENV, "capo+ref", "ppo+ref")
         words = {1: "longer", -1: "shorter", 0: "not told apart in length"}, {1: "more", -1: "less", 0: "the same"}
@@ -266,7 +257,7 @@ def gain_section(args: Args, s: Scored) -> list[str]:
     return lines
 
 
-def gain_figure(args: Args, s: Scored) -> Path | None:
+def gain_figure(args, s: Scored) -> Path | None:
     """Humanoid-v4's learning curves of PPO, CAPO and its batch-mean control, seed-mean with ± std bands."""
     arms = [(a, s.curves[GAIN_ENV, a]) for a in GAIN_ARMS if (GAIN_ENV, a) in s.curves]
     if not arms:

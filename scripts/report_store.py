@@ -65,7 +65,7 @@ BEYOND_SEEDS = {"HalfCheetah-v4": 20, "Humanoid-v4": 20}
 # Cells whose seeds 11-20 were added after seeds 1-10 showed CAPO - PPO beyond noise, and how that was decided
 EXTENDED_AFTER_LOOK = {
     "HalfCheetah-v4": "added after the hit, decided then",
-    "Humanoid-v4": "added after the hit, planned before any of them ran and reported whatever they give",
+    "Humanoid-v4": "added after the hit, planned before any of them ran, to be reported whatever they give",
 }
 BEYOND_ABLATIONS = {
     "HalfCheetah-v4": ("capo-adv-only+ref", "capo-clip-only+ref", "capo-shuffled+ref"),
