@@ -5,9 +5,11 @@ Defaults are Stable-Baselines3's A2C (n_steps 5, RMSprop, lr 7e-4, no advantage 
 RL Zoo's 8 environments for CartPole-v1; the networks, rollout and logging are those of the PPO and CAPO scripts.
     python a2c.py --env-id CartPole-v1
 Read top to bottom: Args, the Agents, the algorithm, the rollout loop (collect), main, then its own
-argument checks. What it shares with the other four scripts is in machinery.py: copy both to take it elsewhere.
+argument checks. What it shares with the other four scripts is in machinery.py (and, for many seeds per process and
+checkpoints, the harness.py it imports): copy the three to take it elsewhere.
 """
 
+import functools
 import os
 import random
 from dataclasses import dataclass
@@ -26,13 +28,16 @@ from machinery import (
     Stats,
     check,
     common_rules,
-    explained_variance,
     make_envs,
     resolve_env_id,
     seeded,
 )
 
 ETA = 1e-8
+ACTIONS = (
+    gym.spaces.Discrete,
+    gym.spaces.Box,
+)  # the action spaces this script takes (scripts/evaluate.py reads them too)
 LOG_SQRT_2PI = 0.5 * np.log(2 * np.pi)
 
 
@@ -211,6 +216,20 @@ def gae(deltas, episode_ends, gamma, lam):
 LOGGED = ("policy_loss", "value_loss", "entropy")  # what the loss logs, in its order
 
 
+def rollout_loss(args, logprob, entropy, newvalue, advantages, returns):
+    """One seed's loss on its n-step batch, and what is logged of it (LOGGED). With --num-seeds > 1 this is traced
+    once: args' values are constants of the trace, so a coefficient changed during training must come in as an input."""
+    if args.norm_adv:
+        advantages = (advantages - advantages.mean()) / (advantages.std() + ETA)
+    pg_loss = -(advantages * logprob).mean()
+    v_loss = ((newvalue - returns) ** 2).mean()
+    entropy_loss = entropy.mean()
+    logged = dict(policy_loss=pg_loss, value_loss=v_loss, entropy=entropy_loss)
+    return pg_loss + args.vf_coef * v_loss - args.ent_coef * entropy_loss, torch.stack(
+        [logged[n] for n in LOGGED]
+    ).detach()
+
+
 def collect(rollout: Rollout, agent):
     """The rollout loop: num_steps steps of every env under `agent` (a Seeds), normalising as it goes (machinery's
     Rollout keeps the statistics and the env state between calls). Returns the batch as a dict of (num_steps, num_envs)
@@ -274,15 +293,21 @@ def main(args: Args) -> list[nn.Module]:
     batch_size = args.num_envs * args.num_steps
     num_iterations = args.total_timesteps // batch_size
     exp = Experiment(args, env_id, os.path.basename(__file__))  # run names, writers, checkpoints, failed seeds
-    K = len(exp.seeds)
 
     random.seed(args.seed)
     np.random.seed(args.seed)
     torch.manual_seed(args.seed)
     torch.set_num_threads(args.num_threads)
 
-    envs = make_envs(env_id, args.num_envs, exp.video_dir, args.env_backend, exp.seeds)
-    rollout = Rollout(envs, args.num_steps, args.gamma, args.norm_obs, args.norm_reward, exp.seeds)
+    envs = make_envs(env_id, args.num_envs, exp.video_dir, args.env_backend, exp.seeds, ACTIONS)
+    rollout = Rollout(
+        envs,
+        seeds=exp.seeds,
+        num_steps=args.num_steps,
+        gamma=args.gamma,
+        norm_obs=args.norm_obs,
+        norm_reward=args.norm_reward,
+    )
     obs_dim, space = int(np.prod(envs.single_observation_space.shape)), envs.single_action_space
     if isinstance(space, gym.spaces.Discrete):
         # each seed starts as its single run
@@ -294,20 +319,7 @@ def main(args: Args) -> list[nn.Module]:
     )
     first_iteration, global_step = exp.start(agents, optimizer, rollout, num_iterations)
 
-    def rollout_loss(logprob, entropy, newvalue, advantages, returns):
-        """One seed's loss on its n-step batch, and what is logged of it (LOGGED). With --num-seeds > 1 this is traced
-        once: args' values are constants of the trace, so a coefficient changed during training must come in as an input."""
-        if args.norm_adv:
-            advantages = (advantages - advantages.mean()) / (advantages.std() + ETA)
-        pg_loss = -(advantages * logprob).mean()
-        v_loss = ((newvalue - returns) ** 2).mean()
-        entropy_loss = entropy.mean()
-        logged = dict(policy_loss=pg_loss, value_loss=v_loss, entropy=entropy_loss)
-        return pg_loss + args.vf_coef * v_loss - args.ent_coef * entropy_loss, torch.stack(
-            [logged[n] for n in LOGGED]
-        ).detach()
-
-    loss_per_seed = agents.per_seed(rollout_loss)
+    loss_per_seed = agents.per_seed(functools.partial(rollout_loss, args))
     for iteration in range(first_iteration, num_iterations + 1):
         # 1 - (iteration - 1) / num_iterations, unless resumed with a new budget
         frac = exp.lr_fraction(iteration, num_iterations)
@@ -327,7 +339,7 @@ def main(args: Args) -> list[nn.Module]:
         )
 
         # ALGO LOGIC: one gradient step on the whole n-step batch
-        stats = Stats(K, LOGGED)
+        stats = Stats(LOGGED)
         logprob, entropy, newvalue = agents.evaluate(b_obs, b_actions)
         loss, logged = loss_per_seed(logprob, entropy, newvalue, b_advantages, b_returns)
         exp.check_finite(loss, agents, iteration, global_step)  # a seed whose loss is not finite stops here
@@ -336,19 +348,9 @@ def main(args: Args) -> list[nn.Module]:
         grad_norm = agents.clip_grad_norm_(args.max_grad_norm)  # per seed, before clipping
         optimizer.step()
         stats.add(logged, grad_norm)
-        # seeds with non-finite parameters stop; stopped seeds stay frozen
-        exp.after_update(agents, iteration, global_step)
+        exp.after_update(agents, iteration, global_step)  # seeds with non-finite parameters stop, frozen
 
-        sps = exp.sps(global_step)
-        for k in range(K):
-            exp.log(k, global_step, "charts", learning_rate=lr, SPS=sps)
-            exp.log(
-                k,
-                global_step,
-                "losses",
-                **stats.means(k),
-                explained_variance=explained_variance(agents.by_seed(b_returns)[k], agents.by_seed(b_values)[k]),
-            )
+        exp.log_iteration(global_step, lr, stats, b_returns, b_values)
         exp.progress(iteration, num_iterations, global_step)
         exp.maybe_checkpoint(iteration, global_step)
 

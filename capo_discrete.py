@@ -4,9 +4,11 @@ PPO plus one number per sample, the temporal coherence omega_t of the TD residua
 long GAE and sets a per-sample clip range. `diff ppo_discrete.py capo_discrete.py` shows exactly that.
     python capo_discrete.py --env-id CartPole-v1
 Read top to bottom: Args, the Agent, the algorithm (Eq. 9-22), the rollout loop (collect), main, then its own
-argument checks. What it shares with the other four scripts is in machinery.py: copy both to take it elsewhere.
+argument checks. What it shares with the other four scripts is in machinery.py (and, for many seeds per process and
+checkpoints, the harness.py it imports): copy the three to take it elsewhere.
 """
 
+import functools
 import os
 import random
 from dataclasses import dataclass
@@ -25,13 +27,13 @@ from machinery import (
     Stats,
     check,
     common_rules,
-    explained_variance,
     make_envs,
     resolve_env_id,
     seeded,
 )
 
 ETA = 1e-8
+ACTIONS = (gym.spaces.Discrete,)  # the action spaces this script takes (scripts/evaluate.py reads them too)
 
 
 @dataclass
@@ -202,17 +204,6 @@ def temporal_coherence(deltas, episode_ends, window, eta=1e-8):
     return torch.clamp(s.abs() / (b + eta), 0.0, 1.0)
 
 
-def dual_gae(deltas, episode_ends, gamma, lambda_s, lambda_l):
-    """CAPO: Eq. 12-13. GAE(lambda_s) and GAE(lambda_l) in one backward pass; returns (A_s, A_l)."""
-    shape = (2,) + (1,) * (deltas.dim() - 1)
-    coef = torch.tensor([gamma * lambda_s, gamma * lambda_l]).view(shape)
-    d, decay = deltas.numpy(), ((1.0 - episode_ends.float()).unsqueeze(1) * coef).numpy()
-    both, last = np.zeros((d.shape[0], 2) + d.shape[1:], dtype=d.dtype), np.zeros((2,) + d.shape[1:], dtype=d.dtype)
-    for t in reversed(range(d.shape[0])):
-        both[t] = last = d[t] + decay[t] * last
-    return torch.from_numpy(both[:, 0]), torch.from_numpy(both[:, 1])
-
-
 def fuse_advantages(adv_s, adv_l, omega):
     """CAPO: Eq. 14. omega A_l + (1 - omega) A_s, written so that A_l = A_s gives A_s exactly."""
     return adv_s + omega * (adv_l - adv_s)
@@ -256,6 +247,27 @@ def clipped_surrogate_loss(ratio, advantages, eps):
 
 
 LOGGED = ("policy_loss", "value_loss", "entropy", "approx_kl", "clipfrac")  # what the minibatch loss logs, in its order
+
+
+def minibatch_loss(args, newlogprob, entropy, newvalue, logprobs, advantages, returns, values, eps):
+    """One seed's loss on one minibatch (Eq. 22), and what is logged of it (LOGGED). With --num-seeds > 1 it is traced
+    once: args' values are constants of the trace, so a coefficient changed during training must come in as an input."""
+    logratio = newlogprob - logprobs
+    ratio = logratio.exp()
+    if args.norm_adv and args.norm_adv_scope == "minibatch":  # CleanRL's scope
+        advantages = normalize_advantages(advantages, args.adv_clip)
+    pg_loss = clipped_surrogate_loss(ratio, advantages, eps)  # CAPO: Eq. 19, per-sample eps_t
+    v_loss = value_loss(newvalue, values, returns, args.clip_coef if args.clip_vloss else None)  # Eq. 21
+    entropy_loss = entropy.mean()
+    with torch.no_grad():
+        approx_kl = ((ratio - 1) - logratio).mean()
+        clipfrac = ((ratio - 1.0).abs() > eps).float().mean()  # CAPO: against each sample's eps_t
+        logged = dict(
+            policy_loss=pg_loss, value_loss=v_loss, entropy=entropy_loss, approx_kl=approx_kl, clipfrac=clipfrac
+        )
+    return pg_loss + args.vf_coef * v_loss - args.ent_coef * entropy_loss, torch.stack(
+        [logged[n] for n in LOGGED]
+    ).detach()
 
 
 def collect(rollout: Rollout, agent):
@@ -322,56 +334,32 @@ def main(args: Args) -> list[Agent]:
     minibatch_size = batch_size // args.num_minibatches
     num_iterations = args.total_timesteps // batch_size
     exp = Experiment(args, env_id, os.path.basename(__file__))  # run names, writers, checkpoints, failed seeds
-    K = len(exp.seeds)
 
     random.seed(args.seed)
     np.random.seed(args.seed)
     torch.manual_seed(args.seed)
     torch.set_num_threads(args.num_threads)
 
-    envs = make_envs(env_id, args.num_envs, exp.video_dir, args.env_backend, exp.seeds, (gym.spaces.Discrete,))
+    envs = make_envs(env_id, args.num_envs, exp.video_dir, args.env_backend, exp.seeds, ACTIONS)
     rollout = Rollout(
         envs,
-        args.num_steps,
-        args.gamma,
-        args.norm_obs,
-        args.norm_reward,
-        exp.seeds,
-        args.truncation == "bootstrap",
-        args.norm_stats,
+        seeds=exp.seeds,
+        num_steps=args.num_steps,
+        gamma=args.gamma,
+        norm_obs=args.norm_obs,
+        norm_reward=args.norm_reward,
+        bootstrap_truncation=args.truncation == "bootstrap",
+        norm_stats=args.norm_stats,
     )
     obs_dim, n_actions = int(np.prod(envs.single_observation_space.shape)), int(envs.single_action_space.n)
     # each seed starts as its single run
     agents = Seeds([seeded(s, lambda: Agent(obs_dim, n_actions)) for s in exp.seeds])
     optimizer = torch.optim.Adam(agents.parameters(), lr=args.learning_rate, eps=1e-5, foreach=True)
-    # CAPO: --omega-source shuffled, a stream per seed
-    omega_generators = [torch.Generator().manual_seed(s) for s in exp.seeds]
+    omega_generators = [torch.Generator().manual_seed(s) for s in exp.seeds]  # CAPO: --omega-source shuffled's
     first_iteration, global_step = exp.start(agents, optimizer, rollout, num_iterations, generators=omega_generators)
 
-    def minibatch_loss(newlogprob, entropy, newvalue, logprobs, advantages, returns, values, eps):
-        """One seed's loss on one minibatch, and what is logged of it (LOGGED). With --num-seeds > 1 this is traced once:
-        args' values are constants of the trace, so a coefficient changed during training must come in as an input."""
-        logratio = newlogprob - logprobs
-        ratio = logratio.exp()
-        if args.norm_adv and args.norm_adv_scope == "minibatch":  # CleanRL's scope
-            advantages = normalize_advantages(advantages, args.adv_clip)
-        pg_loss = clipped_surrogate_loss(ratio, advantages, eps)  # CAPO: Eq. 19, per-sample eps_t
-        v_loss = value_loss(newvalue, values, returns, args.clip_coef if args.clip_vloss else None)  # Eq. 21
-        entropy_loss = entropy.mean()
-        with torch.no_grad():
-            approx_kl = ((ratio - 1) - logratio).mean()
-            clipfrac = ((ratio - 1.0).abs() > eps).float().mean()  # CAPO: against each sample's eps_t
-            logged = dict(
-                policy_loss=pg_loss, value_loss=v_loss, entropy=entropy_loss, approx_kl=approx_kl, clipfrac=clipfrac
-            )
-        return pg_loss + args.vf_coef * v_loss - args.ent_coef * entropy_loss, torch.stack(
-            [logged[n] for n in LOGGED]
-        ).detach()
-
-    normalize_batch, loss_per_seed = (
-        agents.per_seed(lambda a: normalize_advantages(a, args.adv_clip)),
-        agents.per_seed(minibatch_loss),
-    )
+    normalize_batch = agents.per_seed(lambda a: normalize_advantages(a, args.adv_clip))
+    loss_per_seed = agents.per_seed(functools.partial(minibatch_loss, args))
     for iteration in range(first_iteration, num_iterations + 1):
         # 1 - (iteration - 1) / num_iterations, unless resumed with a new budget
         frac = exp.lr_fraction(iteration, num_iterations)
@@ -384,22 +372,17 @@ def main(args: Args) -> list[Agent]:
         # the seeds' envs are extra columns here: the advantage math never mixes columns
         deltas = td_residuals(batch["rewards"], batch["values"], batch["next_values"], batch["terminated"], args.gamma)
         omega = temporal_coherence(deltas, batch["episode_ends"], args.window)  # CAPO: Eq. 10-11
-        # per seed
-        omega = torch.cat(
-            [ablate_omega(o, args.omega_source, g) for o, g in zip(omega.chunk(K, 1), omega_generators)], 1
-        )
+        omega = agents.columns(lambda o, g: ablate_omega(o, args.omega_source, g), omega, omega_generators)  # per seed
         if args.adaptive_advantage:
-            # CAPO: Eq. 12-13
-            adv_s, adv_l = dual_gae(deltas, batch["episode_ends"], args.gamma, args.lambda_s, args.lambda_l)
+            adv_s = gae(deltas, batch["episode_ends"], args.gamma, args.lambda_s)  # CAPO: Eq. 12
+            adv_l = gae(deltas, batch["episode_ends"], args.gamma, args.lambda_l)  # CAPO: Eq. 13
             advantages = fuse_advantages(adv_s, adv_l, omega)  # CAPO: Eq. 14
         else:
             advantages = gae(deltas, batch["episode_ends"], args.gamma, args.gae_lambda)
-        # CAPO: Eq. 17
-        eps = (
-            clip_range(omega, args.eps_min, args.eps_max)
-            if args.adaptive_clip
-            else torch.full_like(omega, args.clip_coef)
-        )
+        if args.adaptive_clip:
+            eps = clip_range(omega, args.eps_min, args.eps_max)  # CAPO: Eq. 17
+        else:
+            eps = torch.full_like(omega, args.clip_coef)
         returns = advantages + batch["values"]
 
         # flatten the batch: (num_steps, num_envs) -> rows, seed by seed
@@ -411,7 +394,7 @@ def main(args: Args) -> list[Agent]:
             b_advantages = normalize_batch(b_advantages).flatten()
 
         # ALGO LOGIC: optimise the policy and value network
-        stats = Stats(K, LOGGED)
+        stats = Stats(LOGGED)
         for epoch in range(args.update_epochs):
             for mb in agents.minibatch_indices(batch_size, minibatch_size):  # each seed its own permutation
                 newlogprob, entropy, newvalue = agents.evaluate(b_obs[mb], b_actions[mb])
@@ -433,24 +416,10 @@ def main(args: Args) -> list[Agent]:
                 stats.add(logged, grad_norm)
             if args.target_kl is not None and stats.last("approx_kl") > args.target_kl:  # one seed: see check_args
                 break
-        # seeds with non-finite parameters stop; stopped seeds stay frozen
-        exp.after_update(agents, iteration, global_step)
+        exp.after_update(agents, iteration, global_step)  # seeds with non-finite parameters stop, frozen
 
-        sps = exp.sps(global_step)
-        for k in range(K):
-            exp.log(k, global_step, "charts", learning_rate=lr, SPS=sps)
-            exp.log(
-                k,
-                global_step,
-                "losses",
-                **stats.means(k),
-                explained_variance=explained_variance(agents.by_seed(b_returns)[k], agents.by_seed(b_values)[k]),
-            )
-        for k, (o, e) in enumerate(zip(omega.chunk(K, 1), eps.chunk(K, 1))):  # CAPO: the mechanism, per iteration
-            exp.log(
-                k, global_step, "capo", omega_mean=o.mean().item(), omega_std=o.std().item(), eps_mean=e.mean().item()
-            )
-            exp.histogram(k, global_step, "capo/omega", o)
+        exp.log_iteration(global_step, lr, stats, b_returns, b_values)
+        exp.log_mechanism(global_step, omega, eps)  # CAPO: omega and eps_t, per iteration
         exp.progress(iteration, num_iterations, global_step)
         exp.maybe_checkpoint(iteration, global_step)
 

@@ -31,9 +31,9 @@ clipped, halved value loss), +mbnorm (advantages normalised per minibatch), +ref
 +lam85 / +lam97 (PPO's GAE lambda at either of CAPO's two; refused on CAPO arms that fuse two GAEs).
 An environment without a presets entry runs at the scripts' defaults, into a --results-dir of the user's only.
 
-This file is the command line and the runner; the sweep's plan (arms, presets, grid) is scripts/benchmark_plan.py, the
-store's records and their staleness scripts/benchmark_store.py, the wall-time estimate scripts/benchmark_estimate.py
-and the SLURM array job scripts/benchmark_slurm.py.
+This file is the command line and the runner; the package scripts/sweep/ holds the rest: its flags (settings.py), the
+plan (arms, presets, grid: plan.py), the store's records and their staleness (store.py), the wall-time estimate
+(estimate.py) and the SLURM array job (slurm.py).
 """
 
 import dataclasses
@@ -48,29 +48,17 @@ import sys
 import threading
 import time
 from concurrent.futures import ThreadPoolExecutor, as_completed
-from dataclasses import dataclass
 from importlib import metadata
 from pathlib import Path
 
 import tyro
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from benchmark_estimate import duration, print_estimate, progress_costs  # noqa: E402 (after the path)
-from benchmark_plan import (  # noqa: E402
-    ALGOS,
-    MUJOCO_ENVS,
-    PAPER_ENVS,
-    ROOT,
-    Run,
-    build_grid,
-    group_name,
-    pack,
-    parse_arm,
-    read_presets,
-    script_for,
-)
-from benchmark_slurm import write_slurm  # noqa: E402
-from benchmark_store import (  # noqa: E402
+from sweep.estimate import duration, print_estimate, progress_costs  # noqa: E402 (after the path)
+from sweep.plan import Run, build_grid, group_name, pack, parse_arm, read_presets, script_for  # noqa: E402
+from sweep.settings import MUJOCO_ENVS, ROOT, Args  # noqa: E402
+from sweep.slurm import write_slurm  # noqa: E402
+from sweep.store import (  # noqa: E402
     EVAL_SEED_OFFSET,
     evaluate_model,
     fingerprint,
@@ -83,38 +71,6 @@ from benchmark_store import (  # noqa: E402
 SEED_FAILED = 3
 RUNNING: set[subprocess.Popen] = set()  # training processes in flight, stopped if the sweep is interrupted
 START_LOCK, STOPPING = threading.Lock(), threading.Event()  # after a stop, no worker starts another run
-
-
-@dataclass
-class Args:
-    algos: tuple[str, ...] = ALGOS
-    """algorithms to run: capo, ppo, a2c, or an ablation arm (capo-adv-only, capo-clip-only, capo-batch-mean, capo-shuffled)"""
-    envs: tuple[str, ...] = PAPER_ENVS
-    """environments (keys of the presets file)"""
-    seeds: tuple[int, ...] = (1, 2, 3, 4, 5, 6)
-    """seeds of each (algorithm, environment)"""
-    workers: int = os.cpu_count() or 1
-    """processes at once, each with one torch thread"""
-    seeds_per_process: int = 6
-    """seeds of one (environment, arm) trained together in one process (--num-seeds); 1: a process per run"""
-    presets: Path = ROOT / "scripts" / "presets.toml"
-    """the per-environment settings"""
-    results_dir: Path | None = None
-    """where finished runs are recorded; default benchmark/results (committed), or runs/trial-results under --total-timesteps"""
-    run_dir: Path | None = None
-    """TensorBoard events, checkpoints and a log per process (not committed); default runs/benchmark, or runs/trial-runs under --total-timesteps"""
-    total_timesteps: int | None = None
-    """override every preset's budget (for quick trials); None keeps the presets'"""
-    checkpoint_every: int | None = None
-    """steps between checkpoints of each process; default: the presets' checkpoint_every of the environment; 0: none"""
-    rerun_stale: bool = False
-    """rerun finished runs whose record differs from what would run now (other settings or script version)"""
-    dry_run: bool = False
-    """print the commands of the runs still to do, run nothing"""
-    slurm: Path | None = None
-    """write a SLURM array-job script (one task per process: a group of seeds) to this path instead of running"""
-    only_index: int | None = None
-    """run only the group of seeds with this index (what a SLURM array task does)"""
 
 
 def main(args: Args) -> None:

@@ -23,9 +23,10 @@ import numpy as np
 import tyro
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from report_cells import fmt  # noqa: E402
-from report_stats import final_stage_return, welch_ci  # noqa: E402
-from report_store import ROOT, read_result, scan_store, settings_key  # noqa: E402
+from reporting.cells import fmt  # noqa: E402
+from reporting.stats import final_stage_return, welch_ci  # noqa: E402
+from reporting.store import read_result, scan_store, settings_key  # noqa: E402
+from sweep.settings import ROOT  # noqa: E402
 
 LEVEL = 0.95
 

@@ -19,8 +19,8 @@ from pathlib import Path
 import tyro
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from benchmark_plan import ROOT  # noqa: E402
-from benchmark_store import read_events  # noqa: E402
+from sweep.settings import ROOT  # noqa: E402
+from sweep.store import read_events  # noqa: E402
 
 
 @dataclass

@@ -1,4 +1,4 @@
-"""Convert a results store's code hashes to the version-stable kind (scripts/code_hash.py) without rerunning anything.
+"""Convert a results store's code hashes to the version-stable kind (scripts/training/code_hash.py) without rerunning anything.
 
     python scripts/migrate_code_hash.py                          # benchmark/results
     python scripts/migrate_code_hash.py --results-dir DIR --dry-run
@@ -26,7 +26,7 @@ from pathlib import Path
 import tyro
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from code_hash import CODE_HASH_SCHEME, code_sha256, normalised_tree  # noqa: E402
+from training.code_hash import CODE_HASH_SCHEME, code_sha256, normalised_tree  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 

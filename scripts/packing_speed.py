@@ -21,7 +21,8 @@ from pathlib import Path
 import tyro
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from benchmark_plan import ROOT, parse_arm, preset_flags, preset_values, read_presets, script_for  # noqa: E402
+from sweep.plan import parse_arm, preset_flags, preset_values, read_presets, script_for  # noqa: E402
+from sweep.settings import ROOT  # noqa: E402
 
 
 @dataclass

@@ -5,7 +5,7 @@
 
 `prove` compares the five scripts at COMMIT with the committed ones at HEAD (and the local modules they import):
 1. definitions: each top-level definition of an old script is found in the new script or in a module it imports,
-   and its normalised tree (scripts/code_hash.py) compared: moved and the same, or changed (then only step 2 speaks
+   and its normalised tree (scripts/training/code_hash.py) compared: moved and the same, or changed (then only step 2 speaks
    for it); the old `Rollout.collect` is compared with the scripts' `collect(rollout, agent)`, `self` read as `rollout`;
 2. configurations: every distinct settings combination of the store's runs (script and arguments but the seed, the
    budget and the runner's own flags; imported runs of other code aside), and those of --cells, each trained by both
@@ -38,13 +38,12 @@ from pathlib import Path
 import tyro
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-import benchmark_plan  # noqa: E402
-import benchmark_store  # noqa: E402
-from code_hash import CODE_HASH_SCHEME, canonical, local_modules, normalised_tree, tree_sha256  # noqa: E402
+from sweep import plan as benchmark_plan  # noqa: E402
+from sweep import store as benchmark_store  # noqa: E402
+from sweep.settings import ROOT  # noqa: E402
+from sweep.settings import Args as SweepArgs  # noqa: E402
+from training.code_hash import CODE_HASH_SCHEME, canonical, local_modules, normalised_tree, tree_sha256  # noqa: E402
 
-import benchmark  # noqa: E402
-
-ROOT = benchmark_plan.ROOT
 SCRIPTS = ("capo_discrete.py", "capo_continuous.py", "ppo_discrete.py", "ppo_continuous.py", "a2c.py")
 # the seed, the budget, folders, threads, checkpoints: not what trains
 NOT_SETTINGS = benchmark_plan.SET_BY_RUNNER - {"env_id"}
@@ -157,7 +156,7 @@ def strip_annotations(node, name):
 def cell_settings(cell: str) -> tuple[dict, list[str]]:
     """The settings of an ENV:ARM cell at the presets, and the flags of its seed-1 run at the full budget."""
     env_id, _, arm = cell.partition(":")
-    run = benchmark_plan.build_grid(benchmark.Args(envs=(env_id,), algos=(arm,), seeds=(1,)))[0]
+    run = benchmark_plan.build_grid(SweepArgs(envs=(env_id,), algos=(arm,), seeds=(1,)))[0]
     return settings({"script": run.script, "args": benchmark_store.full_args(run)}), [
         "--env-id",
         run.env_id,
@@ -170,7 +169,8 @@ def cell_settings(cell: str) -> tuple[dict, list[str]]:
 def train_both_ways(version: Path, config: dict, out: Path) -> None:
     """In this process: K = 1 and 3 seeds of `config`, one batch with a checkpoint, a resume to two, the evaluations."""
     import torch
-    from evaluate import load_script
+
+    from training.loader import load_script
 
     module = load_script(version / config["script"])
     dump = {}
@@ -271,7 +271,8 @@ def train_full(version: Path, flags: list[str], out: Path) -> None:
     """Seed 1 of a cell at its full budget, by the version's script, in this process."""
     import torch
     import tyro as cli
-    from evaluate import load_script
+
+    from training.loader import load_script
 
     module = load_script(version / flags[0])
     with tempfile.TemporaryDirectory() as tmp:

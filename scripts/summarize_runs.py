@@ -13,7 +13,8 @@ from pathlib import Path
 
 import numpy as np
 import tyro
-from report_stats import final_stage_return
+
+from reporting.stats import final_stage_return
 
 
 @dataclass

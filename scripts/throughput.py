@@ -31,8 +31,9 @@ import torch
 import tyro
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from benchmark_plan import PAPER_ENVS, ROOT, preset_flags, script_for  # noqa: E402
-from evaluate import load_script  # noqa: E402
+from sweep.plan import preset_flags, script_for  # noqa: E402
+from sweep.settings import PAPER_ENVS, ROOT  # noqa: E402
+from training.loader import load_script  # noqa: E402
 
 PHASES = ("env", "inference", "rollout_other", "advantages", "update")
 
@@ -111,7 +112,7 @@ def instrumented(module, timer: Timer):
         patch(cls, "get_value", "inference")
         patch(cls, "evaluate", "update")  # the update's forward passes, critic included, are the update's
     patch(module, "collect", "rollout_other")  # the script's rollout loop
-    for fn in ("td_residuals", "gae", "dual_gae", "temporal_coherence", "ablate_omega", "fuse_advantages"):
+    for fn in ("td_residuals", "gae", "temporal_coherence", "ablate_omega", "fuse_advantages"):
         patch(module, fn, "advantages")
     try:
         yield

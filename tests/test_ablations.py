@@ -69,7 +69,11 @@ def test_bad_omega_source(name, tmp_path):
     assert result.returncode != 0 and "--omega-source" in result.stderr and "Traceback" not in result.stderr
 
 
-def test_no_dual_gae_without_the_adaptive_advantage(tmp_path, monkeypatch):
-    m, args = args_for("capo_discrete", tmp_path, adaptive_advantage=False)
-    monkeypatch.setattr(m, "dual_gae", lambda *a: pytest.fail("dual_gae ran under --no-adaptive-advantage"))
+@pytest.mark.parametrize("adaptive", [True, False])
+def test_one_gae_per_iteration_without_the_adaptive_advantage(tmp_path, monkeypatch, adaptive):
+    """CAPO computes GAE at lambda_s and lambda_l (Eq. 12-13); --no-adaptive-advantage only at --gae-lambda."""
+    m, args = args_for("capo_discrete", tmp_path, adaptive_advantage=adaptive)  # 4 iterations
+    lambdas, gae = [], m.gae
+    monkeypatch.setattr(m, "gae", lambda d, e, g, lam: lambdas.append(lam) or gae(d, e, g, lam))
     assert len(m.main(args)) == 1
+    assert lambdas == ([args.lambda_s, args.lambda_l] if adaptive else [args.gae_lambda]) * 4

@@ -11,10 +11,10 @@ from conftest import needs_mujoco
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "scripts"))
-import benchmark_plan  # noqa: E402
-import benchmark_store  # noqa: E402
-
 import benchmark  # noqa: E402
+from sweep import plan as benchmark_plan  # noqa: E402
+from sweep import settings as sweep_settings  # noqa: E402
+from sweep import store as benchmark_store  # noqa: E402
 
 MUJOCO = (
     "Hopper-v4",
@@ -104,7 +104,7 @@ def test_the_mujoco_presets_are_cleanrls_continuous_ppo():
         assert benchmark.checkpoint_every(run.env_id, benchmark.Args()) == (
             100_000 if run.env_id.startswith("Humanoid") else 200_000
         )
-    assert benchmark_plan.MUJOCO_ENVS == MUJOCO
+    assert sweep_settings.MUJOCO_ENVS == MUJOCO
     capo = benchmark_store.full_args(grid[1])
     assert (capo["lambda_s"], capo["lambda_l"], capo["eps_min"], capo["eps_max"]) == (0.85, 0.97, 0.08, 0.25)
 
@@ -160,8 +160,8 @@ def test_an_environment_without_presets_is_kept_out_of_the_committed_store_and_a
 
 def test_every_mujoco_environment_has_a_published_figure_or_says_why_not():
     sys.path.insert(0, str(ROOT / "scripts"))
-    import report_beyond
-    import report_store
+    from reporting import beyond as report_beyond
+    from reporting import store as report_store
 
     published, none = set(report_beyond.CLEANRL_MUJOCO), set(report_beyond.NONE_PUBLISHED)
     assert not published & none and published | none == set(report_store.BEYOND_ENVS) == set(MUJOCO)

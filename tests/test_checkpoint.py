@@ -9,6 +9,7 @@ import signal
 import subprocess
 import sys
 import time
+import types
 
 import pytest
 import torch
@@ -273,3 +274,45 @@ def test_a_resume_with_a_smaller_budget_finishes_and_saves(tmp_path, monkeypatch
     m.main(dataclasses.replace(args, resume=True, total_timesteps=128))
     assert (tmp_path / "run1" / f"{args.exp_name}.pt").exists()
     assert torch.load(tmp_path / "run1" / "checkpoint.pt", weights_only=True)["iteration"] == 2
+
+
+def fake_wandb(monkeypatch) -> dict:
+    """A stand-in for the wandb package: run id -> the points sent to that run, in the order they were sent."""
+    sent = {}
+
+    class Run:
+        def __init__(self, name, id=None, **_):
+            self.id = id or name
+            sent.setdefault(self.id, [])
+
+        def define_metric(self, *a, **k):
+            pass
+
+        def log(self, point):
+            sent[self.id].append(point)
+
+        def finish(self):
+            pass
+
+    monkeypatch.setitem(sys.modules, "wandb", types.SimpleNamespace(init=Run))
+    return sent
+
+
+def test_a_killed_attempt_sends_wandb_nothing_past_its_checkpoint(tmp_path, monkeypatch):
+    """W&B points wait for the next checkpoint (or the end): a resumed run's W&B history is its TensorBoard one,
+    each step once, never a killed attempt's points beyond the checkpoint it resumed from."""
+    sent = fake_wandb(monkeypatch)
+    m, args = args_for("capo_discrete", tmp_path, track=True, checkpoint_every=128)  # 64 steps per iteration
+    with monkeypatch.context() as mp:
+        killed_after_checkpoint(m, mp, 3)  # killed at step 192; its last checkpoint is step 128's
+        with pytest.raises(KeyboardInterrupt):
+            m.main(args)
+    steps = [p["global_step"] for p in sent["run1"]]
+    assert 128 in steps and max(steps) == 128
+    m.main(dataclasses.replace(args, resume=True))
+    tb = read_scalars(tmp_path / "run1")
+    for tag in ("losses/value_loss", "charts/episodic_return", "capo/omega_mean"):
+        points = [(p["global_step"], p[tag]) for p in sent["run1"] if tag in p]
+        assert [s for s, _ in points] == [s for s, _ in tb[tag]], tag
+        assert [v for _, v in points] == pytest.approx([v for _, v in tb[tag]], rel=1e-6), tag
+    assert max(p["global_step"] for p in sent["run1"]) == 256

@@ -1,4 +1,4 @@
-"""The store's code fingerprint (scripts/code_hash.py) is the same under every Python found here, still changes for a
+"""The store's code fingerprint (scripts/training/code_hash.py) is the same under every Python found here, still changes for a
 one-token change, and an old store converts to it (scripts/migrate_code_hash.py) only from the scripts that made it."""
 
 import glob
@@ -13,10 +13,11 @@ import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "scripts"))
-import benchmark_plan  # noqa: E402
-import benchmark_store  # noqa: E402
-import code_hash  # noqa: E402
 import migrate_code_hash  # noqa: E402
+
+from sweep import plan as benchmark_plan  # noqa: E402
+from sweep import store as benchmark_store  # noqa: E402
+from training import code_hash  # noqa: E402
 
 SCRIPTS = ["capo_discrete.py", "capo_continuous.py", "ppo_discrete.py", "ppo_continuous.py", "a2c.py"]
 # Syntax the scripts use and more: decorators, annotations, defaults, f-strings with specs and conversions, comprehensions,
@@ -78,7 +79,10 @@ INTERPRETERS = interpreters()
 
 def hashes_under(python: str, files: list[Path]) -> dict[str, str]:
     r = subprocess.run(
-        [python, str(ROOT / "scripts" / "code_hash.py"), *map(str, files)], capture_output=True, text=True, timeout=120
+        [python, str(ROOT / "scripts" / "training" / "code_hash.py"), *map(str, files)],
+        capture_output=True,
+        text=True,
+        timeout=120,
     )
     assert r.returncode == 0, r.stderr
     return {Path(name).name: digest for digest, name in (line.split("  ") for line in r.stdout.splitlines())}
@@ -132,7 +136,8 @@ def old_store(tmp_path) -> tuple[Path, Path, str]:
     recorded with the old hash: (tool, store's run file, commit)."""
     repo = tmp_path / "repo"
     (repo / "scripts").mkdir(parents=True)
-    for name in ("code_hash.py", "migrate_code_hash.py"):
+    (repo / "scripts" / "training").mkdir()
+    for name in ("training/code_hash.py", "migrate_code_hash.py"):
         shutil.copy(ROOT / "scripts" / name, repo / "scripts" / name)
     (repo / "train.py").write_text(SNIPPET)
 
@@ -233,7 +238,10 @@ def test_scheme_3_covers_the_local_modules_a_script_imports_and_their_own(tmp_pa
     assert code_hash.tree_sha256(train) == before  # docstrings and comments of a module are not code either
     (tmp_path / "deeper.py").write_text("def g():\n    return 2\n")
     assert code_hash.tree_sha256(train) != before  # one token two imports away
-    assert code_hash.local_modules(ROOT / "capo_discrete.py") == {"machinery": ROOT / "machinery.py"}
+    assert code_hash.local_modules(ROOT / "capo_discrete.py") == {
+        "harness": ROOT / "harness.py",
+        "machinery": ROOT / "machinery.py",
+    }
 
 
 def test_a_run_of_other_code_says_that_a_proof_can_rekey_it(tmp_path):

@@ -10,7 +10,8 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "scripts"))
 import compare_stores  # noqa: E402
-import report_stats  # noqa: E402
+
+from reporting import stats as report_stats  # noqa: E402
 
 SETTINGS = {"total_timesteps": 1000, "gamma": 0.99}
 

@@ -38,7 +38,9 @@ def test_same_rollout_checks_on_both_backends(name, backend, short_envpool):
         return out
 
     envs.step = recording_step
-    batch, episodes = m.collect(m.Rollout(envs, 8, 0.9, norm_obs=False, norm_reward=False, seed=0), StubAgent(False))
+    batch, episodes = m.collect(
+        m.Rollout(envs, seeds=[0], num_steps=8, gamma=0.9, norm_obs=False, norm_reward=False), StubAgent(False)
+    )
     assert batch["rewards"].eq(1).all()  # no ignored-action (reward 0) step
     assert batch["episode_ends"][:, 0].tolist() == [0, 0, 1, 0, 0, 1, 0, 0] and batch["terminated"].eq(0).all()
     inside = batch["episode_ends"] == 0
@@ -84,7 +86,7 @@ def test_envpool_unknown_env():
 
 def test_envpool_resume_starts_from_other_states_and_a_seed_gives_back_its_states():
     pytest.importorskip("envpool")
-    envs = machinery.EnvpoolVecEnv("CartPole-v1", 2, [1, 2])
+    envs = machinery.EnvpoolVecEnv("CartPole-v1", 2, [machinery.env_seeds(s, 2)[0] for s in (1, 2)])
     first = envs.reset(seed=[e for s in (1, 2) for e in machinery.env_seeds(s, 2)])[0]
     resumed = envs.reset(seed=[e for s in (1, 2) for e in machinery.env_seeds(s, 2, 1024)])[0]
     again = envs.reset(seed=[e for s in (1, 2) for e in machinery.env_seeds(s, 2)])[0]
@@ -94,7 +96,7 @@ def test_envpool_resume_starts_from_other_states_and_a_seed_gives_back_its_state
 
 def test_envpool_reset_accepts_an_int_and_replays_the_same_seeds():
     pytest.importorskip("envpool")
-    envs = machinery.EnvpoolVecEnv("CartPole-v1", 2, [1])
+    envs = machinery.EnvpoolVecEnv("CartPole-v1", 2, [machinery.env_seeds(1, 2)[0]])
     seeds = machinery.env_seeds(1, 2)
     a, b = envs.reset(seed=seeds)[0], envs.reset(seed=seeds)[0]
     assert np.array_equal(a, b) and envs.reset(seed=0)[0].shape == (2, 4)

@@ -11,7 +11,7 @@ import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "scripts"))
-import report_store  # noqa: E402
+from reporting import store as report_store  # noqa: E402
 
 
 def test_import_runs_stores_a_tensorboard_run_under_an_arm(tmp_path):

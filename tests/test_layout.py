@@ -54,3 +54,53 @@ def test_pyproject_declares_the_torch_ci_installs():
     from packaging.specifiers import SpecifierSet
 
     assert pinned in SpecifierSet(spec) and "2.1.0" not in SpecifierSet(spec)
+
+
+# --- the tools ---------------------------------------------------------------------------------------------------
+PACKAGES = ("training", "sweep", "reporting", "omega")  # bottom first: each imports only those before it
+
+
+def tool_imports() -> dict[str, set[str]]:
+    """Each module of the tools' packages (as 'package.module') -> the tool modules it imports: other package modules,
+    and entry points (scripts/*.py), anywhere in its body, TYPE_CHECKING blocks and function bodies included."""
+    scripts = ROOT / "scripts"
+    entries = {p.stem for p in scripts.glob("*.py")}
+    graph = {}
+    for package in PACKAGES:
+        for path in sorted((scripts / package).glob("*.py")):
+            names = set()
+            for node in ast.walk(ast.parse(path.read_text())):
+                if isinstance(node, ast.ImportFrom) and node.module:
+                    names |= {node.module} | {f"{node.module}.{a.name}" for a in node.names}
+                elif isinstance(node, ast.Import):
+                    names |= {a.name for a in node.names}
+            modules = {f"{p}.{m.stem}" for p in PACKAGES for m in (scripts / p).glob("*.py")}
+            graph[f"{package}.{path.stem}"] = {n for n in names if n in modules or n in entries}
+    return graph
+
+
+def test_the_tools_import_one_way_and_never_their_entry_points():
+    graph = tool_imports()
+    assert len(graph) >= 20 and "sweep.plan" in graph["sweep.store"]  # the graph is read, not empty
+    rank = {p: i for i, p in enumerate(PACKAGES)}
+    for module, deps in graph.items():
+        entry_points = sorted(d for d in deps if "." not in d)
+        assert not entry_points, f"{module} imports the entry point(s) {entry_points}: settings travel as arguments"
+        for dep in deps:
+            assert rank[dep.split(".")[0]] <= rank[module.split(".")[0]], f"{module} imports {dep}, a package above it"
+    # no circle among the modules: a topological order exists
+    done, todo = set(), dict(graph)
+    while todo:
+        ready = [m for m, deps in todo.items() if deps - {m} <= done]
+        assert ready, f"import circle among {sorted(todo)}"
+        done |= set(ready)
+        for m in ready:
+            del todo[m]
+
+
+def test_no_tool_module_is_over_500_lines():
+    lengths = {
+        p.relative_to(ROOT).as_posix(): len(p.read_text().splitlines()) for p in (ROOT / "scripts").rglob("*.py")
+    }
+    assert len(lengths) >= 30
+    assert {f: n for f, n in lengths.items() if n > 500} == {}

@@ -15,6 +15,7 @@ import pytest
 import torch
 from conftest import args_for
 
+import harness
 import machinery
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -121,7 +122,7 @@ def test_running_statistics_update_in_place_to_the_parallel_formula_and_checkpoi
 
 
 def test_one_script_and_the_module_train_alone_in_an_empty_folder(tmp_path):
-    for name in ("ppo_discrete.py", "machinery.py"):
+    for name in ("ppo_discrete.py", "machinery.py", "harness.py"):
         shutil.copy(ROOT / name, tmp_path / name)
     r = run_script(tmp_path / "ppo_discrete.py", "--total-timesteps", "512", "--run-name", "alone", cwd=tmp_path)
     assert r.returncode == 0, r.stderr
@@ -140,7 +141,7 @@ def test_eager_fallback_gives_the_parameters_of_the_recorded_run(name, tmp_path,
         raise RuntimeError("tracing is unavailable")
 
     monkeypatch.setattr(torch.jit, "trace", no_trace)
-    monkeypatch.setattr(machinery, "NOTED_EAGER", [])
+    monkeypatch.setattr(harness, "NOTED_EAGER", [])
     eager = m.main(dataclasses.replace(args, run_dir=str(tmp_path / "eager")))
     assert capsys.readouterr().out.count("run eagerly") == 1  # one note, however many functions fall back
     for a, b in zip(traced, eager):

@@ -122,7 +122,8 @@ def test_coherence_is_in_unit_interval(capo):
 def capo_advantages(capo, deltas, ends, gamma, lambda_s, lambda_l, window):
     """Eq. 10-14 as main composes them: omega, the two GAEs, their fusion. Returns (advantages, omega)."""
     omega = capo.temporal_coherence(deltas, ends, window)
-    return capo.fuse_advantages(*capo.dual_gae(deltas, ends, gamma, lambda_s, lambda_l), omega), omega
+    adv_s, adv_l = capo.gae(deltas, ends, gamma, lambda_s), capo.gae(deltas, ends, gamma, lambda_l)
+    return capo.fuse_advantages(adv_s, adv_l, omega), omega
 
 
 def test_capo_advantages_by_hand(capo):
@@ -162,7 +163,7 @@ def test_every_script_has_the_same_signatures():
     import inspect
 
     names = ["td_residuals", "gae", "clipped_surrogate_loss"]
-    capo_names = names + ["temporal_coherence", "dual_gae", "fuse_advantages", "clip_range"]
+    capo_names = names + ["temporal_coherence", "fuse_advantages", "clip_range"]
     for name in SCRIPTS:
         m = script(name)
         for fn in capo_names if name in CAPO else names[:2] if name == "a2c" else names:
@@ -209,7 +210,7 @@ def test_shared_code_is_the_same_source_in_every_copy():
         "layer_init",
         "collect",
     ]
-    capo_only = ["temporal_coherence", "dual_gae", "fuse_advantages", "ablate_omega", "clip_range"]
+    capo_only = ["temporal_coherence", "fuse_advantages", "ablate_omega", "clip_range"]
     modules = {name: script(name) for name in SCRIPTS}
     checked = 0
     for fn in shared + capo_only:
@@ -232,3 +233,19 @@ def test_shared_code_is_the_same_source_in_every_copy():
         ]
         assert {"Experiment", "Rollout", "Seeds", "Stats", "make_envs", "common_rules"} <= set(imported), name
         assert all(getattr(m, n) is getattr(machinery, n) for n in imported), name
+
+
+@pytest.mark.parametrize("name", ["capo_continuous", "ppo_continuous", "a2c"])
+def test_the_written_out_gaussian_is_torch_normals(name):
+    """The continuous agents' log-density and entropy, written out, are torch.distributions.Normal's."""
+    m = script(name)
+    torch.manual_seed(0)
+    agent = (m.ContinuousAgent if name == "a2c" else m.Agent)(3, 2)
+    with torch.no_grad():
+        agent.actor_logstd.copy_(T([[0.3, -0.7]]))
+        x, action = torch.randn(5, 3), torch.randn(5, 2)
+        logprob, entropy, _ = agent.evaluate(x, action)
+        normal = torch.distributions.Normal(agent.actor_mean(x), agent.actor_logstd.exp())
+    assert torch.allclose(logprob, normal.log_prob(action).sum(-1), atol=1e-6)
+    assert torch.allclose(entropy, normal.entropy().sum(-1), atol=1e-6)
+    assert logprob.shape == entropy.shape == (5,)

@@ -1,4 +1,4 @@
-"""scripts/omega_mc.py and the modules beside it (omega_estimator.py, omega_measures.py, omega_report.py): the Monte
+"""scripts/omega_mc.py and the modules beside it (the omega package: estimator, sim, measures, report): the Monte
 Carlo advantage against known answers, the estimators against the training scripts' own functions on the same batch,
 the batch's bookkeeping, and the refusal of an environment whose state cannot be restored."""
 
@@ -16,8 +16,10 @@ from conftest import StubAgent, needs_mujoco, script
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "scripts"))
-import omega_estimator  # noqa: E402
 import omega_mc  # noqa: E402
+
+from omega import estimator as omega_estimator  # noqa: E402
+from omega import sim as omega_sim  # noqa: E402
 
 
 # --- environments with known answers ------------------------------------------------------------------------------
@@ -94,7 +96,7 @@ gym.register("OmegaUnpicklable-v0", entry_point=Unpicklable, max_episode_steps=1
 
 
 def fresh_policy(module, env_id, seed=0):
-    sim = omega_estimator.make_sim(env_id)
+    sim = omega_sim.make_sim(env_id)
     space = sim.core.action_space
     torch.manual_seed(seed)
     agent = module.Agent(
@@ -105,7 +107,7 @@ def fresh_policy(module, env_id, seed=0):
 
 def snapshots_of(policy, env_id, num_envs=4, num_steps=6, seed=0):
     """Every sample of one batch of env_id, as the tool collects it (no burn-in)."""
-    sims = [omega_estimator.make_sim(env_id) for _ in range(num_envs)]
+    sims = [omega_sim.make_sim(env_id) for _ in range(num_envs)]
     picks = {(t, i) for t in range(num_steps) for i in range(num_envs)}
     batch, snaps, _ = omega_estimator.collect(policy, sims, num_steps, [0] * num_envs, picks, seed)
     return batch, [snaps[p] for p in sorted(picks)]
@@ -223,7 +225,7 @@ def test_a_points_random_seed_follows_the_environments_name_not_its_place_in_env
 def test_estimators_equal_the_training_scripts_bit_for_bit(name, env_id):
     module, ppo = script(name), script(name.replace("capo", "ppo"))
     policy = fresh_policy(module, env_id, seed=1)
-    sims = [omega_estimator.make_sim(env_id) for _ in range(4)]
+    sims = [omega_sim.make_sim(env_id) for _ in range(4)]
     # two columns meet the time limit of 999
     batch, _, _ = omega_estimator.collect(policy, sims, 64, [0, 30, 960, 990], set(), seed=2)
     args = module.Args()
@@ -234,7 +236,8 @@ def test_estimators_equal_the_training_scripts_bit_for_bit(name, env_id):
     deltas = module.td_residuals(
         batch["rewards"], batch["values"], batch["next_values"], batch["terminated"], args.gamma
     )
-    adv_s, adv_l = module.dual_gae(deltas, batch["episode_ends"], args.gamma, args.lambda_s, args.lambda_l)
+    adv_s = module.gae(deltas, batch["episode_ends"], args.gamma, args.lambda_s)
+    adv_l = module.gae(deltas, batch["episode_ends"], args.gamma, args.lambda_l)
     omega = module.temporal_coherence(deltas, batch["episode_ends"], args.window)
     fused = module.fuse_advantages(adv_s, adv_l, omega)
     ppo_gae = ppo.gae(deltas, batch["episode_ends"], ppo.Args().gamma, ppo.Args().gae_lambda)
@@ -280,7 +283,7 @@ def test_estimators_equal_the_training_scripts_bit_for_bit(name, env_id):
 @pytest.mark.parametrize("kind", ["Discrete", "Continuous"])
 def test_batch_bootstraps_a_time_limit_from_the_final_observation(kind):
     policy = omega_estimator.Policy(StubAgent(kind == "Continuous"), None, None, (1,))  # acts 0; V(s) = 10 s + 1
-    sims = [omega_estimator.make_sim(f"CountTrunc{kind}-v0") for _ in range(2)]
+    sims = [omega_sim.make_sim(f"CountTrunc{kind}-v0") for _ in range(2)]
     batch, _, returns = omega_estimator.collect(policy, sims, 8, [0, 0], set(), seed=0)
     assert batch["obs"][:, 0, 0].tolist() == [0, 1, 2, 0, 1, 2, 0, 1]
     assert batch["episode_ends"][:, 0].tolist() == [0, 0, 1, 0, 0, 1, 0, 0]
@@ -292,7 +295,7 @@ def test_batch_bootstraps_a_time_limit_from_the_final_observation(kind):
 @pytest.mark.parametrize("kind", ["Discrete", "Continuous"])
 def test_batch_does_not_bootstrap_a_termination(kind):
     policy = omega_estimator.Policy(StubAgent(kind == "Continuous"), None, None, (1,))
-    sims = [omega_estimator.make_sim(f"CountTerm{kind}-v0") for _ in range(2)]
+    sims = [omega_sim.make_sim(f"CountTerm{kind}-v0") for _ in range(2)]
     batch, _, _ = omega_estimator.collect(policy, sims, 8, [0, 0], set(), seed=0)
     assert batch["terminated"][:, 1].tolist() == [0, 0, 1, 0, 0, 1, 0, 0]
     assert torch.equal(batch["episode_ends"], batch["terminated"])
@@ -305,7 +308,7 @@ def test_batch_does_not_bootstrap_a_termination(kind):
 def test_snapshots_repeat_the_batch_step_and_mc_uses_the_batch_action():
     module = script("capo_discrete")
     policy = fresh_policy(module, "CartPole-v1")
-    sims = [omega_estimator.make_sim("CartPole-v1") for _ in range(2)]
+    sims = [omega_sim.make_sim("CartPole-v1") for _ in range(2)]
     picks = {(3, 0), (10, 1), (20, 0)}
     batch, snaps, _ = omega_estimator.collect(policy, sims, 24, [5, 17], picks, seed=4)
     for (t, i), snap in snaps.items():
@@ -343,7 +346,7 @@ def test_frozen_normalisation_is_trainings_formula_per_set_of_statistics():
 )
 def test_an_environment_whose_state_cannot_be_restored_is_refused_in_one_sentence(env_id, why):
     with pytest.raises(SystemExit) as e:
-        omega_estimator.check_restorable(env_id)
+        omega_sim.check_restorable(env_id)
     message = str(e.value)
     assert message.startswith(f"error: {env_id}: its state cannot be restored exactly") and why in message
     assert message.endswith(".") and ". " not in message.removeprefix("error: ") and "\n" not in message
@@ -351,15 +354,15 @@ def test_an_environment_whose_state_cannot_be_restored_is_refused_in_one_sentenc
 
 @pytest.mark.parametrize("env_id", ["CartPole-v1", "Acrobot-v1", "MountainCarContinuous-v0"])
 def test_the_classic_control_environments_are_restorable(env_id):
-    assert omega_estimator.check_restorable(env_id) is None  # a refusal raises SystemExit
-    sim = omega_estimator.make_sim(env_id)
+    assert omega_sim.check_restorable(env_id) is None  # a refusal raises SystemExit
+    sim = omega_sim.make_sim(env_id)
     sim.reset(seed=3)
     space = sim.core.action_space
     space.seed(3)
     copy = sim.copy()
     for action in [space.sample() for _ in range(50)]:  # the copy repeats the original's steps exactly
         action = action - sim.start if sim.discrete else action
-        assert omega_estimator.same_step(sim.step(action), copy.step(action))
+        assert omega_sim.same_step(sim.step(action), copy.step(action))
 
 
 @needs_mujoco
@@ -367,8 +370,8 @@ def test_the_classic_control_environments_are_restorable(env_id):
 def test_mujoco_locomotion_is_restorable_and_a_batch_state_repeats_its_step(env_id):
     import copy as copying
 
-    assert omega_estimator.check_restorable(env_id) is None
-    sim = omega_estimator.make_sim(env_id)
+    assert omega_sim.check_restorable(env_id) is None
+    sim = omega_sim.make_sim(env_id)
     sim.reset(seed=3)
     for _ in range(20):
         sim.step(np.full(sim.core.action_space.shape, 0.5, np.float32))
@@ -380,7 +383,7 @@ def test_mujoco_locomotion_is_restorable_and_a_batch_state_repeats_its_step(env_
     assert twin.elapsed == sim.elapsed == 20
     # the tool's own check on a batch: a copy of each picked state, stepped with the batch's action, repeats its step
     policy = fresh_policy(script("capo_continuous"), env_id)
-    sims = [omega_estimator.make_sim(env_id) for _ in range(2)]
+    sims = [omega_sim.make_sim(env_id) for _ in range(2)]
     batch, snaps, _ = omega_estimator.collect(policy, sims, 40, [7, 30], {(3, 0), (25, 1), (39, 0)}, seed=2)
     assert len(snaps) == 3
     omega_estimator.verify(list(snaps.values()), env_id)  # refuses (SystemExit) if any copy parts from the batch
@@ -389,8 +392,8 @@ def test_mujoco_locomotion_is_restorable_and_a_batch_state_repeats_its_step(env_
 @needs_mujoco
 def test_a_released_mujoco_core_is_reused_and_keeps_nothing_of_its_last_state():
     # building MuJoCo envs leaks native memory, so copies reuse released cores: a reused one must be the new state only
-    omega_estimator.SPARE_CORES.clear()
-    sim = omega_estimator.make_sim("Hopper-v4")
+    omega_sim.SPARE_CORES.clear()
+    sim = omega_sim.make_sim("Hopper-v4")
     sim.reset(seed=4)
     push = np.full(sim.core.action_space.shape, 0.4, np.float32)
     for _ in range(10):
@@ -400,16 +403,14 @@ def test_a_released_mujoco_core_is_reused_and_keeps_nothing_of_its_last_state():
         first.step(-push)
     core = first.core
     first.release()
-    assert first.core is None and omega_estimator.SPARE_CORES["Hopper-v4"] == [core]
+    assert first.core is None and omega_sim.SPARE_CORES["Hopper-v4"] == [core]
     sim.step(push)
     second = sim.copy()
-    assert (
-        second.core is core and omega_estimator.SPARE_CORES["Hopper-v4"] == [] and second.elapsed == sim.elapsed == 11
-    )
+    assert second.core is core and omega_sim.SPARE_CORES["Hopper-v4"] == [] and second.elapsed == sim.elapsed == 11
     rng = np.random.default_rng(0)
     for action in rng.uniform(-1, 1, size=(60,) + push.shape).astype(np.float32):
-        assert omega_estimator.same_step(sim.step(action), second.step(action))
-    omega_estimator.SPARE_CORES.clear()
+        assert omega_sim.same_step(sim.step(action), second.step(action))
+    omega_sim.SPARE_CORES.clear()
 
 
 def test_a_point_is_written_whole_or_not_at_all_and_reads_back_bit_for_bit(tmp_path, monkeypatch):
@@ -638,7 +639,7 @@ def test_a_point_with_continuations_keeps_each_estimators_conditional_mean_and_v
 def test_bias_and_variance_by_hand():
     # two samples, M = 4 continuations: bias² = mean((E - A*)² - Var/M - SE²), variance = mean(Var), MSE their sum,
     # direct = mean((estimate - A*)² - SE²)
-    import omega_bias
+    from omega import bias as omega_bias
 
     r = {
         "continued": np.int64(4),
@@ -678,7 +679,7 @@ def test_bias_and_variance_by_hand():
 def test_bias_gap_intervals_take_the_seed_then_the_environment_as_the_unit():
     # per (env, point) the seeds' measures in seed order: a seed's points are averaged first (Fisher's z), then
     # the interval is over seeds; a group's over the environments' means
-    import omega_bias
+    from omega import bias as omega_bias
 
     z = np.tanh
     per = {
@@ -696,7 +697,7 @@ def test_bias_gap_intervals_take_the_seed_then_the_environment_as_the_unit():
 def test_the_answer_names_the_environments_where_omega_tracks_a_gap():
     # E: A_s's bias grows with omega and A_l's does not (the bias gap rises with omega, as the paper predicts);
     # F: the reverse. Variances equal, so the variance gap is 0 and its correlation undefined.
-    import omega_bias
+    from omega import bias as omega_bias
 
     def run(rising: bool, seed: int) -> dict:
         rng = np.random.default_rng(seed)
@@ -751,7 +752,7 @@ def test_the_answer_names_the_environments_where_omega_tracks_a_gap():
 
 
 def test_the_measured_cost_is_set_beside_the_estimate_scaled_to_the_studys_m_and_seeds(tmp_path):
-    import omega_sections
+    from omega import sections as omega_sections
 
     kept = tmp_path / "estimate.md"
     kept.write_text(
@@ -788,7 +789,7 @@ def test_the_measured_cost_is_set_beside_the_estimate_scaled_to_the_studys_m_and
 
 
 def test_the_noise_table_by_hand():
-    import omega_sections
+    from omega import sections as omega_sections
 
     results = {"E": {1.0: [{"A_star": np.array([3.0, 1.5, -1.0, 0.0]), "se": np.array([1.0, 1.0, 0.4, 0.0])}]}}
     settings = {"E": {"rollouts": 32}}
@@ -878,7 +879,7 @@ def test_the_estimate_times_the_study_and_the_study_reuses_its_training(tmp_path
 
 
 def test_an_interval_is_placed_against_zero_in_words():
-    from omega_sections import side
+    from omega.sections import side
 
     assert side(0.1, 0.01, 0.2) == "above 0 beyond noise" and side(-0.1, -0.2, -0.01) == "below 0 beyond noise"
     assert side(0.0, -0.1, 0.1) == "within noise" and side(0.1, math.nan, math.nan) == "without an interval"

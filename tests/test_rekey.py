@@ -12,9 +12,10 @@ import torch
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "scripts"))
-import benchmark_plan  # noqa: E402
-import benchmark_store  # noqa: E402
 import rekey  # noqa: E402
+
+from sweep import plan as benchmark_plan  # noqa: E402
+from sweep import store as benchmark_store  # noqa: E402
 
 
 def test_same_means_bit_for_bit_with_nan_equal_to_nan():
@@ -47,7 +48,8 @@ def test_each_old_definition_is_found_in_the_script_or_its_module(tmp_path):
     """Against this very tree, everything is where it is and the same; a moved definition that changed is listed."""
     for s in rekey.SCRIPTS:
         shutil.copy(ROOT / s, tmp_path / s)
-    shutil.copy(ROOT / "machinery.py", tmp_path / "machinery.py")
+    for module in ("machinery.py", "harness.py"):
+        shutil.copy(ROOT / module, tmp_path / module)
     trees = rekey.compare_definitions(tmp_path)
     assert trees["changed"] == [] and trees["same"] == len(trees["rows"]) > 5 * 10
     # as if the old a2c.py had held its own clip10 (moved to machinery.py since) in another form, and ppo_discrete.py the same one

@@ -13,14 +13,16 @@ import pytest
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "scripts"))
 import report  # noqa: E402
-import report_beyond  # noqa: E402
-import report_cells  # noqa: E402
-import report_figures  # noqa: E402
-import report_sections  # noqa: E402
-import report_stats  # noqa: E402
-import report_store  # noqa: E402
-import report_verdict  # noqa: E402
 from conftest import TINY, sweep  # noqa: E402
+
+from reporting import beyond as report_beyond  # noqa: E402
+from reporting import cells as report_cells  # noqa: E402
+from reporting import figures as report_figures  # noqa: E402
+from reporting import sections as report_sections  # noqa: E402
+from reporting import stats as report_stats  # noqa: E402
+from reporting import store as report_store  # noqa: E402
+from reporting import verdict as report_verdict  # noqa: E402
+from sweep import store as sweep_store  # noqa: E402
 
 
 def write_run(results_dir, env_id, arm, seed, returns, total=1000, evaluation=None, run_args=None, **meta):
@@ -181,14 +183,13 @@ def test_without_seeds_every_seed_in_the_store_is_reported(tmp_path):
 
 # --- the verdict ------------------------------------------------------------------------------------------
 def test_verdict_table_and_paragraph_by_hand(tmp_path, monkeypatch):
-    import benchmark
 
     res = tmp_path / "results"
     write_scores(res, "CartPole-v1", "capo", [20, 22, 24])
     write_scores(res, "CartPole-v1", "ppo", [10, 12, 14])
     write_scores(res, "CartPole-v1", "capo-batch-mean", [18, 20, 22])
     # current runs; a stale one is marked in its row
-    monkeypatch.setattr(benchmark, "staleness", lambda run, path: None)
+    monkeypatch.setattr(sweep_store, "staleness", lambda run, path: None)
     text = run_report(tmp_path, envs=("CartPole-v1", "LunarLander-v3"))
     verdict = section(text, "## Verdict")
     # CAPO - PPO = 10, se^2 = 4/3 + 4/3, df = 4, t = 2.776445: [5.47, 14.53]; CAPO - batch-mean = 2 [-2.53, 6.53];
@@ -355,12 +356,11 @@ def test_the_count_reads_each_cell_by_its_difference_and_by_p_capo_above_ppo(mon
 
 
 def test_readme_gets_the_short_verdict_between_its_markers(tmp_path, monkeypatch):
-    import benchmark
 
     # CAPO 20, 22 against PPO 10, 12: +10, Welch [3.92, 16.08] (4.303 x sqrt(2)); its batch-mean control 19, 21 is
     # +2 [-4.08, 8.08] below CAPO: not told apart. Under the reference PPO only CAPO has runs. The paper's
     # 394.58 +- 4.90 against 371.73 +- 13.79 at 6 seeds: +22.85, se 5.97 at 6.2 df, [8.37, 37.33].
-    monkeypatch.setattr(benchmark, "staleness", lambda run, path: None)
+    monkeypatch.setattr(sweep_store, "staleness", lambda run, path: None)
     res = tmp_path / "results"
     write_scores(res, "CartPole-v1", "capo", [20, 22])
     write_scores(res, "CartPole-v1", "ppo", [10, 12])
@@ -393,12 +393,11 @@ def test_readme_gets_the_short_verdict_between_its_markers(tmp_path, monkeypatch
 
 
 def test_wall_time_counts_each_process_once_and_stale_ones_apart(tmp_path, monkeypatch):
-    import benchmark
 
     # seeds 1 and 2 shared one process of an hour; seed 3 ran alone for half an hour, resumed: 2 processes, 1.5 h;
     # ppo's seed 1 (a process of 2 h) is stale: counted apart
     monkeypatch.setattr(
-        benchmark, "staleness", lambda run, path: "made by another version" if run.algo == "ppo" else None
+        sweep_store, "staleness", lambda run, path: "made by another version" if run.algo == "ppo" else None
     )
     res = tmp_path / "results"
     for seed in (1, 2):
@@ -433,7 +432,6 @@ def test_wall_time_counts_each_process_once_and_stale_ones_apart(tmp_path, monke
 
 # --- completeness against the grid ------------------------------------------------------------------------
 def test_completeness_against_issue_17s_grid(tmp_path, monkeypatch):
-    import benchmark
 
     res = tmp_path / "results"
     write_scores(res, "CartPole-v1", "capo", [20, 21, 22])
@@ -443,7 +441,9 @@ def test_completeness_against_issue_17s_grid(tmp_path, monkeypatch):
     write_scores(res, "Acrobot-v1", "ppo+term", [15, 16])
     write_scores(res, "CartPole-v1", "cleanrl-ppo", [30, 31], external={"source": "CleanRL ppo.py"})
     # the report asks the runner's own staleness check (whatever it compares) which runs are stale
-    monkeypatch.setattr(benchmark, "staleness", lambda run, path: "made by another version" if run.seed == 2 else None)
+    monkeypatch.setattr(
+        sweep_store, "staleness", lambda run, path: "made by another version" if run.seed == 2 else None
+    )
     text = run_report(tmp_path, envs=("CartPole-v1", "Acrobot-v1", "BipedalWalker-v3"), algos=report.Args.algos)
     grid = section(text, "## Completeness against the grid")
     # a cell with current runs averages those only: seed 2 is stale, named, not averaged
@@ -635,9 +635,8 @@ def test_mujoco_part_by_hand_apart_from_the_papers_tables(tmp_path):
 
 
 def test_halfcheetah_paragraph_says_whether_its_difference_stands_and_which_half_carries_it(tmp_path, monkeypatch):
-    import benchmark
 
-    monkeypatch.setattr(benchmark, "staleness", lambda run, path: None)
+    monkeypatch.setattr(sweep_store, "staleness", lambda run, path: None)
 
     def paragraph(root, arms):
         write_scores(root / "results", "CartPole-v1", "capo", [1, 2])
@@ -721,9 +720,8 @@ def test_what_more_seeds_did_to_a_difference_in_words():
 
 
 def test_ablations_under_the_reference_ppo_get_their_own_table_and_a_sentence_per_arm(tmp_path, monkeypatch):
-    import benchmark
 
-    monkeypatch.setattr(benchmark, "staleness", lambda run, path: None)
+    monkeypatch.setattr(sweep_store, "staleness", lambda run, path: None)
     res = tmp_path / "results"
     write_scores(res, "LunarLander-v3", "capo+ref", [10, 12])
     write_scores(res, "LunarLander-v3", "ppo+ref", [20, 22])
@@ -749,9 +747,8 @@ def test_ablations_under_the_reference_ppo_get_their_own_table_and_a_sentence_pe
 
 
 def test_ppo_at_capos_own_lambda_against_the_best_of_three(tmp_path, monkeypatch):
-    import benchmark
 
-    monkeypatch.setattr(benchmark, "staleness", lambda run, path: None)
+    monkeypatch.setattr(sweep_store, "staleness", lambda run, path: None)
     res = tmp_path / "results"
     write_scores(res, "CartPole-v1", "capo", [20, 22])
     write_scores(res, "CartPole-v1", "ppo", [10, 12])
@@ -874,10 +871,9 @@ def test_report_shows_a_missing_score_as_a_dash_not_nan(tmp_path):
 
 
 def test_report_refuses_to_average_runs_made_with_different_settings(tmp_path, monkeypatch):
-    import benchmark
 
     # current runs (all-stale cells are not averaged)
-    monkeypatch.setattr(benchmark, "staleness", lambda run, path: None)
+    monkeypatch.setattr(sweep_store, "staleness", lambda run, path: None)
     res = tmp_path / "results"
     for seed, budget in ((1, 1000), (2, 1000), (3, 2000)):
         write_fixture(res, "CartPole-v1", "ppo", seed, [[900, 10.0]], total=budget)
@@ -944,7 +940,7 @@ def test_report_sensitivity_and_reference_sections(tmp_path):
 
 
 # --- Humanoid-v4: packing, what the gain is made of (scripts/report_humanoid.py) ----------------------------
-import report_humanoid  # noqa: E402
+from reporting import humanoid as report_humanoid  # noqa: E402
 
 
 def test_episode_shape_reads_lengths_off_one_envs_episode_ends():

@@ -9,8 +9,8 @@ import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "scripts"))
-import report_cells  # noqa: E402
-import report_stats  # noqa: E402
+from reporting import cells as report_cells  # noqa: E402
+from reporting import stats as report_stats  # noqa: E402
 
 
 def test_final_stage_return_by_hand():

@@ -11,9 +11,10 @@ import pytest
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "scripts"))
 import report  # noqa: E402
-import report_cells  # noqa: E402
-import report_stats  # noqa: E402
-import report_store  # noqa: E402
+
+from reporting import cells as report_cells  # noqa: E402
+from reporting import stats as report_stats  # noqa: E402
+from reporting import store as report_store  # noqa: E402
 
 rly = pytest.importorskip("rliable.library", reason="needs rliable (the test extra)")
 metrics = pytest.importorskip("rliable.metrics", reason="needs rliable (the test extra)")
@@ -29,9 +30,9 @@ TOL, REPS, IQM_REPS, PROFILE_TOL = 0.02, 4000, 20000, 0.01
 @pytest.fixture(scope="module")
 def paper_grid():
     """The store's paper grid, scored as the report scores it, normalised as its IQM normalises (capo, ppo, a2c)."""
-    store = report_store.scan_store(report_store.ROOT / "benchmark" / "results", report_store.PAPER_ENVS)
+    store = report_store.scan_store(ROOT / "benchmark" / "results", report_store.PAPER_ENVS)
     runs = {
-        (e, a, seed): report_store.read_result(report_store.ROOT / "benchmark" / "results" / e / a / f"seed{seed}.json")
+        (e, a, seed): report_store.read_result(ROOT / "benchmark" / "results" / e / a / f"seed{seed}.json")
         for (e, a), seeds in store.items()
         if a in ("capo", "ppo", "a2c")
         for seed in seeds

@@ -18,7 +18,7 @@ KINDS = [("capo_discrete", "Discrete"), ("a2c", "Continuous")]
 def collect(name, env_id, num_steps=8, num_envs=2):
     m = script(name)
     envs = m.make_envs(env_id, num_envs)
-    rollout = m.Rollout(envs, num_steps, 0.9, norm_obs=False, norm_reward=False, seed=0)
+    rollout = m.Rollout(envs, seeds=[0], num_steps=num_steps, gamma=0.9, norm_obs=False, norm_reward=False)
     batch, episodes = m.collect(rollout, StubAgent(env_id.endswith("Continuous-v0")))
     return m, batch, episodes
 
@@ -68,11 +68,11 @@ def test_truncation_as_terminal_does_not_bootstrap(name, kind):
     m = script(name)
     rollout = m.Rollout(
         m.make_envs(f"CountTrunc{kind}-v0", 2),
-        8,
-        0.9,
+        seeds=[0],
+        num_steps=8,
+        gamma=0.9,
         norm_obs=False,
         norm_reward=False,
-        seed=0,
         bootstrap_truncation=False,
     )
     batch, episodes = m.collect(rollout, StubAgent(kind == "Continuous"))
@@ -106,7 +106,9 @@ def test_normalisation_equals_gymnasiums_wrappers(name, kind):
     """No episode ends in these 8 steps (time limit 100), so the vector stream is the same under both autoreset modes
     and gymnasium's vector wrappers (one set of statistics for all envs, as ours) must give the same numbers."""
     m = script(name)
-    rollout = m.Rollout(m.make_envs(f"CountLong{kind}-v0", 2), 8, 0.9, norm_obs=True, norm_reward=True, seed=0)
+    rollout = m.Rollout(
+        m.make_envs(f"CountLong{kind}-v0", 2), seeds=[0], num_steps=8, gamma=0.9, norm_obs=True, norm_reward=True
+    )
     batch, episodes = m.collect(rollout, StubAgent(kind == "Continuous"))
     obs, rewards = gymnasium_normalized_stream(f"CountLong{kind}-v0", 2, 8, 0.9, kind == "Continuous")
     np.testing.assert_allclose(batch["obs"].numpy(), obs, rtol=1e-5, atol=1e-6)
@@ -120,7 +122,9 @@ def test_reward_scaling_across_terminations_equals_gymnasiums_wrapper(name, kind
     """Terminations every 3 steps, one env: gymnasium's single-env NormalizeReward (the wrapper CleanRL puts inside each
     env) sees exactly our stream; the logged returns stay raw."""
     m = script(name)
-    rollout = m.Rollout(m.make_envs(f"CountTerm{kind}-v0", 1), 8, 0.9, norm_obs=False, norm_reward=True, seed=0)
+    rollout = m.Rollout(
+        m.make_envs(f"CountTerm{kind}-v0", 1), seeds=[0], num_steps=8, gamma=0.9, norm_obs=False, norm_reward=True
+    )
     batch, episodes = m.collect(rollout, StubAgent(kind == "Continuous"))
     env = gym.wrappers.NormalizeReward(gym.make(f"CountTerm{kind}-v0"), gamma=0.9)
     env.reset(seed=0)
@@ -139,7 +143,9 @@ def test_truncation_bootstraps_from_the_normalised_final_observation(name, kind)
     """With --norm-obs the final observation is normalised by the statistics of the observations seen so far (not
     updated with it): at the time limit, next value = V(normalise(3)) with the statistics of [0, 0], [1, 1], [2, 2]."""
     m = script(name)
-    rollout = m.Rollout(m.make_envs(f"CountTrunc{kind}-v0", 2), 8, 0.9, norm_obs=True, norm_reward=False, seed=0)
+    rollout = m.Rollout(
+        m.make_envs(f"CountTrunc{kind}-v0", 2), seeds=[0], num_steps=8, gamma=0.9, norm_obs=True, norm_reward=False
+    )
     batch, _ = m.collect(rollout, StubAgent(kind == "Continuous"))
     rms = RunningMeanStd(shape=(1,))
     for x in ([0.0, 0.0], [1.0, 1.0], [2.0, 2.0]):
@@ -167,7 +173,9 @@ def test_norm_stats_env_keeps_one_set_per_env_that_sees_final_observations(name,
                 autoreset_mode=m.gym.vector.AutoresetMode.SAME_STEP,
             )
         )
-        rollout = m.Rollout(envs, 8, 0.99, True, False, 1, True, stats)
+        rollout = m.Rollout(
+            envs, seeds=[1], num_steps=8, gamma=0.99, norm_obs=True, norm_reward=False, norm_stats=stats
+        )
         m.collect(rollout, StubAgent(kind == "Continuous"))
         assert rollout.obs_rms.count == pytest.approx([1e-4 + count] * (2 if stats == "env" else 1))
         assert rollout.obs_rms.mean[:, 0] == pytest.approx([mean] * (2 if stats == "env" else 1), rel=1e-4)

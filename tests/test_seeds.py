@@ -317,7 +317,7 @@ def test_a_seeds_first_observations_follow_its_environment_seeds(name):
     )
     if envs is None:
         pytest.skip("a continuous-action script")
-    rollout = m.Rollout(envs, 4, 0.99, False, False, [4, 5])
+    rollout = m.Rollout(envs, seeds=[4, 5], num_steps=4, gamma=0.99, norm_obs=False, norm_reward=False)
     expected = [gym.make("CartPole-v1").reset(seed=e)[0] for s in (4, 5) for e in machinery.env_seeds(s, 3)]
     assert np.array_equal(rollout.next_obs, np.stack(expected))
 

@@ -17,15 +17,15 @@ import torch
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "scripts"))
-import benchmark_estimate  # noqa: E402
-import benchmark_plan  # noqa: E402
-import benchmark_store  # noqa: E402
-import code_hash  # noqa: E402
 import evaluate  # noqa: E402
 import report  # noqa: E402
 from conftest import TINY, read_scalars, sweep  # noqa: E402
 
 import benchmark  # noqa: E402
+from sweep import estimate as benchmark_estimate  # noqa: E402
+from sweep import plan as benchmark_plan  # noqa: E402
+from sweep import store as benchmark_store  # noqa: E402
+from training import code_hash  # noqa: E402
 
 
 def tiny_args(tmp_path, **kw) -> benchmark.Args:
@@ -67,19 +67,15 @@ def code_tree(tmp_path) -> Path:
         "ppo_continuous.py",
         "a2c.py",
         "machinery.py",
+        "harness.py",
     ):
         shutil.copy(ROOT / name, root / name)
-    for name in (
-        "benchmark.py",
-        "benchmark_estimate.py",
-        "benchmark_plan.py",
-        "benchmark_slurm.py",
-        "benchmark_store.py",
-        "code_hash.py",
-        "evaluate.py",
-        "presets.toml",
-    ):
+    for name in ("benchmark.py", "evaluate.py", "presets.toml"):
         shutil.copy(ROOT / "scripts" / name, root / "scripts" / name)
+    for package in ("sweep", "training"):
+        shutil.copytree(
+            ROOT / "scripts" / package, root / "scripts" / package, ignore=shutil.ignore_patterns("__pycache__")
+        )
     return root
 
 
@@ -842,9 +838,8 @@ def test_arms_compose_switches_and_refuse_unknown_ones(tmp_path):
 
 def test_no_run_starts_once_the_sweep_is_stopping(tmp_path, monkeypatch):
     """The SIGTERM race: a worker that reaches the start of its next run after the stop must not start it."""
-    import benchmark_plan
-
     import benchmark
+    from sweep import plan as benchmark_plan
 
     args = benchmark.Args(
         envs=("CartPole-v1",),

@@ -65,7 +65,8 @@ def test_packing_speed_from_two_budgets_wall_times(monkeypatch, capsys):
     sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "scripts"))
     import packing_speed
     import tyro
-    from evaluate import load_script
+
+    from training.loader import load_script
 
     calls = []
 

@@ -1,6 +1,6 @@
 """The code fingerprint of a script: the SHA-256 of what Python runs, the same under every Python 3.11+.
 
-    python scripts/code_hash.py capo_discrete.py ppo_discrete.py     # prints "<sha256>  <file>" per file
+    python scripts/training/code_hash.py capo_discrete.py ppo_discrete.py     # prints "<sha256>  <file>" per file
 
 Scheme 3 (`tree_sha256`) covers the script and every local module it imports (a module file beside it, such as
 machinery.py, and in turn the local modules that one imports): the script's normalised code, then for each such

@@ -15,8 +15,9 @@ offset, which a long horizon sums over more steps (about 1/(1 - gamma lambda)) a
 import math
 
 import numpy as np
-from omega_estimator import ESTIMATORS
-from omega_measures import OMEGA_HIGH, correlations, decile_order, fisher_mean, nanmean, placed, r_interval
+
+from omega.estimator import ESTIMATORS
+from omega.measures import OMEGA_HIGH, correlations, decile_order, fisher_mean, nanmean, placed, r_interval
 
 FIELDS = ("omega", "A_star", "se", *ESTIMATORS, *(f"{p}_{n}" for p in ("E", "Var") for n in ("omega", *ESTIMATORS)))
 CENTRED = tuple(f"Ec_{n}" for n in ESTIMATORS)

@@ -4,7 +4,8 @@
 import math
 
 import numpy as np
-from omega_estimator import ESTIMATORS
+
+from omega.estimator import ESTIMATORS
 
 OMEGA_HIGH = 0.99  # at or above it the fused A is A_l to within 1%: the report's "omega high" share
 

@@ -1,26 +1,23 @@
 """The report of scripts/omega_mc.py's study: its page (write_report: benchmark/OMEGA.md, one section after another,
-the sections in omega_sections.py and omega_bias.py) and its figure (plot: benchmark/figures/omega_error.png)."""
+the sections in sections.py, words.py and bias.py) and its figure (plot: benchmark/figures/omega_error.png)."""
 
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 import numpy as np
-import omega_bias
-from omega_measures import deciles, point_measures
-from omega_sections import (
-    caveats,
+
+from omega import bias as omega_bias
+from omega.measures import deciles, point_measures
+from omega.sections import (
     centred_mse_section,
     correlation_section,
     decile_section,
     groups_section,
     intro,
     mse_section,
-    plain_words,
     settings_section,
 )
-
-if TYPE_CHECKING:
-    from omega_mc import Args
+from omega.settings import Args
+from omega.words import caveats, plain_words
 
 
 def write_report(args: "Args", results: dict, settings: dict, command: str, cost: dict) -> str:

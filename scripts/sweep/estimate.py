@@ -8,13 +8,10 @@ from __future__ import annotations
 import heapq
 import json
 import statistics
-import typing
 from pathlib import Path
 
-from benchmark_plan import ABLATIONS, ROOT, SWITCHES, Run, script_for
-
-if typing.TYPE_CHECKING:  # the runner's command line, which imports this module
-    from benchmark import Args
+from sweep.plan import ABLATIONS, SWITCHES, Run, script_for
+from sweep.settings import ROOT, Args
 
 
 def budget(run: Run) -> int:

@@ -7,10 +7,10 @@ import dataclasses
 import math
 import os
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 import numpy as np
-from report_cells import (
+
+from reporting.cells import (
     CONTROL_MEANING,
     Difference,
     Scored,
@@ -26,15 +26,13 @@ from report_cells import (
     poi_text,
     seed_list,
 )
-from report_figures import draw_curves, panels, save
-from report_sections import ablation_section, evaluation_text, wall_time_section
-from report_stats import finite, welch_from_stats
-from report_store import BEYOND_ABLATIONS, BEYOND_ARMS, BEYOND_SEEDS, EXTENDED_AFTER_LOOK
-from report_verdict import short_outcome, stale_arms
-
-if TYPE_CHECKING:
-    from report import Args
-
+from reporting.figures import draw_curves, panels, save
+from reporting.provenance import wall_time_section
+from reporting.sections import ablation_section, evaluation_text
+from reporting.settings import Args
+from reporting.stats import finite, welch_from_stats
+from reporting.store import BEYOND_ABLATIONS, BEYOND_ARMS, BEYOND_SEEDS, EXTENDED_AFTER_LOOK
+from reporting.verdict import short_outcome, stale_arms
 
 # CleanRL's published ppo_continuous_action.py on MuJoCo v4 (docs/benchmark/ppo_continuous_action.md, included in
 # docs/rl-algorithms/ppo.md; tag pr-424, 3 seeds, 1M steps). Open RL Benchmark (openrlbenchmark/rlops.py) scores a run

@@ -10,9 +10,11 @@ import os
 from pathlib import Path
 
 import numpy as np
-from report_cells import Difference, Scored, difference, fmt, interval, load, seed_list
-from report_figures import draw_curves, save
-from report_store import BEYOND_ARMS, ROOT
+
+from reporting.cells import Difference, Scored, difference, fmt, interval, load, seed_list
+from reporting.figures import draw_curves, save
+from reporting.store import BEYOND_ARMS
+from sweep.settings import ROOT
 
 GAIN_ENV = "Humanoid-v4"
 GAIN_ARMS = ("ppo+ref", "capo+ref", "capo-batch-mean+ref")

@@ -6,9 +6,7 @@ import re
 import sys
 from pathlib import Path
 
-from benchmark_plan import MUJOCO_ENVS, PAPER_ENVS  # the runner's: one list of each
-
-ROOT = Path(__file__).resolve().parent.parent
+from sweep.settings import MUJOCO_ENVS, PAPER_ENVS  # the runner's: one list of each
 
 # The paper's numbers (CAPO_SPEC.md, signs restored): Table 2 final-stage mean and std over its 6 seeds; Tables 3-4
 # thresholds and steps.
@@ -187,8 +185,10 @@ def current_first(runs: dict, stale: dict) -> dict:
 
 def stale_runs(runs: dict, presets: Path, results_dir: Path) -> dict[tuple[str, str], dict[int, str]]:
     """(environment, arm) -> {seed: why} for the runs whose record differs from what scripts/benchmark.py would run
-    now at the run's own budget (benchmark.staleness). Imported runs (meta.external) are not the runner's."""
-    import benchmark
+    now at the run's own budget (sweep.store.staleness). Imported runs (meta.external) are not the runner's."""
+    from sweep.plan import build_grid
+    from sweep.settings import Args as SweepArgs
+    from sweep.store import staleness
 
     out, grids = {}, {}
     for (env_id, algo, seed), r in sorted(runs.items()):
@@ -200,8 +200,8 @@ def stale_runs(runs: dict, presets: Path, results_dir: Path) -> dict[tuple[str, 
             try:
                 grids[key] = {
                     run.seed: run
-                    for run in benchmark.build_grid(
-                        benchmark.Args(
+                    for run in build_grid(
+                        SweepArgs(
                             algos=(algo,),
                             envs=(env_id,),
                             seeds=tuple(s for e, a, s in runs if (e, a) == (env_id, algo)),
@@ -213,11 +213,7 @@ def stale_runs(runs: dict, presets: Path, results_dir: Path) -> dict[tuple[str, 
             except SystemExit:  # the arm or environment is no longer in the presets: every such run is stale
                 grids[key] = {}
         run = grids[key].get(seed)
-        why = (
-            benchmark.staleness(run, results_dir / env_id / algo / f"seed{seed}.json")
-            if run
-            else "no longer in the presets"
-        )
+        why = staleness(run, results_dir / env_id / algo / f"seed{seed}.json") if run else "no longer in the presets"
         if why:
             out.setdefault((env_id, algo), {})[seed] = why
     return out

@@ -11,31 +11,9 @@ import typing
 from dataclasses import dataclass
 from pathlib import Path
 
-if typing.TYPE_CHECKING:  # the runner's command line, which imports this module
-    from benchmark import Args
+from sweep.settings import ALGOS, MUJOCO_ENVS, PAPER_ENVS, Args
 
-ROOT = Path(__file__).resolve().parent.parent
-PAPER_ENVS = (
-    "CartPole-v1",
-    "Acrobot-v1",
-    "LunarLander-v3",
-    "MountainCarContinuous-v0",
-    "LunarLanderContinuous-v3",
-    "BipedalWalker-v3",
-)
-# beyond the paper (the mujoco extra): never in its tables or IQM
-MUJOCO_ENVS = (
-    "Hopper-v4",
-    "Walker2d-v4",
-    "HalfCheetah-v4",
-    "InvertedPendulum-v4",
-    "Humanoid-v4",
-    "Pusher-v5",
-    "Humanoid-v5",
-    "Ant-v4",
-)
 CONTINUOUS = {"MountainCarContinuous-v0", "LunarLanderContinuous-v3", "BipedalWalker-v3", *MUJOCO_ENVS}
-ALGOS = ("capo", "ppo", "a2c")
 # Ablation arms (scripts/ablations.sh): CAPO with one switch thrown; each uses CAPO's presets.
 ABLATIONS = {
     "capo-adv-only": {"adaptive_clip": False},
@@ -284,7 +262,7 @@ ARGS_CLASSES: dict[str, type] = {}
 def load_args_class(script: str) -> type:
     """The script's Args dataclass (the module is loaded once per process)."""
     if script not in ARGS_CLASSES:
-        import evaluate  # scripts/evaluate.py, beside this file: the one loader of the training scripts
+        from training.loader import load_script  # the one loader of the training scripts
 
-        ARGS_CLASSES[script] = evaluate.load_script(script).Args
+        ARGS_CLASSES[script] = load_script(script).Args
     return ARGS_CLASSES[script]

@@ -6,10 +6,11 @@ from __future__ import annotations
 import math
 import sys
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
 
 import numpy as np
-from report_stats import (
+
+from reporting.settings import Args
+from reporting.stats import (
     aggregate_poi,
     comparison_rng,
     curve,
@@ -19,7 +20,7 @@ from report_stats import (
     welch_ci,
     welch_from_stats,
 )
-from report_store import (
+from reporting.store import (
     EXTENDED_AFTER_LOOK,
     FOLLOW_UPS,
     GRID_EXTRAS_ENV,
@@ -33,9 +34,6 @@ from report_store import (
     scan_store,
     stale_runs,
 )
-
-if TYPE_CHECKING:
-    from report import Args
 
 
 def seed_list(seeds) -> str:

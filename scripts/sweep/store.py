@@ -9,8 +9,10 @@ import logging
 from pathlib import Path
 
 import tyro
-from benchmark_plan import ROOT, Run, load_args_class
-from code_hash import CODE_HASH_SCHEME, local_modules, tree_sha256
+
+from sweep.plan import Run, load_args_class
+from sweep.settings import ROOT
+from training.code_hash import CODE_HASH_SCHEME, local_modules, tree_sha256
 
 EVAL_EPISODES = 10  # episodes of each run's final, deterministic evaluation
 # A run's evaluation env (gymnasium's, one env) is seeded EVAL_SEED_OFFSET + its seed. The scripts' training envs are
@@ -51,23 +53,24 @@ def evaluate_model(path: Path, env_seed: int, episodes: int = EVAL_EPISODES, mod
     observation-normalisation statistics frozen, deterministic actions (argmax / Gaussian mean), one env reset once
     with env_seed; the returns of its first `episodes` episodes. `module`: the script that saved it, if not this
     repository's (scripts/rekey.py evaluates another version's models with that version's script)."""
-    import evaluate  # scripts/evaluate.py, beside this file
     import gymnasium as gym
     import numpy as np
     import torch
 
+    from training.loader import load_agent, load_script, policy_action, read_header
+
     torch.set_num_threads(1)  # the runner's own torch: the training processes have the cores
-    saved = evaluate.read_header(path)
-    module = module or evaluate.load_script(saved["script"])
+    saved = read_header(path)
+    module = module or load_script(saved["script"])
     envs = module.make_envs(saved["env_id"], 1)
-    agent, rms = evaluate.load_agent(path, saved, envs, module)
+    agent, rms = load_agent(path, saved, envs, module)
     space = envs.single_action_space  # Discrete(n, start=s): the policy's action i is the env's s + i
     start = int(space.start) if isinstance(space, gym.spaces.Discrete) else 0
     obs, _ = envs.reset(seed=env_seed)
     returns, episode_return = [], 0.0
     while len(returns) < episodes:  # as evaluate.main
         x = torch.from_numpy(rms.normalize(obs) if rms else obs.astype(np.float32))
-        obs, reward, terminated, truncated, _ = envs.step(evaluate.policy_action(agent, x, True).numpy() + start)
+        obs, reward, terminated, truncated, _ = envs.step(policy_action(agent, x, True).numpy() + start)
         episode_return += float(reward[0])
         if terminated[0] or truncated[0]:
             returns.append(episode_return)
@@ -99,7 +102,7 @@ CODE_HASHES: dict[str, str] = {}
 
 
 def script_code_sha256(script: str) -> str:
-    """SHA-256 of the script's normalised code and that of the local modules it imports (scripts/code_hash.py, scheme
+    """SHA-256 of the script's normalised code and that of the local modules it imports (training/code_hash.py, scheme
     3): the same for code that differs only in comments, docstrings or the order of its functions, under every Python 3.11+."""
     files = [ROOT / script, *local_modules(ROOT / script).values()]
     key = hashlib.sha256(b"".join(f.read_bytes() for f in files)).hexdigest()

@@ -5,15 +5,12 @@ from __future__ import annotations
 
 import shlex
 import sys
-import typing
 from pathlib import Path
 
-from benchmark_plan import ROOT, Run, group_name
+from sweep.plan import Run, group_name
+from sweep.settings import ROOT, Args
 
-if typing.TYPE_CHECKING:  # the runner's command line, which imports this module
-    from benchmark import Args
-
-RUNNER = Path(__file__).resolve().with_name("benchmark.py")  # what each array task runs
+RUNNER = Path(__file__).resolve().parents[1] / "benchmark.py"  # what each array task runs
 
 
 def write_slurm(path: Path, groups: list[tuple[Run, ...]], args: Args) -> None:

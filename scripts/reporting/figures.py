@@ -4,16 +4,13 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 import numpy as np
-from report_cells import Scored, normalised_scores, sensitivity_envs, setting_groups
-from report_stats import comparison_rng, stratified_bootstrap_profile
-from report_store import BEYOND_ARMS, SETTINGS
 
-if TYPE_CHECKING:
-    from report import Args
-
+from reporting.cells import Scored, normalised_scores, sensitivity_envs, setting_groups
+from reporting.settings import Args
+from reporting.stats import comparison_rng, stratified_bootstrap_profile
+from reporting.store import BEYOND_ARMS, SETTINGS
 
 # One colour per algorithm in every figure, one line style per setting (+switches) it runs under.
 COLOURS = {
