@@ -325,7 +325,8 @@ def main(args: Args) -> list[Agent]:
 
         # flatten the batch: (num_steps, num_envs) -> rows, seed by seed
         b_obs, b_actions, b_logprobs, b_advantages, b_returns, b_values = map(
-            agents.seed_major, (batch["obs"], batch["actions"], batch["logprobs"], advantages, returns, batch["values"])
+            agents.seed_major,
+            (batch["obs"], batch["actions"], batch["logprobs"], advantages, returns, batch["values"]),
         )
         if args.norm_adv and args.norm_adv_scope == "batch":  # Eq. 15, over the whole batch
             b_advantages = normalize_batch(b_advantages).flatten()
@@ -336,7 +337,13 @@ def main(args: Args) -> list[Agent]:
             for mb in agents.minibatch_indices(batch_size, minibatch_size):  # each seed its own permutation
                 newlogprob, entropy, newvalue = agents.evaluate(b_obs[mb], b_actions[mb])
                 loss, logged = loss_per_seed(
-                    newlogprob, entropy, newvalue, b_logprobs[mb], b_advantages[mb], b_returns[mb], b_values[mb]
+                    newlogprob,
+                    entropy,
+                    newvalue,
+                    b_logprobs[mb],
+                    b_advantages[mb],
+                    b_returns[mb],
+                    b_values[mb],
                 )
                 exp.check_finite(loss, agents, iteration, global_step)  # a seed whose loss is not finite stops here
                 optimizer.zero_grad()
