@@ -58,7 +58,8 @@ import torch
 import tyro
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from omega.estimator import measure_point  # noqa: E402 (the estimator)
+from omega.aligned import TRIPLE, has_triples  # noqa: E402 (each continuation's own omega, A_s and A_l)
+from omega.estimator import ESTIMATORS, measure_point  # noqa: E402 (the estimator)
 from omega.report import plot, write_report  # noqa: E402 (the page and its figure)
 from omega.settings import BUDGETS, COUNTS, ENVS, MUJOCO_COUNTS, Args  # noqa: E402 (the flags and defaults)
 from omega.sim import check_restorable, make_sim, refuse  # noqa: E402 (the copied environments)
@@ -76,10 +77,10 @@ def main(args: Args) -> None:
     for env_id in args.envs:
         module, flags, train_args, settings[env_id] = env_settings(args, env_id)
         results[env_id] = {p: [] for p in args.points}
-        cost[env_id] = {"train": 0.0, "collect": 0.0, "mc": 0.0, "continued": 0.0}
+        cost[env_id] = {"train": 0.0, "collect": 0.0, "mc": 0.0, "continued": 0.0, "rerun": 0.0}
         for seed in args.seeds:
             paths = {p: point_path(args.store, env_id, seed, p) for p in args.points}
-            if not all(f.exists() for f in paths.values()):
+            if not all(done(args, f) for f in paths.values()):
                 compute_points(args, module, env_id, seed, flags, train_args, settings[env_id], paths)
             for p in args.points:
                 r = stored_point(args, paths[p], train_args, settings[env_id])
@@ -241,11 +242,17 @@ def compute_points(args: Args, module, env_id: str, seed: int, flags: dict, trai
     train_cpu = float(states[args.points[0]].get("cpu_train", 0.0))  # kept with the run since issue 34, else uncounted
     run_folder = args.work_dir / "train" / run_name(env_id, seed)
     for k, p in enumerate(args.points):
-        if paths[p].exists():
+        if done(args, paths[p]):
             continue
+        stored = load_point(paths[p]) if paths[p].exists() else None
+        seed_k = point_seed(seed, env_id, k)
         r = measure_point(
-            module, env_id, states[p], train_args, samples, rollouts, h, point_seed(seed, env_id, k), args.continuations
+            module, env_id, states[p], train_args, samples, rollouts, h, seed_k, args.continuations, truth=stored
         )
+        if stored is not None:  # the point without its triples: the same batch and continuations, now kept
+            save_point(paths[p], with_triples(paths[p], stored, r, train_cpu / len(args.points)))
+            print(f"{env_id} seed {seed} {p:.0%}: the continuations' triples added, the rest as stored", flush=True)
+            continue
         r.update(
             train_return=np.float64(training_return(run_folder, int(r["global_step"]))),
             cpu_train=np.float64(train_cpu / len(args.points)),
@@ -260,6 +267,36 @@ def compute_points(args: Args, module, env_id: str, seed: int, flags: dict, trai
             f"collect {float(r['cpu_collect']):.0f} s, MC {float(r['cpu_mc']):.0f} s CPU",
             flush=True,
         )
+
+
+def done(args: Args, path: Path) -> bool:
+    """A point is done when stored, with each continuation's triple where the study continues its samples (a point
+    stored before the triples were kept gets them added: its batch and continuations again, its Monte Carlo reused)."""
+    if not path.exists():
+        return False
+    return args.report_only or not args.continuations or has_triples(load_point(path))
+
+
+# what a rerun must give as the stored point had it, bit for bit, before its triples are added to it
+REPEATED = ("delta", "omega", *ESTIMATORS, *(f"{n}_batch_mean" for n in ESTIMATORS), "t", "column", "global_step")
+REPEATED += ("episode_returns", *(f"{p}_{n}" for p in ("E", "Var") for n in ("omega", *ESTIMATORS)), "continued")
+
+
+def with_triples(path: Path, stored: dict, r: dict, train_cpu: float) -> dict:
+    """The stored point with the rerun's triples added, refused unless the rerun repeated it bit for bit (the same
+    training, batch and continuations); the rerun's CPU (its training share, batch and continuations) as cpu_rerun."""
+    if int(stored.get("continued", 0)) != int(r["continued"]):
+        refuse(
+            f"{path} was computed with continued {int(stored.get('continued', 0))}, not {int(r['continued'])}; remove it to recompute."
+        )
+    for key in REPEATED:
+        if key not in stored or not np.array_equal(np.asarray(stored[key]), np.asarray(r[key]), equal_nan=True):
+            refuse(
+                f"{path}: the rerun does not repeat the stored point ({key} differs), so its continuations' triples "
+                "cannot be added to it; remove the file to recompute the point whole."
+            )
+    rerun = float(r["cpu_collect"]) + float(r["cpu_continued"]) + train_cpu
+    return {**stored, **{k: r[k] for k in TRIPLE}, "cpu_rerun": np.float64(rerun)}
 
 
 def stored_point(args: Args, path: Path, train_args, setting: dict) -> dict:
@@ -383,9 +420,21 @@ def save_point(path: Path, r: dict) -> None:
     """Write a point's results whole or not at all (a killed run leaves no half-written file to resume from), one
     field per line; floats as Python writes them, which read back bit for bit."""
     part = path.with_name(path.name + ".part")
-    fields = (f"{json.dumps(k)}: {json.dumps(np.asarray(v).tolist())}" for k, v in r.items())
+    fields = (f"{json.dumps(k)}: {as_json(np.asarray(v))}" for k, v in r.items())
     part.write_text("{\n" + ",\n".join(fields) + "\n}\n")
     os.replace(part, path)
+
+
+def as_json(v: np.ndarray) -> str:
+    """An array as JSON: float32 (the continuations' triples) at float32's shortest digits that read back exactly, as
+    nested lists; the rest as Python writes it."""
+    if v.dtype != np.float32:
+        return json.dumps(v.tolist())
+    if not np.isfinite(v).all():
+        raise ValueError("a float32 array to store holds a non-finite value")
+    if v.ndim == 0:
+        return str(v[()])
+    return "[" + ", ".join(str(x) if v.ndim == 1 else as_json(x) for x in v) + "]"
 
 
 def load_point(path: Path) -> dict:
@@ -395,7 +444,8 @@ def load_point(path: Path) -> dict:
     except (OSError, ValueError) as e:
         refuse(f"{path} cannot be read as a point's results ({e}); remove it to recompute.")
     as_numpy = lambda v: np.asarray(v, dtype=np.float64 if v == [] else None)  # noqa: E731 (an empty list: float64)
-    return {k: as_numpy(v) if isinstance(v, list) else np.asarray(v)[()] for k, v in stored.items()}
+    r = {k: as_numpy(v) if isinstance(v, list) else np.asarray(v)[()] for k, v in stored.items()}
+    return {k: v.astype(np.float32) if k in TRIPLE else v for k, v in r.items()}
 
 
 if __name__ == "__main__":

@@ -422,6 +422,7 @@ def test_a_point_is_written_whole_or_not_at_all_and_reads_back_bit_for_bit(tmp_p
         "episode_returns": np.array([], dtype=np.float64),
         "global_step": np.int64(2048),
         "cpu_mc": np.float64(12.5),
+        "omega_m": np.array([[0.1, 1 / 3], [2.5e-8, -7.0]], dtype=np.float32),  # float32: written at float32's digits
     }
     omega_mc.save_point(path, r)
     back = omega_mc.load_point(path)
@@ -430,6 +431,7 @@ def test_a_point_is_written_whole_or_not_at_all_and_reads_back_bit_for_bit(tmp_p
         assert back[k].dtype == v.dtype and back[k].shape == v.shape, k
         assert np.array_equal(back[k], v, equal_nan=True), k
     assert path.read_text().count("\n") == len(r) + 2  # one field per line: a commit's diff shows what changed
+    assert '"omega_m": [[0.1, 0.33333334], [2.5e-08, -7.0]]' in path.read_text()
 
     def killed(self, text, *a, **k):  # the process dies half way through the write
         Path.write_bytes(self, text[:20].encode())
@@ -634,6 +636,37 @@ def test_a_point_with_continuations_keeps_each_estimators_conditional_mean_and_v
         assert len(re.split(r"(?<!\\)\|", lines[i - 1])) - 1 == lines[i].count("|"), lines[i - 1]
     with pytest.raises(SystemExit, match="continued 5, not 0"):  # stored with M = 5, asked for without
         omega_mc.main(omega_mc.Args(**{**vars(args), "continuations": 0, "report_only": True}))
+
+
+def test_a_point_keeps_each_continuations_triple_and_one_stored_without_them_gets_them_added(tmp_path, monkeypatch):
+    monkeypatch.setattr(sys, "argv", ["omega_mc.py"])
+    args = omega_mc.Args(
+        envs=("CartPole-v1",), seeds=(1,), budget=2048, points=(1.0,), samples=6, rollouts=2, continuations=5,
+        work_dir=tmp_path / "w", store=tmp_path / "s", report=tmp_path / "OMEGA.md", figure=tmp_path / "omega_error.png",
+    )  # fmt: skip
+    omega_mc.main(args)
+    path = omega_mc.point_path(args.store, "CartPole-v1", 1, 1.0)
+    first = omega_mc.load_point(path)
+    for name in ("omega", "A_s", "A_l"):  # the triples are the very values whose mean and variance the point holds
+        values = first[f"{name}_m"]
+        assert values.dtype == np.float32 and values.shape == (6, 5) and (name == "omega" or np.ptp(values) > 0), name
+        assert np.array_equal(values.astype(np.float64).mean(1), first[f"E_{name}"]), name
+        assert np.array_equal(values.astype(np.float64).var(1, ddof=1), first[f"Var_{name}"]), name
+    # a point stored before the triples were kept, its Monte Carlo marked: the rerun adds the same triples and takes
+    # the stored A* instead of running the Monte Carlo again
+    old = {k: v for k, v in first.items() if not k.endswith("_m")} | {"A_star": first["A_star"] + 1.0}
+    omega_mc.save_point(path, old)
+    omega_mc.main(args)
+    second = omega_mc.load_point(path)
+    assert all(np.array_equal(second[k], first[k]) for k in ("omega_m", "A_s_m", "A_l_m"))
+    assert np.array_equal(second["A_star"], first["A_star"] + 1.0) and float(second["cpu_rerun"]) > 0
+    assert float(second["cpu_mc"]) == float(first["cpu_mc"])
+    # a stored point the rerun does not repeat is refused, named, and left as it was
+    changed = old | {"E_A_s": old["E_A_s"] + np.eye(1, 6)[0]}
+    omega_mc.save_point(path, changed)
+    with pytest.raises(SystemExit, match=r"does not repeat the stored point \(E_A_s differs\)"):
+        omega_mc.main(args)
+    assert "omega_m" not in omega_mc.load_point(path)
 
 
 def test_bias_and_variance_by_hand():

@@ -25,11 +25,22 @@ ESTIMATORS = ("A_s", "A_l", "A", "GAE(0.95)")
 
 # --- one point of one run --------------------------------------------------------------------------------------------
 def measure_point(
-    module, env_id: str, state: dict, args_train, samples: int, rollouts: int, h: int, seed: int, continued: int = 0
+    module,
+    env_id: str,
+    state: dict,
+    args_train,
+    samples: int,
+    rollouts: int,
+    h: int,
+    seed: int,
+    continued: int = 0,
+    truth: dict | None = None,
 ) -> dict:
     """The batch, the estimators and A* at one checkpoint; per-sample arrays of the picked samples. With `continued`
     M > 0 also each estimator's conditional mean E_<name> and variance Var_<name> (ddof 1) given the sample's state and
-    action, from M continuations of the batch from it (continuations)."""
+    action, from M continuations of the batch from it (continuations), and each continuation's own omega, A_s and A_l
+    (omega_m, A_s_m, A_l_m: samples x M, float32 as the script computes them). `truth`: a stored point's A_star, se
+    and cpu_mc, taken instead of the Monte Carlo (the caller checks that the batch is the stored one)."""
     policy = load_policy(module, env_id, state)
     N, T = args_train.num_envs, args_train.num_steps
     sims = [make_sim(env_id) for _ in range(N)]
@@ -46,9 +57,11 @@ def measure_point(
     snaps = [snapshots[p] for p in picks]
     verify(snaps, env_id)
     collected = time.process_time()
-    a_star, se, _, _ = mc_advantages(
-        policy, snaps, args_train.gamma, h, rollouts, seed + 1, MUJOCO_COPIES if snaps and snaps[0].sim.mujoco else None
-    )
+    if truth is None:
+        copies = MUJOCO_COPIES if snaps and snaps[0].sim.mujoco else None
+        a_star, se, _, _ = mc_advantages(policy, snaps, args_train.gamma, h, rollouts, seed + 1, copies)
+    else:
+        a_star, se = truth["A_star"], truth["se"]
     mc_done = time.process_time()
     bootstrap = getattr(args_train, "truncation", "bootstrap") == "bootstrap"
     runs = (
@@ -73,12 +86,14 @@ def measure_point(
         global_step=np.int64(state["global_step"]),
         episode_returns=np.asarray(episode_returns, dtype=np.float64),
         cpu_collect=np.float64(collected - started),
-        cpu_mc=np.float64(mc_done - collected),
+        cpu_mc=np.float64(mc_done - collected) if truth is None else truth["cpu_mc"],
     )
     if continued:
         for name in ("omega", *ESTIMATORS):
             values = np.stack([run[name] for run in runs])  # (samples, M)
             out[f"E_{name}"], out[f"Var_{name}"] = values.mean(1), values.var(1, ddof=1)
+            if name in ("omega", "A_s", "A_l"):  # float32 in the script: exact as float32
+                out[f"{name}_m"] = values.astype(np.float32)
         out.update(continued=np.int64(continued), cpu_continued=np.float64(time.process_time() - mc_done))
     return out
 

@@ -173,6 +173,7 @@ def cost_table(args: "Args", settings: dict, cost: dict) -> list[str]:
     was kept (args.estimate_file: its rows in core-minutes at its M, continuations in proportion to M); – for an
     environment the estimate timed at other samples x rollouts, or that it lacks."""
     estimated, doubled, header = {}, {}, "Estimated at M = "
+    rerun = any(c.get("rerun", 0.0) > 0 for c in cost.values())  # points whose triples were added by a rerun
     if args.estimate_file.exists():
         text = args.estimate_file.read_text()
         m, n = re.search(r"M = (\d+) continuations", text), re.search(r"at (\d+) seed", text)
@@ -193,7 +194,13 @@ def cost_table(args: "Args", settings: dict, cost: dict) -> list[str]:
         header += f"{args.continuations}, {len(args.seeds)} seed{'s' * (len(args.seeds) > 1)}"
     L = [
         "Cost, measured: core-minutes, one thread, CPU time of the process (a seed retrained when the study resumed on "
-        "another machine is counted once)"
+        "another machine is counted once"
+        + (
+            "; the triples' rerun: a point stored before each continuation's triple was kept, its training share, "
+            "batch and continuations run again and checked bit for bit against it, its Monte Carlo reused)"
+            if rerun
+            else ")"
+        )
         + (
             f"; beside it, `--estimate`'s projection printed before the run ({args.estimate_file.name}), scaled to "
             "this study's M (continuations in proportion to M) and seeds."
@@ -201,11 +208,15 @@ def cost_table(args: "Args", settings: dict, cost: dict) -> list[str]:
             else "."
         ),
         "",
-        "| environment | training | batches | Monte Carlo | continuations | total |"
+        "| environment | training | batches | Monte Carlo | continuations |"
+        + (" triples' rerun |" if rerun else "")
+        + " total |"
         + (f" {header} |" if estimated else ""),
-        "|---|---|---|---|---|---|" + ("---|" if estimated else ""),
+        "|---|---|---|---|---|---|" + "---|" * (bool(rerun) + bool(estimated)),
     ]
-    rows = {**cost, "all": {k: sum(c[k] for c in cost.values()) for k in ("train", "collect", "mc", "continued")}}
+    stages = ("train", "collect", "mc", "continued") + ("rerun",) * rerun
+    rows = {e: {k: c.get(k, 0.0) for k in stages} for e, c in cost.items()}
+    rows["all"] = {k: sum(c[k] for c in rows.values()) for k in stages}
     if estimated:
         estimated["all"] = sum(estimated.get(e, math.nan) for e in cost)
     for e, c in rows.items():
