@@ -61,8 +61,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from omega.aligned import TRIPLE, has_triples  # noqa: E402 (each continuation's own omega, A_s and A_l)
 from omega.estimator import ESTIMATORS, measure_point  # noqa: E402 (the estimator)
 from omega.report import plot, write_report  # noqa: E402 (the page and its figure)
-from omega.settings import BUDGETS, COUNTS, ENVS, MUJOCO_COUNTS, Args  # noqa: E402 (the flags and defaults)
+from omega.settings import ARMS, BUDGETS, COUNTS, ENVS, FIRST_POINT, MUJOCO_COUNTS, Args  # noqa: E402
 from omega.sim import check_restorable, make_sim, refuse  # noqa: E402 (the copied environments)
+from sweep.plan import preset_values  # noqa: E402 (an arm's flags, as the sweep merges them)
 from training.loader import load_script  # noqa: E402 (the one loader of the training scripts)
 
 
@@ -76,13 +77,13 @@ def main(args: Args) -> None:
     results, settings, cost = {}, {}, {}
     for env_id in args.envs:
         module, flags, train_args, settings[env_id] = env_settings(args, env_id)
-        results[env_id] = {p: [] for p in args.points}
+        results[env_id] = {p: [] for p in args.points}  # empty at the points an environment is not studied at
         cost[env_id] = {"train": 0.0, "collect": 0.0, "mc": 0.0, "continued": 0.0, "rerun": 0.0}
         for seed in args.seeds:
-            paths = {p: point_path(args.store, env_id, seed, p) for p in args.points}
+            paths = {p: point_path(args.store, env_id, seed, p) for p in env_points(args, env_id)}
             if not all(done(args, f) for f in paths.values()):
                 compute_points(args, module, env_id, seed, flags, train_args, settings[env_id], paths)
-            for p in args.points:
+            for p in paths:
                 r = stored_point(args, paths[p], train_args, settings[env_id])
                 results[env_id][p].append(r)
                 for key in cost[env_id]:
@@ -113,14 +114,16 @@ def estimate(args: Args) -> None:
     k, m, rows = args.estimate, args.continuations, []
     for env_id in args.envs:
         module, flags, train_args, setting = env_settings(args, env_id)
-        seed = args.seeds[0]
-        states = train(module, env_id, seed, setting["budget"], args.points, flags, args.work_dir / "train")
+        seed, points = args.seeds[0], env_points(args, env_id)
+        states = train(module, env_id, seed, setting["budget"], points, flags, args.work_dir / "train")
         rollouts, h = setting["rollouts"], setting["h"]
         timed = [
-            measure_point(module, env_id, states[p], train_args, k, rollouts, h, point_seed(seed, env_id, i), m)
-            for i, p in enumerate(args.points)
+            measure_point(
+                module, env_id, states[p], train_args, k, rollouts, h, point_seed(seed, env_id, args.points.index(p)), m
+            )
+            for p in points
         ]
-        train_cpu = float(states[args.points[0]].get("cpu_train", math.nan))  # nan: kept before runs recorded it
+        train_cpu = float(states[points[0]].get("cpu_train", math.nan))  # nan: kept before runs recorded it
         samples = min(setting["samples"], train_args.num_envs * train_args.num_steps)  # as measure_point draws them
         cost = projected(timed, train_cpu, len(args.seeds), samples)
         rows.append((env_id, setting, cost))
@@ -206,17 +209,15 @@ def script_for(env_id: str) -> str:
 
 
 def preset_flags(presets: Path, env_id: str, module) -> dict:
-    """CAPO's flags for env_id: the presets' [all], [ppo_capo] and [capo] tables, as scripts/benchmark.py merges them."""
+    """CAPO's flags for env_id, as scripts/benchmark.py merges them for its arm (ARMS, else capo): the presets' [all],
+    [ppo_capo] and [capo] tables, then for capo+ref the reference switches and the [env.ref] table."""
     try:
         with open(presets, "rb") as f:
             entry = tomllib.load(f).get(env_id, {})
     except (OSError, tomllib.TOMLDecodeError) as e:
         refuse(f"--presets {presets} cannot be read: {e}")
-    names = {f.name for f in fields(module.Args)}
-    flags = {}
-    for table in ("all", "ppo_capo", "capo"):
-        flags.update({k: v for k, v in entry.get(table, {}).items() if k in names})
-    return flags
+    names = {f.name for f in fields(module.Args)} - {"total_timesteps"}
+    return {k: v for k, v in preset_values(entry, ARMS.get(env_id, "capo"), 0).items() if k in names}
 
 
 def horizon(gamma: float, cut: float) -> int:
@@ -238,24 +239,25 @@ def compute_points(args: Args, module, env_id: str, seed: int, flags: dict, trai
             f"--report-only: {paths[args.points[0]].parent} lacks the results of {env_id} seed {seed}; run without it first."
         )
     budget, samples, rollouts, h = (setting[k] for k in ("budget", "samples", "rollouts", "h"))
-    states = train(module, env_id, seed, budget, args.points, flags, args.work_dir / "train")
-    train_cpu = float(states[args.points[0]].get("cpu_train", 0.0))  # kept with the run since issue 34, else uncounted
+    points = tuple(paths)
+    states = train(module, env_id, seed, budget, points, flags, args.work_dir / "train")
+    train_cpu = float(states[points[0]].get("cpu_train", 0.0))  # kept with the run since issue 34, else uncounted
     run_folder = args.work_dir / "train" / run_name(env_id, seed)
-    for k, p in enumerate(args.points):
+    for p in points:
         if done(args, paths[p]):
             continue
         stored = load_point(paths[p]) if paths[p].exists() else None
-        seed_k = point_seed(seed, env_id, k)
         r = measure_point(
-            module, env_id, states[p], train_args, samples, rollouts, h, seed_k, args.continuations, truth=stored
-        )
+            module, env_id, states[p], train_args, samples, rollouts, h, point_seed(seed, env_id, args.points.index(p)),
+            args.continuations, truth=stored,
+        )  # fmt: skip
         if stored is not None:  # the point without its triples: the same batch and continuations, now kept
-            save_point(paths[p], with_triples(paths[p], stored, r, train_cpu / len(args.points)))
+            save_point(paths[p], with_triples(paths[p], stored, r, train_cpu / len(points)))
             print(f"{env_id} seed {seed} {p:.0%}: the continuations' triples added, the rest as stored", flush=True)
             continue
         r.update(
             train_return=np.float64(training_return(run_folder, int(r["global_step"]))),
-            cpu_train=np.float64(train_cpu / len(args.points)),
+            cpu_train=np.float64(train_cpu / len(points)),
             budget=np.int64(budget),
             rollouts=np.int64(rollouts),
             h=np.int64(h),
@@ -400,12 +402,19 @@ class CheckpointWatcher(threading.Thread):
 
 # --- a point's random seed and its results on disk -------------------------------------------------------------------
 def point_seed(seed: int, env_id: str, k: int) -> int:
-    """The random seed of point k's batch and Monte Carlo rollouts: fixed by the training seed, the environment's name
-    and the point, never by the environment's place in --envs, so that a study split over processes (scripts/
-    beyond_paper.sh) draws what one process of all its environments would. The classic-control environments keep
-    their place in ENVS (the numbers of the first OMEGA.md); others take the CRC-32 of their id."""
+    """The random seed of point k's batch and Monte Carlo rollouts (k its place in --points, also for an environment
+    studied at some of them only): fixed by the training seed, the environment's name and the point, never by the
+    environment's place in --envs, so that a study split over processes (scripts/beyond_paper.sh) draws what one
+    process of all its environments would. The classic-control environments keep their place in ENVS (the numbers of
+    the first OMEGA.md); others take the CRC-32 of their id. A point run with other --points than it was stored with
+    draws another batch: adding its triples is then refused, not mixed (with_triples)."""
     stream = ENVS.index(env_id) if env_id in ENVS else zlib.crc32(env_id.encode())
     return int(np.random.SeedSequence([seed, stream, k]).generate_state(1)[0]) % 2**31
+
+
+def env_points(args: Args, env_id: str) -> tuple[float, ...]:
+    """The points of --points an environment is studied at: all, or those at or after its FIRST_POINT."""
+    return tuple(p for p in args.points if p >= FIRST_POINT.get(env_id, 0.0))
 
 
 def run_name(env_id: str, seed: int) -> str:

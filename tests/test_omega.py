@@ -366,7 +366,7 @@ def test_the_classic_control_environments_are_restorable(env_id):
 
 
 @needs_mujoco
-@pytest.mark.parametrize("env_id", ["Hopper-v4", "HalfCheetah-v4"])
+@pytest.mark.parametrize("env_id", ["Hopper-v4", "HalfCheetah-v4", "InvertedPendulum-v4", "Humanoid-v4"])
 def test_mujoco_locomotion_is_restorable_and_a_batch_state_repeats_its_step(env_id):
     import copy as copying
 
@@ -667,6 +667,34 @@ def test_a_point_keeps_each_continuations_triple_and_one_stored_without_them_get
     with pytest.raises(SystemExit, match=r"does not repeat the stored point \(E_A_s differs\)"):
         omega_mc.main(args)
     assert "omega_m" not in omega_mc.load_point(path)
+
+
+def test_an_environment_studied_from_a_later_point_on_has_only_those_points_and_the_page_opens_with_the_test(
+    tmp_path, monkeypatch
+):
+    monkeypatch.setattr(sys, "argv", ["omega_mc.py"])
+    monkeypatch.setattr(omega_mc, "FIRST_POINT", {"Acrobot-v1": 1.0})  # as Humanoid-v4 is studied from 50% on
+    args = omega_mc.Args(
+        envs=("CartPole-v1", "Acrobot-v1"), seeds=(1, 2), budget=2048, points=(0.5, 1.0), samples=6, rollouts=2,
+        continuations=3, work_dir=tmp_path / "w", store=tmp_path / "s", report=tmp_path / "OMEGA.md",
+        figure=tmp_path / "omega_error.png",
+    )  # fmt: skip
+    omega_mc.main(args)
+    assert sorted(p.name for p in args.store.glob("Acrobot-v1__*")) == [
+        "Acrobot-v1__1__1000.json",
+        "Acrobot-v1__2__1000.json",
+    ]
+    text = args.report.read_text()
+    first = text.index("## The answer, first: does a sample's own ω help its own advantage?")
+    assert first < text.index("## The answer: what ω tracks") and "**The paper predicts aligned < permuted" in text
+    part = text[first : text.index("## The answer: what ω tracks")]
+    assert "| CartPole-v1 | no win | 2 × 2 |" in part and "| Acrobot-v1 | no win | 1 × 2 |" in part
+    assert (
+        "| Acrobot-v1 | 100% | 2 |" in part
+        and "| Acrobot-v1 | 50% |" not in part
+        and "| CartPole-v1 | 50% | 2 |" in part
+    )
+    assert "| Acrobot-v1 | 50% |" not in text  # no table shows the point it was not studied at
 
 
 def test_bias_and_variance_by_hand():

@@ -23,14 +23,14 @@ def truths(i: int) -> dict:
     """The MSE of the fused estimate at sample i with its own omega, with an independent omega of the same sample,
     with one of the other sample's, and the constant mix's coefficients: expectations over the atoms."""
     own, other, a = ATOMS[i], ATOMS[1 - i], A_STAR[i]
-    sq = lambda w, s, l: (s + w * (l - s) - a) ** 2  # noqa: E731
+    sq = lambda w, s, lg: (s + w * (lg - s) - a) ** 2  # noqa: E731
     return {
-        "aligned": sum(p * sq(w, s, l) for (w, s, l), p in own),
-        "within": sum(p * q * sq(w2, s, l) for ((_, s, l), p), ((w2, _, _), q) in itertools.product(own, own)),
-        "across": sum(p * q * sq(w2, s, l) for ((_, s, l), p), ((w2, _, _), q) in itertools.product(own, other)),
+        "aligned": sum(p * sq(w, s, lg) for (w, s, lg), p in own),
+        "within": sum(p * q * sq(w2, s, lg) for ((_, s, lg), p), ((w2, _, _), q) in itertools.product(own, own)),
+        "across": sum(p * q * sq(w2, s, lg) for ((_, s, lg), p), ((w2, _, _), q) in itertools.product(own, other)),
         "a": sum(p * (s - a) ** 2 for (_, s, _), p in own),
-        "b": sum(p * (s - a) * (l - s) for (_, s, l), p in own),
-        "d": sum(p * (l - s) ** 2 for (_, s, l), p in own),
+        "b": sum(p * (s - a) * (lg - s) for (_, s, lg), p in own),
+        "d": sum(p * (lg - s) ** 2 for (_, s, lg), p in own),
     }
 
 

@@ -23,7 +23,7 @@ import math
 
 import numpy as np
 
-from omega.measures import t_interval
+from omega.measures import nanmean, t_interval
 
 TRIPLE = ("omega_m", "A_s_m", "A_l_m")  # (samples, M) each, float32 as stored
 
@@ -85,7 +85,7 @@ def point_table(runs: list[dict]) -> dict:
         for name in ("within", "across"):
             diff = p["aligned"] - p[name]
             row[f"d {name}"], row[f"se {name}"] = float(diff.mean()), float(diff.std(ddof=1) / math.sqrt(len(diff)))
-            row[f"rel {name}"] = row[f"d {name}"] / row[name] if row[name] > 0 else math.nan
+            row[f"rel {name}"] = quotient(row[f"d {name}"], row[name])
         row["const in"] = constant_mse(p, c_in)
         row["const out"] = constant_mse(p, c_out) if math.isfinite(c_out) else math.nan
         row["n"] = len(p["aligned"])
@@ -102,17 +102,153 @@ def env_summary(tables: dict) -> dict:
     n_seeds = min(len(t["seeds"]) for t in points)
     out = {"seeds": n_seeds, "points": len(points)}
     for key in ("rel within", "rel across"):
-        per_seed = [np.mean([t["seeds"][k][key] for t in points]) for k in range(n_seeds)]
+        per_seed = [nanmean([t["seeds"][k][key] for t in points]) for k in range(n_seeds)]
         out[key] = t_interval(per_seed)
         out[f"{key} seeds"] = per_seed
-    for key in ("const in", "const out"):
-        ratios = [np.mean([t["seeds"][k]["aligned"] / t["seeds"][k][key] for t in points]) for k in range(n_seeds)]
+    for key in ("const in", "const out"):  # each seed's points' ratio, then the mean over its points
+        ratios = [
+            nanmean([quotient(t["seeds"][k]["aligned"], t["seeds"][k][key]) for t in points]) for k in range(n_seeds)
+        ]
         out[f"fused / {key}"] = t_interval(ratios)
     out["better"] = sum(t["seeds"][k]["d within"] < 0 for t in points for k in range(n_seeds))
     out["runs"] = n_seeds * len(points)
     return out
 
 
+def quotient(a: float, b: float) -> float:
+    """a / b where b, an MSE less the noise, is above 0; else nan."""
+    return a / b if b > 0 else math.nan
+
+
 def over_envs(summaries: dict, envs: list[str], key: str) -> tuple[float, float, float]:
     """The mean of key over environments and its t interval, each environment's seed mean one value."""
     return t_interval([summaries[e][key][0] for e in envs if summaries.get(e)])
+
+
+# --- the page's section -----------------------------------------------------------------------------------------------
+def section(results: dict, envs: list[str], points: list[float], wins: tuple[str, ...]) -> list[str]:
+    """OMEGA.md's opening answer: per environment (seeds as the unit) and over environments (environments as the
+    unit; where CAPO beats PPO, `wins`, apart from where it does not), the relative aligned-minus-permuted MSE, with
+    the paper's prediction first; the fused A against the best constant mix; then per point. Empty where no point
+    holds triples."""
+    tables = {e: {p: point_table(results[e].get(p, [])) for p in points} for e in envs}
+    summaries = {e: env_summary(tables[e]) for e in envs}
+    held = [e for e in envs if summaries[e]]
+    if not held:
+        return []
+    runs = [r for e in envs for p in points for r in results[e].get(p, [])]
+    kept = sum(has_triples(r) for r in runs)
+    L = [
+        "## The answer, first: does a sample's own ω help its own advantage?",
+        "",
+        "CAPO fuses each sample's two estimates with the ω its own future produced: `A = A_s + ω (A_l − A_s)`. If ω "
+        "carries information about which of that sample's `A_s` and `A_l` is the better, the fused estimate with each "
+        "continuation's own ω (*aligned*) has a lower MSE against `A*` than the same with ω drawn independently of that "
+        "continuation: from the same sample's other continuations (*within*: same state and action, same distribution "
+        "of ω, its pairing with this future's residuals broken) or from the other samples of the batch (*across*). "
+        "**The paper predicts aligned < permuted: Δ = MSE(aligned) − MSE(permuted) below 0.** Δ is unbiased as "
+        "estimated here (scripts/omega/aligned.py: `A*`'s noise SE² cancels in the difference and the Monte Carlo "
+        "estimate enters it only linearly); the levels are given less SE². Δ is given relative to the permuted MSE "
+        "(Δ / MSE(permuted), each point's, then the mean over a seed's points), so that environments of different "
+        "advantage scales can be set side by side.",
+        "",
+    ]
+    if kept < len(runs):
+        count = lambda e: [has_triples(r) for p in points for r in results[e].get(p, [])]  # noqa: E731
+        L += [
+            f"So far {kept} of the {len(runs)} stored points hold each continuation's triple ("
+            + ", ".join(f"{e} {sum(count(e))} of {len(count(e))}" for e in envs)
+            + "): the rows below are over those points only.",
+            "",
+        ]
+    L += [
+        "| environment | CAPO against PPO | points × seeds | Δ within, relative [95% CI] | Δ across, relative [95% CI] "
+        "| own ω better (runs) | fused / best constant, in-sample c [95% CI] | fused / best constant, other seeds' c "
+        "[95% CI] |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for e in held:
+        s = summaries[e]
+        L.append(
+            f"| {e} | {'wins (capo+ref)' if e in wins else 'no win'} | {s['points']} × {s['seeds']} | "
+            f"{rel(*s['rel within'])} | {rel(*s['rel across'])} | {s['better']} of {s['runs']} | "
+            f"{ratio(*s['fused / const in'])} | {ratio(*s['fused / const out'])} |"
+        )
+    L += ["", *verdicts(summaries, held, wins), ""]
+    L += [
+        "Per point, seed means: the MSE (less SE²) of the fused `A` aligned and with ω permuted, Δ with its standard "
+        "error over the samples (the seeds' pooled), the best constant c (least pooled MSE over the point's samples) "
+        "and the fused `A`'s MSE against that mix's, with c chosen on the point's samples (in-sample: optimistic) and "
+        "on its other seeds' (out of sample).",
+        "",
+        "| environment | point | seeds | aligned | within | across | Δ within ± SE | Δ across ± SE | c | MSE at c, "
+        "in-sample | MSE at c, other seeds' |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for e in held:
+        for p, t in tables[e].items():
+            if not t:
+                continue
+            rows, n = t["seeds"], len(t["seeds"])
+            mean = {k: float(np.mean([row[k] for row in rows])) for k in rows[0]}
+            se = {k: math.sqrt(sum(row[f"se {k}"] ** 2 for row in rows)) / n for k in ("within", "across")}
+            L.append(
+                f"| {e} | {p:.0%} | {n} | {num(mean['aligned'])} | {num(mean['within'])} | {num(mean['across'])} | "
+                f"{num(mean['d within'])} ± {num(se['within'])} | {num(mean['d across'])} ± {num(se['across'])} | "
+                f"{t['c in']:.3f} | {num(mean['const in'])} | {num(mean['const out'])} |"
+            )
+    return L + [""]
+
+
+def verdicts(summaries: dict, held: list[str], wins: tuple[str, ...]) -> list[str]:
+    """Per permutation: where Δ is below 0 beyond noise (the paper's direction), above, within, counted against chance;
+    then over environments, all, where CAPO wins and where it does not."""
+    from scipy import stats
+
+    out = []
+    for key, name in (("rel within", "within a sample"), ("rel across", "across samples")):
+        by = {"below": [], "above": [], "within": [], "undetermined": []}
+        for e in held:
+            by[placed(*summaries[e][key][1:])].append(e)
+        n = len(held) - len(by["undetermined"])
+        chance = ", ".join(
+            f"{k} {side}" + (f" (P ≥ {k} by chance {stats.binom.sf(k - 1, n, 0.025):.2f})" if k else "")
+            for side, k in ((side, len(by[side])) for side in ("below", "above"))
+        )
+        groups = [("all", held), ("where CAPO wins", [e for e in held if e in wins])]
+        groups.append(("where it does not", [e for e in held if e not in wins]))
+        pooled = "; ".join(
+            f"{label} ({len(es)}) {rel(*over_envs(summaries, es, key))}" for label, es in groups if len(es) > 0
+        )
+        where = "; ".join(f"{WORDS[k]}: {', '.join(v)}" for k, v in by.items() if v)
+        out.append(
+            f"- **ω permuted {name}.** {where}. Of the {n} environment intervals, {chance}, each side a 2.5% test. "
+            f"Environments as the unit: {pooled}."
+        )
+    return out
+
+
+WORDS = {
+    "below": "own ω better beyond noise (the paper's direction)",
+    "above": "own ω worse beyond noise (against it)",
+    "within": "within noise",
+    "undetermined": "without an interval (one seed)",
+}
+
+
+def placed(lo: float, hi: float) -> str:
+    return "undetermined" if not math.isfinite(lo + hi) else "below" if hi < 0 else "above" if lo > 0 else "within"
+
+
+def num(x: float) -> str:
+    return "–" if not math.isfinite(x) else f"{x:.3e}" if x != 0 and (abs(x) >= 1000 or abs(x) < 1e-3) else f"{x:.4f}"
+
+
+def rel(mean: float, lo: float, hi: float) -> str:
+    f = lambda x: "–" if not math.isfinite(x) else f"{x:+.2%}"  # noqa: E731
+    return f"{f(mean)} [{f(lo)}, {f(hi)}]"
+
+
+def ratio(mean: float, lo: float, hi: float) -> str:
+    f = lambda x: "–" if not math.isfinite(x) else f"{x:.3f}"  # noqa: E731
+    return f"{f(mean)} [{f(lo)}, {f(hi)}]"

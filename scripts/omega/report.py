@@ -5,6 +5,7 @@ from pathlib import Path
 
 import numpy as np
 
+from omega import aligned
 from omega import bias as omega_bias
 from omega.measures import deciles, point_measures
 from omega.sections import (
@@ -16,7 +17,7 @@ from omega.sections import (
     mse_section,
     settings_section,
 )
-from omega.settings import Args
+from omega.settings import ARMS, Args
 from omega.words import caveats, plain_words
 
 
@@ -38,6 +39,7 @@ def write_report(args: "Args", results: dict, settings: dict, command: str, cost
     L = [
         *intro(command, args.continuations),
         *settings_section(args, results, settings, envs, points, cost),
+        *aligned.section(results, envs, points, tuple(ARMS)),
         *bias_answer,
         *bias_tables,
         *(

@@ -12,7 +12,16 @@ BUDGETS = {
     "MountainCarContinuous-v0": 100_000,
     "Hopper-v4": 300_000,
     "HalfCheetah-v4": 300_000,
+    "InvertedPendulum-v4": 1_000_000,
+    "Humanoid-v4": 1_000_000,
 }
+# Where CAPO beats PPO (benchmark/RESULTS.md's MuJoCo part), studied as it won there: the arm (scripts/sweep/plan.py's
+# names: capo+ref is the reference PPO's settings and the presets' [env.ref]) at the sweep's budget, the environments
+# above at the presets' CAPO flags
+ARMS = {"InvertedPendulum-v4": "capo+ref", "Humanoid-v4": "capo+ref"}
+# Humanoid-v4's gain over PPO opens after about 40% of its 1M steps: studied at the points of --points from here on
+FIRST_POINT = {"Humanoid-v4": 0.5}
+POINTS = (0.1, 0.3, 0.6, 1.0)
 # Samples per point and Monte Carlo rollouts per sample by default; on MuJoCo (Sim.mujoco) fewer, since its steps are
 # 10-50x classic control's and its rollouts run the full horizon h = 299 while the policy stays up. At 128 x 32
 # Hopper-v4 and HalfCheetah-v4 cost 113 core-minutes in OMEGA.md (2026-12-18, a resumed seed's training uncounted); their
@@ -29,8 +38,9 @@ class Args:
     budget: int | None = None
     """training steps of every environment; default 200k for CartPole-v1 and Acrobot-v1, 100k for MountainCarContinuous-v0,
     300k for Hopper-v4 and HalfCheetah-v4"""
-    points: tuple[float, ...] = (0.1, 0.3, 0.6, 1.0)
-    """the points of each training run (fractions of its budget) at which the estimators are tested"""
+    points: tuple[float, ...] = POINTS
+    """the points of each training run (fractions of its budget) at which the estimators are tested (Humanoid-v4: those
+    from FIRST_POINT on)"""
     samples: int | None = None
     """samples of each batch whose true advantage is estimated; default 256 (128 on MuJoCo: MUJOCO_COUNTS)"""
     rollouts: int | None = None
