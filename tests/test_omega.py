@@ -737,6 +737,21 @@ def test_bias_and_variance_by_hand():
     assert pool["Ec_A_s"].tolist() == pytest.approx([1.0, -1.5, 3.5, 1.0])
 
 
+def test_the_bias_squared_gap_takes_each_conditional_means_noise_out_and_the_absolute_gap_does_not():
+    # E_s - A* = 1 everywhere, E_l - A* = 0.6, 0.5, 0.4 as omega rises, A_l's conditional variance 4, 2, 0 (M = 4):
+    # |bias| gap 0.4, 0.5, 0.6 rises with omega; the bias² gap 1 - (b² - Var_l/M) = 1.64, 1.25, 0.84 falls
+    from omega import bias as omega_bias
+
+    r = {"continued": np.int64(4), "A_star": np.zeros(3), "se": np.zeros(3), "omega": np.array([0.1, 0.5, 0.9])}
+    r |= {"E_omega": r["omega"], "Var_omega": np.zeros(3)}
+    for name in omega_estimator.ESTIMATORS:
+        r |= {name: np.zeros(3), f"E_{name}": np.ones(3), f"Var_{name}": np.zeros(3), f"{name}_batch_mean": 0.0}
+    r |= {"E_A_l": np.array([0.6, 0.5, 0.4]), "Var_A_l": np.array([4.0, 2.0, 0.0])}
+    m = omega_bias.bias_variance(r)
+    assert m["r bias"] == pytest.approx(1.0) and m["r bias2"] == pytest.approx(-1.0, abs=0.01)
+    assert m["r bias2"] == pytest.approx(np.corrcoef(r["omega"], [1.64, 1.25, 0.84])[0, 1])
+
+
 def test_bias_gap_intervals_take_the_seed_then_the_environment_as_the_unit():
     # per (env, point) the seeds' measures in seed order: a seed's points are averaged first (Fisher's z), then
     # the interval is over seeds; a group's over the environments' means
@@ -779,11 +794,16 @@ def test_the_answer_names_the_environments_where_omega_tracks_a_gap():
     assert "The study cost 2.50 core-hours, 1.50 of them the continuations" in text
     bias = text.split("**Bias.**")[1].split("Centred")[0]
     assert "above 0 beyond noise (the paper's direction) in E; below 0 beyond noise (against it) in F" in bias
+    # read against the 6 intervals looked at (the variance gap has none), each side a 2.5% test
     assert (
-        "So ω tracks, as the paper predicts, the bias gap in E; the centred bias gap in E; the MSE gap in E. It runs "
-        "against the paper for the bias gap in F; the centred bias gap in F; the MSE gap in F. With the environments "
-        "as the unit, no gap's r is beyond noise. Of the 6 environment × gap intervals, 6 exclude 0; at 95%, about 0.3 "
-        "would by chance alone." in text
+        "Of the 6 environment × gap intervals, 3 lie above 0 (with the paper: the bias² gap in E; the centred bias² "
+        "gap in E; the MSE gap in E) and 3 below (against it: the bias² gap in F; the centred bias² gap in F; the MSE "
+        "gap in F). Each side is a 2.5% test: about 0.2 would lie on each by chance alone, 3 or more above with "
+        "probability below 0.001, 3 or more below with probability below 0.001 (the gaps of one environment are "
+        "correlated, which only widens these chances): beyond chance, so ω tracks, as the paper predicts, the bias² "
+        "gap in E; the centred bias² gap in E; the MSE gap in E; and it runs against the paper, beyond chance, for the "
+        "bias² gap in F; the centred bias² gap in F; the MSE gap in F. With the environments as the unit, no gap's r "
+        "is beyond noise." in text
     )
     # omega = linspace(0, 1, 40): one sample in 40 at 0.99 or above, in each seed of each environment
     assert (
@@ -806,10 +826,12 @@ def test_the_answer_names_the_environments_where_omega_tracks_a_gap():
     )
     assert "the top decile is at ω ≥ 0.99 throughout in 2 of 2." in flat and "In E, ω ≥ 0.99 for 90% of the" in flat
     # top decile: A_s's bias (E: omega near 1; F: 1 - omega near 0) against A_l's 1 and the fused A's 0.5
-    assert (
-        "`A_l`'s bias is below `A_s`'s in 0 of 2 environment × point cells (0 centred), and the fused `A`'s MSE below both parts' in 1"
-        in text
-    )
+    # and said to be what it is: a level every decile shares (A_l's bias² 0.75 above A_s's in each, omega's lowest
+    # included), and a fused A that is A_l where the top decile sits at omega 1 (here in none of the 2 cells)
+    assert "`A_l`'s bias is below `A_s`'s in 0 of 2 environment × point cells (0 centred); but it is above" in text
+    assert "above `A_s`'s in 20 of all 20 ω-decile cells, the lowest deciles included, so this count would" in text
+    assert "The fused `A`'s MSE below both parts' (1 of 2) cannot happen where the top decile is at ω ≥ 0.99 " in text
+    assert "throughout (0 of 2 cells)" in text and "throughout (2 of 2 cells)" in flat
 
 
 def test_the_measured_cost_is_set_beside_the_estimate_scaled_to_the_studys_m_and_seeds(tmp_path):

@@ -17,7 +17,17 @@ import math
 import numpy as np
 
 from omega.estimator import ESTIMATORS
-from omega.measures import OMEGA_HIGH, correlations, decile_order, fisher_mean, nanmean, placed, r_interval
+from omega.measures import (
+    OMEGA_HIGH,
+    chance,
+    correlations,
+    decile_order,
+    fisher_mean,
+    nanmean,
+    placed,
+    prob,
+    r_interval,
+)
 
 FIELDS = ("omega", "A_star", "se", *ESTIMATORS, *(f"{p}_{n}" for p in ("E", "Var") for n in ("omega", *ESTIMATORS)))
 CENTRED = tuple(f"Ec_{n}" for n in ESTIMATORS)
@@ -45,13 +55,17 @@ def bias_variance(r: dict) -> dict:
         out[f"mse {name}"] = bias2 + out[f"var {name}"]
         out[f"direct {name}"] = float(np.mean((r[name] - a_star) ** 2 - se2))
         out[f"cbias2 {name}"] = float(np.mean((c[f"Ec_{name}"] - a_star) ** 2 - noise))
-    # per sample, each gap positive where A_l is the better estimate; the paper predicts each rises with omega
-    mse = {n: (r[f"E_{n}"] - a_star) ** 2 - r[f"Var_{n}"] / M + r[f"Var_{n}"] for n in ("A_s", "A_l")}  # less SE²
+    # per sample, each gap positive where A_l is the better estimate; the paper predicts each rises with omega. The
+    # bias² gaps are unbiased: each (E - A*)² less Var/M (SE², in both, cancels); the |bias| gaps keep both noises
+    bias2 = {n: (r[f"E_{n}"] - a_star) ** 2 - r[f"Var_{n}"] / M for n in ("A_s", "A_l")}  # less SE²
+    cbias2 = {n: (c[f"Ec_{n}"] - a_star) ** 2 - r[f"Var_{n}"] / M for n in ("A_s", "A_l")}
     gaps = {
+        "r bias2": bias2["A_s"] - bias2["A_l"],
+        "r cbias2": cbias2["A_s"] - cbias2["A_l"],
+        "r var": r["Var_A_s"] - r["Var_A_l"],
+        "r mse": (bias2["A_s"] + r["Var_A_s"]) - (bias2["A_l"] + r["Var_A_l"]),
         "r bias": np.abs(r["E_A_s"] - a_star) - np.abs(r["E_A_l"] - a_star),
         "r cbias": np.abs(c["Ec_A_s"] - a_star) - np.abs(c["Ec_A_l"] - a_star),
-        "r var": r["Var_A_s"] - r["Var_A_l"],
-        "r mse": mse["A_s"] - mse["A_l"],
     }
     out |= {k: correlations(r["omega"], gap)[0] for k, gap in gaps.items()}
     return out
@@ -96,10 +110,13 @@ def parts(
     top = {
         cell: (bias_variance(g[-1]), g[-1]["omega"].min(), g[-1]["omega"].max()) for cell, g in groups_by_cell.items()
     }
-    return answer(cells, per, top, envs, groups, cost or {}), section(cells, per, top, groups_by_cell)
+    decile_means = [bias_variance(g) for gs in groups_by_cell.values() for g in gs]
+    return answer(cells, per, top, envs, groups, cost or {}, decile_means), section(cells, per, top, groups_by_cell)
 
 
-def answer(cells: dict, per: dict, top: dict, envs: list[str], groups: dict[str, list[str]], cost: dict) -> list[str]:
+def answer(
+    cells: dict, per: dict, top: dict, envs: list[str], groups: dict[str, list[str]], cost: dict, decile_means: list
+) -> list[str]:
     """The headline: per gap, the environments where r(omega, gap) is above, below or within noise of 0; the top
     decile's counts; what A_l's MSE is made of; the study's cost (CPU seconds per environment and stage, where given);
     then the two tables they come from."""
@@ -112,6 +129,7 @@ def answer(cells: dict, per: dict, top: dict, envs: list[str], groups: dict[str,
             by[placed(*r_interval(seed_means(per, e, key))[1:])].append(e)
         verdicts[key] = by
     pooled_r = {k: env_unit([seed_means(per, e, k) for e in present]) for k in GAPS}
+    named_r = {k: env_unit([seed_means(per, e, k) for e in present]) for k in NAMED}
 
     def said(key: str) -> str:
         labels = {
@@ -124,6 +142,7 @@ def answer(cells: dict, per: dict, top: dict, envs: list[str], groups: dict[str,
         return f"{where}; with the {len(present)} environments as the unit {r_text(*pooled_r[key])}"
 
     pinned = sum(lo >= OMEGA_HIGH for _, lo, _ in top.values())
+    level = sum(m["bias2 A_l"] > m["bias2 A_s"] for m in decile_means)
     top = {cell: m for cell, (m, _, _) in top.items()}
     n = len(cells)
     count = {
@@ -146,13 +165,20 @@ def answer(cells: dict, per: dict, top: dict, envs: list[str], groups: dict[str,
         "in bias, in variance, or in both (MSE). Measured per sample as the gap between the two (positive where `A_l` "
         "is the better), correlated with ω over each batch; the environments are the unit of the intervals.",
         "",
-        f"- **Bias.** r(ω, bias gap) is {said('r bias')}. Centred by the batch means (what the policy gradient sees), "
-        f"it is {said('r cbias')} (table: r(ω, the gap between A_s and A_l)).",
+        f"- **Bias.** r(ω, bias² gap) is {said('r bias2')}. Centred by the batch means (what the policy gradient "
+        f"sees), it is {said('r cbias2')} (table: r(ω, the gap between A_s and A_l)). Both gaps are noise-corrected, "
+        "each (E − A*)² less Var/M (SE² cancels); the first page's |bias| gaps, |E_s − A*| − |E_l − A*|, keep both "
+        f"noises: with the environments as the unit {r_text(*named_r['r bias'])}, centred "
+        f"{r_text(*named_r['r cbias'])}.",
         f"- **Variance.** r(ω, variance gap) is {said('r var')}.",
         f"- **MSE.** r(ω, MSE gap) is {said('r mse')}.",
         f"- **Where ω is highest** (each point's top ω decile, seeds pooled): `A_l`'s bias is below `A_s`'s in "
-        f"{count['bias']} of {n} environment × point cells ({count['cbias']} centred), and the fused `A`'s MSE below "
-        f"both parts' in {count['fused']} (table: Where ω is highest).",
+        f"{count['bias']} of {n} environment × point cells ({count['cbias']} centred); but it is above `A_s`'s in "
+        f"{level} of all {len(decile_means)} ω-decile cells, the lowest deciles included, so this count would read "
+        "the same with ω replaced by noise: it tells which λ is the better here, not what ω tells. The fused `A`'s "
+        f"MSE below both parts' ({count['fused']} of {n}) cannot happen where the top decile is at ω ≥ {OMEGA_HIGH} "
+        f"throughout ({pinned} of {n} cells), where `A` is `A_l`: that count is mechanical there (table: Where ω is "
+        "highest).",
         f"- **How much ω varies.** ω ≥ {OMEGA_HIGH} for "
         + ", ".join(
             f"{np.concatenate([h for (env, _), h in high.items() if env == e]).mean():.0%} ({e})" for e in present
@@ -163,7 +189,9 @@ def answer(cells: dict, per: dict, top: dict, envs: list[str], groups: dict[str,
         f"- **What the MSE is made of.** `A_l`'s MSE is above `A_s`'s in {count['mse']} of {n} points; its bias² above "
         f"`A_s`'s in {count['bias2']}, its variance in {count['var']}; bias² is "
         + ", ".join(f"{shares[e]} ({e})" for e in present)
-        + " of `A_l`'s MSE over the points (table: What the MSE is made of).",
+        + " of `A_l`'s MSE over the points (table: What the MSE is made of). A critic offset c common to the batch "
+        f"would give that level whatever ω is: it enters each GAE as about −c(1 − γ)/(1 − γλ), −{offset(0.97):.2f}c "
+        f"in `A_l` against −{offset(0.85):.2f}c in `A_s` at γ 0.99, and the centring of Eq. 15 takes it out.",
         "",
         " ".join([conclusion(verdicts, pooled_r, len(present)), *caveat(verdicts, high)]),
         "",
@@ -205,59 +233,63 @@ def answer(cells: dict, per: dict, top: dict, envs: list[str], groups: dict[str,
     return L + [""]
 
 
+def offset(lam: float, gamma: float = 0.99) -> float:
+    """How much of a critic offset common to the batch a GAE(lam) carries over a long episode: (1 - gamma) / (1 -
+    gamma lam) (each delta carries -(1 - gamma) c)."""
+    return (1 - gamma) / (1 - gamma * lam)
+
+
 def conclusion(verdicts: dict, pooled_r: dict, n_envs: int) -> str:
-    """The answer in a sentence or two: per gap, where r(omega, gap) is above 0 beyond noise and where below, and the
-    environments-as-unit intervals that exclude 0; 'undetermined' where no environment has an interval."""
+    """The answer in a sentence or two, read against the number of intervals looked at: the environment x gap
+    intervals that exclude 0, by side, and the chance of as many with nothing to find; "ω tracks" only where that
+    chance is below 5%. Then the environments-as-unit intervals, read the same way."""
     above = {k: by["above"] for k, by in verdicts.items() if by["above"]}
     below = {k: by["below"] for k, by in verdicts.items() if by["below"]}
     if all(not by["above"] and not by["below"] and not by["within"] for by in verdicts.values()):
         return "So what ω tracks is undetermined here: no environment has an interval (fewer than two seeds)."
+    tested = sum(len(v) for by in verdicts.values() for side, v in by.items() if side != "undetermined")
+    k = {"above": sum(map(len, above.values())), "below": sum(map(len, below.values()))}
+    p = {side: chance(n, tested, 0.025) for side, n in k.items()}
+    where = lambda side: "; ".join(f"the {GAPS[g]} in {listed(v)}" for g, v in side.items())  # noqa: E731
     words = (
-        "So ω tracks, as the paper predicts, " + "; ".join(f"the {GAPS[k]} in {listed(v)}" for k, v in above.items())
-        if above
-        else f"So ω tracks neither the bias nor the variance of `A_l` against `A_s` in any of the {n_envs} environments "
-        "(no gap's r above 0 beyond noise in any)"
+        f"Of the {tested} environment × gap intervals, {k['above']} lie above 0 (with the paper"
+        + (f": {where(above)}" if above else "")
+        + f") and {k['below']} below (against it"
+        + (f": {where(below)}" if below else "")
+        + f"). Each side is a 2.5% test: about {0.025 * tested:.1f} would lie on each by chance alone, "
+        + f"{k['above']} or more above with probability {prob(p['above'])}, {k['below']} or more below with "
+        + f"probability {prob(p['below'])} (the gaps of one environment are correlated, which only widens these chances)"
     )
-    if below:
-        words += ". It runs against the paper for " + "; ".join(
-            f"the {GAPS[k]} in {listed(v)}" for k, v in below.items()
-        )
-    sides = {
-        side: [GAPS[k] for k, (_, lo, hi) in pooled_r.items() if placed(lo, hi) == side] for side in ("above", "below")
-    }
+    if k["above"] and p["above"] < 0.05:
+        words += f": beyond chance, so ω tracks, as the paper predicts, {where(above)}"
+    else:
+        words += ": so this page does not say that ω tracks any of the gaps, as the paper predicts, anywhere"
+    if k["below"] and p["below"] < 0.05:
+        words += f"; and it runs against the paper, beyond chance, for {where(below)}"
+    sides = {s: [GAPS[g] for g, (_, lo, hi) in pooled_r.items() if placed(lo, hi) == s] for s in ("above", "below")}
     unit = [
-        f"above 0 for the {listed(v)}" if side == "above" else f"below 0 for the {listed(v)}"
+        f"{side} 0 for the {listed(v)} ({len(v)} or more of {len(pooled_r)} with probability "
+        f"{prob(chance(len(v), len(pooled_r), 0.025))} by chance, were the gaps independent)"
         for side, v in sides.items()
         if v
     ]
-    within = [GAPS[k] for k, (_, lo, hi) in pooled_r.items() if placed(lo, hi) == "within"]
     return words + (
-        f". With the environments as the unit, r is beyond noise {' and '.join(unit)}"
-        + (f", within noise for the {listed(within)}." if within else ".")
+        f". With the environments as the unit, r is beyond noise {' and '.join(unit)}."
         if unit
         else ". With the environments as the unit, no gap's r is beyond noise."
     )
 
 
 def caveat(verdicts: dict, high: dict) -> list[str]:
-    """What weighs on the verdicts beyond noise: how many of the environment x gap intervals exclude 0 against the
-    5% that would by chance, and the environments among them where omega is at OMEGA_HIGH for 90% or more of the
-    samples, so that r rests on the rest."""
-    tested = sum(len(v) for by in verdicts.values() for side, v in by.items() if side != "undetermined")
+    """The environments among those named where omega is at OMEGA_HIGH for 90% or more of the samples, so that r
+    rests on the rest."""
     named = sorted({e for by in verdicts.values() for e in by["above"] + by["below"]})
-    if not named:
-        return []
     shares = {e: np.concatenate([h for (env, _), h in high.items() if env == e]).mean() for e in named}
-    L = [
-        f"Of the {tested} environment × gap intervals, {sum(len(by['above']) + len(by['below']) for by in verdicts.values())} "
-        f"exclude 0; at 95%, about {0.05 * tested:.1f} would by chance alone."
-    ]
-    L += [
+    return [
         f"In {e}, ω ≥ {OMEGA_HIGH} for {v:.0%} of the samples: its r rests on the other {1 - v:.0%}."
         for e, v in shares.items()
         if v >= 0.9
     ]
-    return L
 
 
 def share(ms: list[dict], name: str) -> str:
@@ -296,6 +328,7 @@ def section(cells: dict, per: dict, top: dict, groups_by_cell: dict) -> list[str
             + " | ".join(fmt(mean[f"{k} {n}"]) for k in ("bias2", "var", "mse") for n in ESTIMATORS)
             + f" | {fmt(mean['direct A'])} |"
         )
+    L += continuation_check(per)
     L += [
         "",
         "Centred bias² (each conditional mean less its estimator's batch mean, Eq. 15's centring, then as above): the "
@@ -347,7 +380,42 @@ def section(cells: dict, per: dict, top: dict, groups_by_cell: dict) -> list[str
     return L + decile_tables(groups_by_cell)
 
 
-GAPS = {"r bias": "bias gap", "r cbias": "centred bias gap", "r var": "variance gap", "r mse": "MSE gap"}
+# the gaps the answer reads (each unbiased), then the first page's |bias| gaps, shown beside them and not counted
+def continuation_check(per: dict) -> list[str]:
+    """The check the continuations set up: per environment, the batch's own estimates' MSE (direct) over the
+    continuations' bias² + variance, the same quantity measured two ways, over its points and estimators."""
+    ratios = {}
+    for (e, _), ms in per.items():
+        mean = {k: nanmean([m[k] for m in ms]) for k in ms[0]}
+        ratios.setdefault(e, []).extend(
+            mean[f"direct {n}"] / mean[f"mse {n}"] for n in ESTIMATORS if mean[f"mse {n}"] > 0
+        )
+    close = [e for e, v in ratios.items() if v and abs(np.mean(v) - 1) <= 0.1]
+    apart = [e for e, v in ratios.items() if v and e not in close]
+    L = [
+        "",
+        "The check the continuations set up: the batch's own estimate's MSE (direct) against the continuations' "
+        "bias² + variance, the same quantity measured two ways (the batch's estimate is one draw of what the "
+        "continuations draw M times). Per environment, their ratio over its points and the four estimators:",
+        "",
+        "| environment | direct / continuations' MSE, mean | lowest | highest | ratios |",
+        "|---|---|---|---|---|",
+    ]
+    for e, v in ratios.items():
+        L.append(f"| {e} | {np.mean(v):.3f} | {min(v):.3f} | {max(v):.3f} | {len(v)} |")
+    L += [
+        "",
+        f"The mean ratio is within ±10% of 1 in {listed(close)}"
+        + ("; outside it in " + ", ".join(f"{e} ({np.mean(ratios[e]):.3f})" for e in apart) if apart else "")
+        + ". A single point's ratio varies more (lowest, highest): the direct MSE rests on one draw per sample, so "
+        "each point's carries that draw's noise.",
+    ]
+    return L
+
+
+GAPS = {"r bias2": "bias² gap", "r cbias2": "centred bias² gap", "r var": "variance gap", "r mse": "MSE gap"}
+NAMED = {"r bias": r"\|bias\| gap", "r cbias": r"centred \|bias\| gap"}  # escaped: a bare | splits a table cell
+SHOWN_GAPS = GAPS | NAMED
 
 
 def seed_means(per: dict, e: str, key: str) -> list[float]:
@@ -366,28 +434,30 @@ def correlation_table(per: dict, envs: list[str], groups: dict[str, list[str]]) 
     L = [
         "### r(ω, the gap between A_s and A_l)",
         "",
-        "Per sample, the gap between the two estimates, positive where `A_l` is the better one: the bias gap "
-        "|E_s − A*| − |E_l − A*|, the centred bias gap (the same with each conditional mean less its batch mean), the "
-        "variance gap Var_s − Var_l, and the MSE gap, each MSE (E − A*)² − Var/M + Var (SE² cancels). Each is correlated "
+        "Per sample, the gap between the two estimates, positive where `A_l` is the better one: the bias² gap "
+        "[(E_s − A*)² − Var_s/M] − [(E_l − A*)² − Var_l/M] (unbiased: SE² cancels), the centred bias² gap (the same "
+        "with each conditional mean less its batch mean), the variance gap Var_s − Var_l, and the MSE gap (the bias² "
+        "gap plus the variance gap); beside them, not counted in the answer, the first page's |bias| gaps "
+        "|E_s − A*| − |E_l − A*| (raw and centred), which keep A*'s noise and Var/M. Each is correlated "
         "with ω over the samples of a batch: the paper predicts r > 0 for each (the higher ω, the better `A_l`). Per "
         "environment: each seed's mean over its points first (Fisher's z; a seed's points share one training run), then "
         "the mean with its 95% t interval over seeds. Per group: the environment as the unit (each environment's mean "
         "over seeds first, then the t interval over environments; two or three environments give wide intervals).",
         "",
-        "| environment or group | n | " + " | ".join(f"r(ω, {g}) [95% CI]" for g in GAPS.values()) + " |",
-        "|---|---|" + "---|" * len(GAPS),
+        "| environment or group | n | " + " | ".join(f"r(ω, {g}) [95% CI]" for g in SHOWN_GAPS.values()) + " |",
+        "|---|---|" + "---|" * len(SHOWN_GAPS),
     ]
     for e in present:
         seeds = len(seed_means(per, e, "r bias"))
         L.append(
             f"| {e} | {seeds} seed{'s' * (seeds > 1)} | "
-            + " | ".join(r_text(*r_interval(seed_means(per, e, k))) for k in GAPS)
+            + " | ".join(r_text(*r_interval(seed_means(per, e, k))) for k in SHOWN_GAPS)
             + " |"
         )
     for name, members in groups.items():
         L.append(
             f"| {name} | {len(members)} environment{'s' * (len(members) > 1)} | "
-            + " | ".join(r_text(*env_unit([seed_means(per, e, k) for e in members])) for k in GAPS)
+            + " | ".join(r_text(*env_unit([seed_means(per, e, k) for e in members])) for k in SHOWN_GAPS)
             + " |"
         )
     return L

@@ -7,7 +7,7 @@ from typing import NamedTuple
 import numpy as np
 
 from omega.estimator import ESTIMATORS
-from omega.measures import deciles, fisher_mean, placed, r_interval, t_quantile
+from omega.measures import chance, deciles, fisher_mean, placed, prob, r_interval, t_quantile
 from omega.settings import ROOT, Args
 
 
@@ -71,6 +71,16 @@ def plain_words(
             f"by training point, {by_point(summary, e)}. With the estimators centred by their batch means: "
             f"r = {rci(*centred[(e, 'all')])}, {claim[verdict(*centred[(e, 'all')][1:])]}; by point, {by_point(centred, e)}."
         )
+    looked = [verdict(*table[key][1:]) for table in (summary, centred) for key in table if key[0] in envs]
+    n, k = sum(v != "undetermined" for v in looked), {v: looked.count(v) for v in ("holds", "reversed")}
+    words.append(
+        f"- **Read against how many were looked at**: the bullets above read {n} intervals of r(ω, D) (each "
+        f"environment over all points and by point, raw and centred); {k['holds']} lie above 0 (the paper's "
+        f"direction) and {k['reversed']} below, where by chance alone about {0.025 * n:.1f} would lie on each side, "
+        f"{k['holds']} or more above with probability {prob(chance(k['holds'], n, 0.025))} and {k['reversed']} or "
+        f"more below with probability {prob(chance(k['reversed'], n, 0.025))} (one run's points and its raw and centred "
+        "r are correlated, which only widens these chances)."
+    )
     by_env = {
         key: r_interval([fisher_mean(run_correlations(per, points, key, e, len(args.seeds))) for e in envs])
         for key in ("pearson", "pearson centred")
