@@ -46,15 +46,22 @@ python scripts/report.py
 # one process of all five would write. Stopping the script stops both. Commit benchmark/omega/ as points come: at about
 # 2.6 h on two cores the study outlasts a session, and a new machine resumes from the committed points (a seed whose
 # points are all stored is not trained again; one with points left is, bit for bit, in ~2-16 core-minutes).
-omega=(CartPole-v1 Acrobot-v1 MountainCarContinuous-v0 Hopper-v4 HalfCheetah-v4)
+# Issue 43 (does a sample's own omega help its own advantage?) keeps each continuation's own (omega, A_s, A_l): the same
+# two commands add them to the five environments' stored points (their training, batch and continuations again,
+# checked bit for bit against each point, the Monte Carlo reused: about 2.6 core-hours at M = 32), and study
+# InvertedPendulum-v4 and Humanoid-v4 (where CAPO beats PPO; capo+ref at 1M steps, Humanoid-v4 from 50% on), whose
+# cost --estimate projects first (its seed 1 trained and kept for the study).
+omega=(CartPole-v1 Acrobot-v1 MountainCarContinuous-v0 Hopper-v4 HalfCheetah-v4 InvertedPendulum-v4 Humanoid-v4)
 m=32
 parts=runs/omega/parts
 mkdir -p "$parts"
-python scripts/omega_mc.py --envs Hopper-v4 MountainCarContinuous-v0 --continuations $m --report "$parts/a.md" --figure "$parts/a.png" &
+python scripts/omega_mc.py --envs InvertedPendulum-v4 Humanoid-v4 --continuations $m --estimate 8 \
+    > benchmark/omega_cost_estimate_wins.md  # the report reads it beside omega_cost_estimate.md
+python scripts/omega_mc.py --envs Hopper-v4 MountainCarContinuous-v0 Humanoid-v4 --continuations $m --report "$parts/a.md" --figure "$parts/a.png" &
 first=$!
 trap 'kill "$first" 2>/dev/null || true' EXIT
 trap 'exit 130' INT TERM
-python scripts/omega_mc.py --envs CartPole-v1 Acrobot-v1 HalfCheetah-v4 --continuations $m --report "$parts/b.md" --figure "$parts/b.png"
+python scripts/omega_mc.py --envs CartPole-v1 Acrobot-v1 HalfCheetah-v4 InvertedPendulum-v4 --continuations $m --report "$parts/b.md" --figure "$parts/b.png"
 wait "$first"
 trap - EXIT INT TERM
 python scripts/omega_mc.py --envs "${omega[@]}" --continuations $m --report-only

@@ -31,11 +31,17 @@ directly, on environments whose state can be copied exactly:
    A* (the estimator centred by its batch mean, as Eq. 15 centres it before the gradient sees it; only samples whose
    A* sign is resolved, |A*| > 2 SE), both by omega decile; the correlation between omega and
    D = |A_s - A*| - |A_l - A*| (the paper predicts positive) with a 95% t interval over seeds.
+5. With --continuations M, each sample's M continuations of the batch: each estimator's conditional mean and variance
+   (bias and variance apart, omega/bias.py) and each continuation's own (omega, A_s, A_l), kept with the point, for the
+   decisive test (omega/aligned.py): the fused estimate with each continuation's own omega against omega permuted
+   within the sample's continuations and across samples. A point stored before the triples were kept gets them by a
+   rerun of its training, batch and continuations, checked bit for bit against it, its Monte Carlo reused.
 
 The code: this file is the study (main: each environment's settings, each seed's training and the points not yet
 stored, then the report); the package scripts/omega/ the rest: settings.py its flags, sim.py the copied environments,
-estimator.py steps 2 and 3 (the batch, the estimators and the Monte Carlo truth at one point: measure_point),
-measures.py and bias.py step 4's measures and their intervals, report.py the page (write_report) and its figure (plot).
+estimator.py steps 2, 3 and 5's continuations (the batch, the estimators, the Monte Carlo truth and the continuations at
+one point: measure_point), measures.py, bias.py and aligned.py the measures of steps 4 and 5 and their intervals,
+report.py the page (write_report) and its figure (plot).
 """
 
 import contextlib

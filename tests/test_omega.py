@@ -844,7 +844,7 @@ def test_the_measured_cost_is_set_beside_the_estimate_scaled_to_the_studys_m_and
         "|---|---|---|---|---|---|---|\n| CartPole-v1 | 256 × 48 | 2.0 | 0.5 | 20.0 | 3.0 | 25.5 |\n"
         "| all | | 2.0 | 0.5 | 20.0 | 3.0 | 25.5 |\n"
     )
-    args = omega_mc.Args(seeds=(1, 2), continuations=32, estimate_file=kept)
+    args = omega_mc.Args(seeds=(1, 2), continuations=32, estimate_files=(kept,))
     cost = {"CartPole-v1": {"train": 60.0, "collect": 6.0, "mc": 600.0, "continued": 240.0}}  # seconds
     settings = {"CartPole-v1": {"samples": 256, "rollouts": 48}}
     rows = [row for row in omega_sections.cost_table(args, settings, cost) if row.startswith("| ")]
@@ -867,7 +867,7 @@ def test_the_measured_cost_is_set_beside_the_estimate_scaled_to_the_studys_m_and
     )
     other = {"CartPole-v1": {"samples": 256, "rollouts": 192}}  # timed at other rollouts: no projection
     assert omega_sections.cost_table(args, other, cost)[5].endswith("| 15.1 | – |")
-    missing = omega_mc.Args(seeds=(1, 2), continuations=32, estimate_file=tmp_path / "none.md")
+    missing = omega_mc.Args(seeds=(1, 2), continuations=32, estimate_files=(tmp_path / "none.md",))
     assert omega_sections.cost_table(missing, settings, cost)[4] == "| CartPole-v1 | 1.0 | 0.1 | 10.0 | 4.0 | 15.1 |"
 
 

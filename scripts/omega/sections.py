@@ -170,12 +170,13 @@ BUDGET_HOURS = 6  # issue 34: the study on top of the first one, about 6 core-ho
 
 def cost_table(args: "Args", settings: dict, cost: dict) -> list[str]:
     """The measured cost per environment and stage, beside --estimate's projection at this study's M where its output
-    was kept (args.estimate_file: its rows in core-minutes at its M, continuations in proportion to M); – for an
+    was kept (args.estimate_files: their rows in core-minutes at their M, continuations in proportion to M); – for an
     environment the estimate timed at other samples x rollouts, or that it lacks."""
     estimated, doubled, header = {}, {}, "Estimated at M = "
     rerun = any(c.get("rerun", 0.0) > 0 for c in cost.values())  # points whose triples were added by a rerun
-    if args.estimate_file.exists():
-        text = args.estimate_file.read_text()
+    kept = [f for f in args.estimate_files if f.exists()]
+    for f in kept:  # each file's rows at its own M and seeds
+        text = f.read_text()
         m, n = re.search(r"M = (\d+) continuations", text), re.search(r"at (\d+) seed", text)
         scale = len(args.seeds) / int(n.group(1)) if n else math.nan
         m_est = int(m.group(1)) if m else -1
@@ -190,7 +191,8 @@ def cost_table(args: "Args", settings: dict, cost: dict) -> list[str]:
             t, b, mc, c = map(float, row[2:])
             estimated[e] = scale * (t + b + mc + c * ratio) if row[1].strip() == counts else math.nan
             doubled[e] = estimated[e] + scale * c * ratio
-        estimated = {e: v for e, v in estimated.items() if e in cost}
+    estimated = {e: v for e, v in estimated.items() if e in cost}
+    if kept:
         header += f"{args.continuations}, {len(args.seeds)} seed{'s' * (len(args.seeds) > 1)}"
     L = [
         "Cost, measured: core-minutes, one thread, CPU time of the process (a seed retrained when the study resumed on "
@@ -202,7 +204,7 @@ def cost_table(args: "Args", settings: dict, cost: dict) -> list[str]:
             else ")"
         )
         + (
-            f"; beside it, `--estimate`'s projection printed before the run ({args.estimate_file.name}), scaled to "
+            f"; beside it, `--estimate`'s projection printed before the run ({', '.join(f.name for f in kept)}), scaled to "
             "this study's M (continuations in proportion to M) and seeds."
             if estimated
             else "."

@@ -60,9 +60,12 @@ class Args:
     """each point's per-sample results, one JSON file per environment x seed x point, written as the point is done:
     committed as they come, so that a study longer than a session resumes on any machine and --report-only needs
     nothing else"""
-    estimate_file: Path = ROOT / "benchmark" / "omega_cost_estimate.md"
-    """--estimate's output, kept: the report sets its projection at this study's M beside the measured cost (if the
-    file exists)"""
+    estimate_files: tuple[Path, ...] = (
+        ROOT / "benchmark" / "omega_cost_estimate.md",
+        ROOT / "benchmark" / "omega_cost_estimate_wins.md",
+    )
+    """--estimate's outputs, kept (the five first environments', then InvertedPendulum-v4's and Humanoid-v4's): the
+    report sets their projection at this study's M beside the measured cost (those that exist)"""
     report: Path = ROOT / "benchmark" / "OMEGA.md"
     figure: Path = ROOT / "benchmark" / "figures" / "omega_error.png"
     report_only: bool = False
