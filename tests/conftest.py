@@ -52,7 +52,7 @@ def args_for(name, tmp_path, **overrides):
     return m, m.Args(run_dir=str(tmp_path), run_name="run{seed}", **{**small, **overrides})
 
 
-def sweep(tmp_path, *flags, wait=True, runner=None):
+def run_benchmark(tmp_path, *flags, wait=True, runner=None):
     """scripts/benchmark.py (or the copy `runner`) with its store and runs under tmp_path: finished, or running."""
     cmd = [
         sys.executable,

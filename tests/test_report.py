@@ -13,7 +13,7 @@ import pytest
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "scripts"))
 import report  # noqa: E402
-from conftest import TINY, sweep  # noqa: E402
+from conftest import TINY, run_benchmark  # noqa: E402
 
 from reporting import beyond as report_beyond  # noqa: E402
 from reporting import cells as report_cells  # noqa: E402
@@ -885,7 +885,7 @@ def test_report_refuses_to_average_runs_made_with_different_settings(tmp_path, m
 
 
 def test_report_lists_stale_runs_and_keeps_the_iqm_when_arms_are_added(tmp_path):
-    r = sweep(tmp_path, *TINY, "--algos", "ppo", "--seeds", "1", "--results-dir", str(tmp_path / "results"))
+    r = run_benchmark(tmp_path, *TINY, "--algos", "ppo", "--seeds", "1", "--results-dir", str(tmp_path / "results"))
     assert r.returncode == 0, r.stderr
     for algo, seed, value in [("capo", 1, 50.0), ("capo", 2, 60.0)]:
         write_fixture(tmp_path / "results", "CartPole-v1", algo, seed, [[1000, value]], total=1024)

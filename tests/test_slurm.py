@@ -18,7 +18,7 @@ import pytest
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "scripts"))
 import report  # noqa: E402
-from conftest import sweep  # noqa: E402
+from conftest import run_benchmark  # noqa: E402
 
 DAEMONS = ("munged", "slurmctld", "slurmd", "sbatch", "sinfo")
 # the end-to-end test only: the script's own checks need bash alone
@@ -200,7 +200,7 @@ def test_slurm_script_is_bash_and_names_every_run_once(tmp_path):
         ),
         (6, "0-5", [f"{e}__{a}__seed1-2" for e in ("CartPole-v1", "BipedalWalker-v3") for a in ("capo", "ppo", "a2c")]),
     ]:
-        r = sweep(
+        r = run_benchmark(
             tmp_path,
             "--envs",
             "CartPole-v1",

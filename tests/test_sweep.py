@@ -19,7 +19,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "scripts"))
 import evaluate  # noqa: E402
 import report  # noqa: E402
-from conftest import TINY, read_scalars, sweep  # noqa: E402
+from conftest import TINY, read_scalars, run_benchmark  # noqa: E402
 
 import benchmark  # noqa: E402
 from sweep import estimate as benchmark_estimate  # noqa: E402
@@ -94,19 +94,19 @@ def test_a_comment_or_a_reordering_keeps_results_current_a_changed_default_makes
     root = code_tree(tmp_path)
     runner, script = root / "scripts" / "benchmark.py", root / "ppo_discrete.py"
     flags = [*TINY, "--algos", "ppo", "--seeds", "1"]
-    r = sweep(tmp_path, *flags, runner=runner)
+    r = run_benchmark(tmp_path, *flags, runner=runner)
     assert r.returncode == 0, r.stdout + r.stderr
     meta = json.loads((tmp_path / "results/CartPole-v1/ppo/seed1.json").read_text())["meta"]
     source = script.read_text()
     edited = swap_two_functions("# a comment the code does not see\n" + source)
     script.write_text(edited)
     assert code_hash.normalised_code(edited) == code_hash.normalised_code(source) and edited != source
-    r = sweep(tmp_path, *flags, "--dry-run", runner=runner)
+    r = run_benchmark(tmp_path, *flags, "--dry-run", runner=runner)
     assert r.returncode == 0 and "1 runs, 1 already finished, 0 stale, 0 to do" in r.stdout, r.stdout + r.stderr
     old = re.search(r"ent_coef: float = ([0-9.e-]+)", source).group(1)
     new = repr(float(old) * 2)
     script.write_text(edited.replace(f"ent_coef: float = {old}", f"ent_coef: float = {new}", 1))
-    r = sweep(tmp_path, *flags, "--dry-run", runner=runner)
+    r = run_benchmark(tmp_path, *flags, "--dry-run", runner=runner)
     assert (
         r.returncode == 1
         and (
@@ -122,7 +122,7 @@ def test_a_comment_or_a_reordering_keeps_results_current_a_changed_default_makes
     (root / "machinery.py").write_text(
         machinery.replace("np.minimum(np.maximum(x, -10.0), 10.0)", "np.minimum(np.maximum(x, -10.0), 10.5)", 1)
     )
-    r = sweep(tmp_path, *flags, "--dry-run", runner=runner)
+    r = run_benchmark(tmp_path, *flags, "--dry-run", runner=runner)
     assert (
         r.returncode == 1
         and "CartPole-v1__ppo__seed1: made by another version of ppo_discrete.py (its code differs" in r.stderr
@@ -262,7 +262,7 @@ def test_a_failed_seed_loses_only_itself_and_a_restart_trains_only_it(tmp_path, 
 
 # --- 6. each run's final policy, evaluated ---------------------------------------------------------------
 def test_result_records_a_deterministic_evaluation_that_evaluate_py_reproduces(tmp_path):
-    r = sweep(tmp_path, *TINY, "--algos", "ppo", "--seeds", "1")
+    r = run_benchmark(tmp_path, *TINY, "--algos", "ppo", "--seeds", "1")
     assert r.returncode == 0, r.stdout + r.stderr
     data = json.loads((tmp_path / "results/CartPole-v1/ppo/seed1.json").read_text())
     ev = data["evaluation"]
@@ -440,13 +440,13 @@ def results(tmp_path):
 
 
 def test_tiny_sweep_end_to_end_then_resume_skips(tmp_path):
-    r = sweep(tmp_path, *TINY, "--algos", "capo", "ppo", "--seeds", "1", "2", "--workers", "2")
+    r = run_benchmark(tmp_path, *TINY, "--algos", "capo", "ppo", "--seeds", "1", "2", "--workers", "2")
     assert r.returncode == 0, r.stdout + r.stderr
     assert results(tmp_path) == [f"CartPole-v1/{a}/seed{s}.json" for a in ("capo", "ppo") for s in (1, 2)]
     data = json.loads((tmp_path / "results/CartPole-v1/capo/seed1.json").read_text())
     assert data["meta"]["args"]["lambda_s"] == 0.85 and data["meta"]["args"]["total_timesteps"] == 1024
     assert [row[0] for row in data["mechanism"]["rows"]] == [512, 1024] and data["returns"][0][0] > 0
-    again = sweep(tmp_path, *TINY, "--algos", "capo", "ppo", "--seeds", "1", "2")
+    again = run_benchmark(tmp_path, *TINY, "--algos", "capo", "ppo", "--seeds", "1", "2")
     assert "4 runs, 4 already finished, 0 stale, 0 to do" in again.stdout
     out = tmp_path / "R.md"
     report.main(
@@ -465,7 +465,7 @@ def test_tiny_sweep_end_to_end_then_resume_skips(tmp_path):
 
 def test_kill_and_resume_loses_nothing(tmp_path):
     flags = [*TINY, "--algos", "capo", "--seeds", "1", "2", "3", "--workers", "1", "--seeds-per-process", "1"]
-    proc = sweep(tmp_path, *flags, wait=False)
+    proc = run_benchmark(tmp_path, *flags, wait=False)
     first = tmp_path / "results/CartPole-v1/capo/seed1.json"
     deadline = time.time() + 120
     while not first.exists() and time.time() < deadline:
@@ -475,7 +475,7 @@ def test_kill_and_resume_loses_nothing(tmp_path):
     assert proc.returncode != 0
     assert results(tmp_path) == ["CartPole-v1/capo/seed1.json"]  # nothing half-written (no .tmp, no partial seed 2)
     mtime = first.stat().st_mtime_ns
-    r = sweep(tmp_path, *flags)
+    r = run_benchmark(tmp_path, *flags)
     assert r.returncode == 0 and "3 runs, 1 already finished, 0 stale, 2 to do" in r.stdout
     assert first.stat().st_mtime_ns == mtime  # the finished run was not redone
     assert results(tmp_path) == [f"CartPole-v1/capo/seed{s}.json" for s in (1, 2, 3)]
@@ -499,7 +499,7 @@ def test_sweep_killed_mid_run_resumes_that_run_from_its_checkpoint(tmp_path):
         "--workers",
         "1",
     ]
-    proc = sweep(tmp_path, *flags, wait=False)
+    proc = run_benchmark(tmp_path, *flags, wait=False)
     checkpoint = tmp_path / "runs/CartPole-v1__ppo__seed1/checkpoint.pt"
     deadline = time.time() + 120
     while not checkpoint.exists() and time.time() < deadline:
@@ -508,7 +508,7 @@ def test_sweep_killed_mid_run_resumes_that_run_from_its_checkpoint(tmp_path):
     proc.send_signal(signal.SIGTERM)
     proc.wait(timeout=60)
     assert proc.returncode != 0 and results(tmp_path) == []
-    r = sweep(tmp_path, *flags)
+    r = run_benchmark(tmp_path, *flags)
     assert r.returncode == 0, r.stdout + r.stderr
     log = (tmp_path / "runs/CartPole-v1__ppo__seed1-2.log").read_text()
     assert "resuming CartPole-v1__ppo__seed1, CartPole-v1__ppo__seed2 at step " in log
@@ -524,7 +524,9 @@ def test_sweep_killed_mid_run_resumes_that_run_from_its_checkpoint(tmp_path):
 
 
 def test_seeds_pack_into_processes_and_a_restart_packs_what_is_left(tmp_path):
-    r = sweep(tmp_path, *TINY, "--algos", "ppo", "--seeds", "1", "2", "3", "5", "--seeds-per-process", "2", "--dry-run")
+    r = run_benchmark(
+        tmp_path, *TINY, "--algos", "ppo", "--seeds", "1", "2", "3", "5", "--seeds-per-process", "2", "--dry-run"
+    )
     lines = commands(r)
     assert "4 runs, 0 already finished, 0 stale, 4 to do in 3 process(es)" in r.stdout and len(lines) == 3
     assert (
@@ -537,7 +539,7 @@ def test_seeds_pack_into_processes_and_a_restart_packs_what_is_left(tmp_path):
     )
     assert "--seed 5 " in lines[2] and "--num-seeds" not in lines[2]  # 5 does not follow 3: its own process
     flags = [*TINY, "--algos", "ppo", "--seeds", "1", "2", "3"]
-    r = sweep(tmp_path, *flags)
+    r = run_benchmark(tmp_path, *flags)
     assert r.returncode == 0 and "3 to do in 1 process(es)" in r.stdout, r.stdout + r.stderr
     assert results(tmp_path) == [f"CartPole-v1/ppo/seed{s}.json" for s in (1, 2, 3)]
     metas = [json.loads((tmp_path / f"results/CartPole-v1/ppo/seed{s}.json").read_text())["meta"] for s in (1, 2, 3)]
@@ -548,7 +550,7 @@ def test_seeds_pack_into_processes_and_a_restart_packs_what_is_left(tmp_path):
     (tmp_path / "results/CartPole-v1/ppo/seed2.json").unlink()
     # must not be resumed
     (tmp_path / "runs/CartPole-v1__ppo__seed2/checkpoint.pt").write_bytes(b"left by another packing")
-    r = sweep(tmp_path, *flags)
+    r = run_benchmark(tmp_path, *flags)
     assert r.returncode == 0 and "3 runs, 2 already finished, 0 stale, 1 to do in 1 process(es)" in r.stdout
     assert kept.stat().st_mtime_ns == mtime and json.loads(
         (tmp_path / "results/CartPole-v1/ppo/seed2.json").read_text()
@@ -563,7 +565,9 @@ def test_failed_run_is_reported_and_exit_is_nonzero(tmp_path):
         .replace("[CartPole-v1.a2c]\n", "[CartPole-v1.a2c]\nlearning_rate = -1.0\n")
     )
     (tmp_path / "presets.toml").write_text(presets)
-    r = sweep(tmp_path, *TINY, "--algos", "a2c", "ppo", "--seeds", "1", "--presets", str(tmp_path / "presets.toml"))
+    r = run_benchmark(
+        tmp_path, *TINY, "--algos", "a2c", "ppo", "--seeds", "1", "--presets", str(tmp_path / "presets.toml")
+    )
     assert r.returncode == 1
     log = tmp_path / "runs" / "CartPole-v1__a2c__seed1.log"
     assert f"1 run(s) failed:\n  CartPole-v1__a2c__seed1 (exit 1): {log}" in r.stdout
@@ -572,7 +576,7 @@ def test_failed_run_is_reported_and_exit_is_nonzero(tmp_path):
 
 
 def test_ablation_arms_run_capo_with_one_switch(tmp_path):
-    r = sweep(
+    r = run_benchmark(
         tmp_path, "--envs", "Acrobot-v1", "--seeds", "1", "--algos", "capo-clip-only", "capo-shuffled", "--dry-run"
     )
     lines = commands(r)
@@ -588,13 +592,13 @@ def test_ablation_arms_run_capo_with_one_switch(tmp_path):
 
 
 def test_bad_sweep_input(tmp_path):
-    r = sweep(tmp_path, "--envs", "Pong-v5", "--dry-run")
+    r = run_benchmark(tmp_path, "--envs", "Pong-v5", "--dry-run")
     assert (
         r.returncode == 1
         and "error: --envs Pong-v5 cannot be made by gymnasium (" in r.stderr
         and "Traceback" not in r.stderr
     )
-    r = sweep(tmp_path, "--algos", "sac", "--dry-run")
+    r = run_benchmark(tmp_path, "--algos", "sac", "--dry-run")
     assert r.returncode == 1 and "--algos sac is not one of capo, ppo, a2c, capo-adv-only," in r.stderr
     for flags, says in [
         (["--seeds", "-1"], "error: --seeds -1 is outside [0, 2^32 - 1], the seeds numpy takes."),
@@ -604,7 +608,7 @@ def test_bad_sweep_input(tmp_path):
             "out for the presets' budgets.",
         ),
     ]:
-        r = sweep(tmp_path, "--envs", "CartPole-v1", *flags, "--dry-run")
+        r = run_benchmark(tmp_path, "--envs", "CartPole-v1", *flags, "--dry-run")
         assert r.returncode == 1 and r.stderr.strip() == says, r.stderr
 
 
@@ -621,7 +625,7 @@ def test_record_carries_what_made_it_and_a_changed_setting_is_stale(tmp_path):
 
     presets = presets_copy(tmp_path)
     flags = [*TINY, "--algos", "ppo", "--seeds", "1", "--presets", str(presets)]
-    assert sweep(tmp_path, *flags).returncode == 0
+    assert run_benchmark(tmp_path, *flags).returncode == 0
     path = tmp_path / "results/CartPole-v1/ppo/seed1.json"
     meta = json.loads(path.read_text())["meta"]
     assert meta["script_sha256"] == hashlib.sha256((ROOT / "ppo_discrete.py").read_bytes()).hexdigest()
@@ -633,20 +637,20 @@ def test_record_carries_what_made_it_and_a_changed_setting_is_stale(tmp_path):
         "[CartPole-v1.ppo_capo]\nnum_envs = 4\nnum_steps = 128",
         "[CartPole-v1.ppo_capo]\nnum_envs = 4\nnum_steps = 256",
     )
-    r = sweep(tmp_path, *flags)
+    r = run_benchmark(tmp_path, *flags)
     assert r.returncode == 1 and "CartPole-v1__ppo__seed1: settings differ: num_steps 128 -> 256" in r.stderr
     assert (
         r.stderr.splitlines()[-1]
         == f"error: 1 stale run(s) in {tmp_path / 'results'}; rerun them with --rerun-stale, or use another --results-dir."
     )
     assert json.loads(path.read_text())["meta"] == meta  # refused: nothing touched
-    r = sweep(tmp_path, *flags, "--rerun-stale")
+    r = run_benchmark(tmp_path, *flags, "--rerun-stale")
     assert r.returncode == 0 and "1 runs, 0 already finished, 1 stale, 1 to do" in r.stdout
     assert json.loads(path.read_text())["meta"]["args"]["num_steps"] == 256
     data = json.loads(path.read_text())
     data["meta"]["script_code_sha256"] = "0" * 64  # as if made by another version of the script
     path.write_text(json.dumps(data))
-    r = sweep(tmp_path, *flags, "--dry-run")
+    r = run_benchmark(tmp_path, *flags, "--dry-run")
     assert (
         r.returncode == 1
         and (
@@ -658,7 +662,7 @@ def test_record_carries_what_made_it_and_a_changed_setting_is_stale(tmp_path):
     del data["meta"]["script_code_sha256"]  # made before the code was hashed
     data["meta"]["args"]["num_steps"] = 64
     path.write_text(json.dumps(data))
-    r = sweep(tmp_path, *flags, "--dry-run")
+    r = run_benchmark(tmp_path, *flags, "--dry-run")
     assert (
         r.returncode == 1
         and "CartPole-v1__ppo__seed1: settings differ: num_steps 64 -> 256; records no code hash\n" in r.stderr
@@ -715,7 +719,9 @@ def test_sweep_lock_is_the_kernels_and_dies_with_its_holder(tmp_path):
             f"error: another sweep (pid {holder.pid}) is using {tmp_path / 'results'}; "
             "wait for it to finish or stop it.\n"
         )
-        r = sweep(tmp_path, *TINY, "--algos", "ppo", "--seeds", "1")  # a whole sweep is refused, and trains nothing
+        r = run_benchmark(
+            tmp_path, *TINY, "--algos", "ppo", "--seeds", "1"
+        )  # a whole sweep is refused, and trains nothing
         assert (
             r.returncode == 1
             and f"error: another sweep (pid {holder.pid}) is using {tmp_path / 'results'}; wait" in r.stderr
@@ -732,7 +738,7 @@ def test_sweep_lock_is_the_kernels_and_dies_with_its_holder(tmp_path):
 def test_exception_in_the_runner_is_a_failed_run(tmp_path):
     (tmp_path / "results").mkdir()
     (tmp_path / "results/CartPole-v1").write_text("a file where the env's folder should be")
-    r = sweep(tmp_path, *TINY, "--algos", "ppo", "--seeds", "1", "2", "--workers", "1")
+    r = run_benchmark(tmp_path, *TINY, "--algos", "ppo", "--seeds", "1", "2", "--workers", "1")
     assert r.returncode == 1 and "2 run(s) failed:" in r.stdout
     assert (
         "  CartPole-v1__ppo__seed1 (runner error: " in r.stdout
@@ -777,7 +783,7 @@ def test_exception_in_the_runner_is_a_failed_run(tmp_path):
     ],
 )
 def test_presets_are_validated_before_anything_runs(tmp_path, old, new, words):
-    r = sweep(
+    r = run_benchmark(
         tmp_path,
         *TINY,
         "--algos",
@@ -797,12 +803,12 @@ def test_presets_are_validated_before_anything_runs(tmp_path, old, new, words):
 def test_non_table_entry_is_one_sentence(tmp_path):
     path = tmp_path / "presets.toml"
     path.write_text("CartPole-v1 = 3\n")
-    r = sweep(tmp_path, *TINY, "--presets", str(path), "--dry-run")
+    r = run_benchmark(tmp_path, *TINY, "--presets", str(path), "--dry-run")
     assert r.returncode == 1 and r.stderr == f"error: {path} [CartPole-v1] must be a table, not int.\n"
 
 
 def test_arms_compose_switches_and_refuse_unknown_ones(tmp_path):
-    r = sweep(
+    r = run_benchmark(
         tmp_path, "--envs", "CartPole-v1", "--seeds", "1", "--algos", "ppo+ref", "capo-batch-mean+term", "--dry-run"
     )
     lines = commands(r)
@@ -811,7 +817,9 @@ def test_arms_compose_switches_and_refuse_unknown_ones(tmp_path):
     assert (
         "capo_discrete.py" in lines[1] and "--omega-source batch-mean --truncation terminal --num-threads" in lines[1]
     )
-    r = sweep(tmp_path, "--envs", "CartPole-v1", "--seeds", "1", "--algos", "ppo+lam85", "ppo+lam97+ref", "--dry-run")
+    r = run_benchmark(
+        tmp_path, "--envs", "CartPole-v1", "--seeds", "1", "--algos", "ppo+lam85", "ppo+lam97+ref", "--dry-run"
+    )
     lines = commands(r)
     assert "--num-steps 128 --gae-lambda 0.85 --num-threads" in lines[0]  # PPO's 0.95 replaced, nothing else changed
     assert (
@@ -832,7 +840,7 @@ def test_arms_compose_switches_and_refuse_unknown_ones(tmp_path):
             "capo-shuffled does not use (it fuses lambda_s and lambda_l); it applies to ppo and capo-clip-only.",
         ),
     ]:
-        r = sweep(tmp_path, "--envs", "CartPole-v1", "--algos", arm, "--dry-run")
+        r = run_benchmark(tmp_path, "--envs", "CartPole-v1", "--algos", arm, "--dry-run")
         assert r.returncode == 1 and r.stderr == f"error: {words}\n"
 
 
