@@ -80,7 +80,7 @@ def settings_section(
         + (
             "met"
             if all(settings[e]["samples"] >= 256 and settings[e]["rollouts"] >= 16 for e in envs) and args.cut <= 0.05
-            else "**not** met everywhere (see the settings: MuJoCo's counts are reduced, omega_mc.MUJOCO_COUNTS)"
+            else "**not** met everywhere (see the settings: MuJoCo's counts are reduced, MUJOCO_COUNTS in scripts/omega/settings.py)"
         )
         + "; the budgets are below the presets' (the paper's thresholds are reached at 18k–99k steps, so the points "
         "span learning and after it).",
