@@ -287,7 +287,7 @@ def done(args: Args, path: Path) -> bool:
 
 # what a rerun must give as the stored point had it, bit for bit, before its triples are added to it
 REPEATED = ("delta", "omega", *ESTIMATORS, *(f"{n}_batch_mean" for n in ESTIMATORS), "t", "column", "global_step")
-REPEATED += ("episode_returns", *(f"{p}_{n}" for p in ("E", "Var") for n in ("omega", *ESTIMATORS)), "continued")
+REPEATED += ("episode_returns", *(f"{p}_{n}" for p in ("E", "Var") for n in ("omega", *ESTIMATORS)))
 
 
 def with_triples(path: Path, stored: dict, r: dict, train_cpu: float) -> dict:

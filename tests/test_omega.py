@@ -609,13 +609,19 @@ def test_the_continuations_mean_of_gae_1_is_the_monte_carlo_q_value():
         assert np.all(got["omega"] >= 0) and np.all(got["omega"] <= 1)
 
 
-def test_a_point_with_continuations_keeps_each_estimators_conditional_mean_and_variance(tmp_path, monkeypatch):
+def continued_toy_study(tmp_path, monkeypatch):
+    """CartPole-v1, one seed, one point of 6 samples continued 5 times each, run to its report: its Args."""
     monkeypatch.setattr(sys, "argv", ["omega_mc.py"])
     args = omega_mc.Args(
         envs=("CartPole-v1",), seeds=(1,), budget=2048, points=(1.0,), samples=6, rollouts=2, continuations=5,
         work_dir=tmp_path / "w", store=tmp_path / "s", report=tmp_path / "OMEGA.md", figure=tmp_path / "omega_error.png",
     )  # fmt: skip
     omega_mc.main(args)
+    return args
+
+
+def test_a_point_with_continuations_keeps_each_estimators_conditional_mean_and_variance(tmp_path, monkeypatch):
+    args = continued_toy_study(tmp_path, monkeypatch)
     r = omega_mc.load_point(omega_mc.point_path(args.store, "CartPole-v1", 1, 1.0))
     assert int(r["continued"]) == 5 and float(r["cpu_continued"]) > 0
     for name in ("omega", *omega_estimator.ESTIMATORS):
@@ -639,12 +645,7 @@ def test_a_point_with_continuations_keeps_each_estimators_conditional_mean_and_v
 
 
 def test_a_point_keeps_each_continuations_triple_and_one_stored_without_them_gets_them_added(tmp_path, monkeypatch):
-    monkeypatch.setattr(sys, "argv", ["omega_mc.py"])
-    args = omega_mc.Args(
-        envs=("CartPole-v1",), seeds=(1,), budget=2048, points=(1.0,), samples=6, rollouts=2, continuations=5,
-        work_dir=tmp_path / "w", store=tmp_path / "s", report=tmp_path / "OMEGA.md", figure=tmp_path / "omega_error.png",
-    )  # fmt: skip
-    omega_mc.main(args)
+    args = continued_toy_study(tmp_path, monkeypatch)
     path = omega_mc.point_path(args.store, "CartPole-v1", 1, 1.0)
     first = omega_mc.load_point(path)
     for name in ("omega", "A_s", "A_l"):  # the triples are the very values whose mean and variance the point holds

@@ -55,7 +55,6 @@ def per_sample(r: dict) -> dict:
         "a": np.mean(e**2, 1) - se2,
         "b": np.mean(e * d, 1),
         "d": np.mean(d**2, 1),
-        "omega": w.mean(1),
     }
 
 
@@ -104,7 +103,6 @@ def env_summary(tables: dict) -> dict:
     for key in ("rel within", "rel across"):
         per_seed = [nanmean([t["seeds"][k][key] for t in points]) for k in range(n_seeds)]
         out[key] = t_interval(per_seed)
-        out[f"{key} seeds"] = per_seed
     for key in ("const in", "const out"):  # each seed's points' ratio, then the mean over its points
         ratios = [
             nanmean([quotient(t["seeds"][k]["aligned"], t["seeds"][k][key]) for t in points]) for k in range(n_seeds)
