@@ -36,6 +36,10 @@ python scripts/benchmark.py --envs Humanoid-v4 --algos ppo+ref capo+ref --seeds 
 python scripts/benchmark.py --envs Humanoid-v4 --algos capo-batch-mean+ref --seeds "${seeds10[@]}" "${seeds20[@]}" --seeds-per-process 5 "$@"
 python scripts/benchmark.py --envs Humanoid-v5 Ant-v4 --algos ppo+ref capo+ref --seeds "${seeds10[@]}" --seeds-per-process 5 "$@"
 python scripts/benchmark.py --envs Humanoid-v4 --algos capo-adv-only+ref capo-clip-only+ref --seeds "${seeds10[@]}" --seeds-per-process 5 "$@"
+# the continuous reference check's own runs (RESULTS.md, "Reference PPO for continuous actions"): made by an earlier
+# ppo_continuous.py, before the code hash, and stale since; the same command as then, at 1M steps in a store of its own
+python scripts/benchmark.py --envs BipedalWalker-v3 --algos ppo+ref --seeds 1 2 3 4 5 --total-timesteps 1000000 \
+    --results-dir benchmark/cleanrl_continuous --run-dir runs/cleanrl-check --seeds-per-process 5 --rerun-stale "$@"
 python scripts/report.py
 # omega against Monte Carlo truth, classic control and locomotion at reduced counts, with M = 32 continuations of each
 # sample (issue 34: bias and variance apart; M matches the MuJoCo rollouts, so E[estimate | s, a]'s noise is about A*'s).
