@@ -110,7 +110,7 @@ def main(args: Args) -> None:
     lines += continuous_reference_section(args)
     lines += sensitivity_section(args, s)
     lines += ablation_section(
-        args, s, script="`scripts/ablations.sh` at 3 seeds, `scripts/reproduce_paper.sh` and `scripts/beyond_paper.sh`"
+        args, s, "##", "`scripts/ablations.sh` at 3 seeds, `scripts/reproduce_paper.sh` and `scripts/beyond_paper.sh`"
     )
     lines += lambda_section(args, s)
     lines += completeness_section(args, s, expected, stale, presets)

@@ -279,7 +279,7 @@ def beyond_section(args: Args, s: Scored, stale: dict) -> list[str]:
         lines += ["", chance_line(diffs)]
     lines += [""] + [x for env_id in args.beyond_envs for x in (beyond_paragraph(args, s, env_id), "")]
     mujoco = dataclasses.replace(args, envs=args.beyond_envs)
-    lines += ablation_section(mujoco, s, "###")[1:]  # after a blank line already
+    lines += ablation_section(mujoco, s, "###", "`scripts/beyond_paper.sh`")[1:]  # after a blank line already
     lines += [
         "### Anchor: our PPO beside CleanRL's published `ppo_continuous_action.py`",
         "",

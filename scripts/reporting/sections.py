@@ -299,7 +299,7 @@ def ablation_sentence(s: Scored, env_id: str, arm: str, c: str) -> str:
     return f"`{arm}` switches off {off}: {d.diff:+.2f} {interval(d.lo, d.hi)} against CAPO (n = {d.n_a}, {d.n_b}){vs_ppo}: {meaning}."
 
 
-def ablation_section(args: Args, s: Scored, level: str = "##", script: str = "`scripts/beyond_paper.sh`") -> list[str]:
+def ablation_section(args: Args, s: Scored, level: str, script: str) -> list[str]:
     """A table per environment and setting with ablation runs, a sentence per arm; `level` the heading's (the MuJoCo
     part's ablations sit one level down), `script` the one that queues them."""
     blocks = [(e, c) for c in SETTINGS for e in args.envs if any(s.seeds(e, f"{a}{c}") for a in args.ablations)]
@@ -310,8 +310,8 @@ def ablation_section(args: Args, s: Scored, level: str = "##", script: str = "`s
         f"{level} Ablations",
         "",
         f"CAPO with one part switched off (queued by {script}; each run's record holds its command): "
-        "`capo-adv-only` keeps the fused advantage with the fixed clip 0.2, `capo-clip-only` keeps the per-sample clip with GAE(0.95), `capo-batch-mean` "
-        "gives every sample the batch-mean omega, `capo-shuffled` permutes omega across the batch; `+ref` arms do so "
+        "`capo-adv-only` keeps the fused advantage with the fixed clip 0.2, `capo-clip-only` keeps the per-sample clip "
+        "with GAE(0.95), `capo-batch-mean` gives every sample the batch-mean omega, `capo-shuffled` permutes omega across the batch; `+ref` arms do so "
         "under the reference PPO, against `capo+ref`. Difference to CAPO of the same setting with Welch's 95% interval "
         "over seeds; below each table a sentence per arm.",
         "",
