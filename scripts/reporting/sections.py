@@ -311,7 +311,8 @@ def ablation_section(args: Args, s: Scored, level: str, script: str) -> list[str
         "",
         f"CAPO with one part switched off (queued by {script}; each run's record holds its command): "
         "`capo-adv-only` keeps the fused advantage with the fixed clip 0.2, `capo-clip-only` keeps the per-sample clip "
-        "with GAE(0.95), `capo-batch-mean` gives every sample the batch-mean omega, `capo-shuffled` permutes omega across the batch; `+ref` arms do so "
+        "with GAE(0.95), `capo-batch-mean` gives every sample the batch-mean omega, `capo-shuffled` permutes omega "
+        "across the batch; `+ref` arms do so "
         "under the reference PPO, against `capo+ref`. Difference to CAPO of the same setting with Welch's 95% interval "
         "over seeds; below each table a sentence per arm.",
         "",
