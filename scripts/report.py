@@ -123,13 +123,17 @@ def main(args: Args) -> None:
         "",
         "## Runs",
         "",
+        "A run resumed from a checkpoint gives the wall time and SPS of its resumed part, from the step shown.",
+        "",
         "| environment | algorithm | seed | steps | wall time (s) | SPS | commit |",
         "|---|---|---|---|---|---|---|",
     ]
     for (env_id, algo, seed), r in sorted({**runs, **beyond.runs}.items()):
         m = r["meta"]
+        resumed = (m.get("process") or {}).get("resumed_from_step")
+        wall = f"{m['wall_time_s']}" + (f" (from step {resumed})" if resumed is not None else "")
         lines.append(
-            f"| {env_id} | {algo} | {seed} | {m['args']['total_timesteps']} | {m['wall_time_s']} | {m['sps']:.0f} | {m['git_commit'][:8]} |"
+            f"| {env_id} | {algo} | {seed} | {m['args']['total_timesteps']} | {wall} | {m['sps']:.0f} | {m['git_commit'][:8]} |"
         )
     link = Path(os.path.relpath(args.figures_dir, args.out.parent)).as_posix()
     lines += [

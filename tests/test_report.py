@@ -427,7 +427,12 @@ def test_wall_time_counts_each_process_once_and_stale_ones_apart(tmp_path, monke
     )
     # not ours: not counted
     write_run(res, "CartPole-v1", "cleanrl-ppo", 1, [[900, 1.0]], external={"source": "CleanRL ppo.py"})
-    assert "| CartPole-v1 | 2 | 3 | 1.50 | 1 | 1, 2.00 |" in section(run_report(tmp_path), "## Wall time")
+    text = run_report(tmp_path)
+    assert "| CartPole-v1 | 2 | 3 | 1.50 | 1 | 1, 2.00 |" in section(text, "## Wall time")
+    # the runs' table says which run's wall time counts from a resume, and from which step
+    runs = section(text, "## Runs")
+    assert "| CartPole-v1 | capo | 3 | 1000 | 1.0 (from step 500) | 1000 | abcdef12 |" in runs
+    assert "| CartPole-v1 | capo | 1 | 1000 | 1.0 | 1000 | abcdef12 |" in runs
 
 
 # --- completeness against the grid ------------------------------------------------------------------------
