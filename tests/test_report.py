@@ -358,7 +358,7 @@ def test_the_count_reads_each_cell_by_its_difference_and_by_p_capo_above_ppo(mon
 def test_readme_gets_the_short_verdict_between_its_markers(tmp_path, monkeypatch):
 
     # CAPO 20, 22 against PPO 10, 12: +10, Welch [3.92, 16.08] (4.303 x sqrt(2)); its batch-mean control 19, 21 is
-    # +2 [-4.08, 8.08] below CAPO: not told apart. Under the reference PPO only CAPO has runs. The paper's
+    # +2 [-4.08, 8.08] below CAPO: not told apart, and +9 [2.92, 15.08] above PPO. Under the reference PPO only CAPO has runs. The paper's
     # 394.58 +- 4.90 against 371.73 +- 13.79 at 6 seeds: +22.85, se 5.97 at 6.2 df, [8.37, 37.33].
     monkeypatch.setattr(sweep_store, "staleness", lambda run, path: None)
     res = tmp_path / "results"
@@ -375,7 +375,7 @@ def test_readme_gets_the_short_verdict_between_its_markers(tmp_path, monkeypatch
         f"# title\n{report_verdict.README_START}\n"
         "| environment | paper: CAPO − PPO | ours, paper's settings | ours, reference PPO | in short |\n|---|---|---|---|---|\n"
         "| CartPole-v1 | +22.85 [8.37, 37.33] | +10.00 [3.92, 16.08] (n = 2, 2) | not run | "
-        "CAPO higher at the paper's settings, not told from its batch-mean control |\n"
+        "CAPO higher at the paper's settings, not told from its batch-mean control, which is above PPO too |\n"
         "| Acrobot-v1 | +13.26 [9.52, 17.00] | +0.00 [-6.08, 6.08] (n = 2, 2) | +0.00 [-6.08, 6.08] (n = 2, 2) | "
         "no difference in either setting |\n\n"
         "Over every CAPO − PPO cell held (3: the paper's grid in both settings and MuJoCo): CAPO above PPO beyond noise in 1, "
@@ -633,8 +633,14 @@ def test_mujoco_part_by_hand_apart_from_the_papers_tables(tmp_path):
     assert (
         "]: the batch-mean control cannot be told from CAPO, so these seeds do not show that the per-sample signal"
     ) in section(text, "## Beyond the paper: MuJoCo locomotion")
+    # ... and itself above PPO beyond noise (final stage 1125, 1135, 1145 against PPO's 125, 135, 145)
+    lo, hi = report_stats.welch_ci(np.array([1125.0, 1135.0, 1145.0]), np.array([125.0, 135.0, 145.0]))
     assert (
-        "CAPO higher under the reference PPO, not told from its batch-mean control |"
+        f"; the control is itself above PPO beyond noise, batch-mean − PPO +1000.00 [{lo:.2f}, {hi:.2f}] (n = 3, 3): "
+        "the batch-average omega already gives a gain over PPO."
+    ) in section(text, "## Beyond the paper: MuJoCo locomotion")
+    assert (
+        "CAPO higher under the reference PPO, not told from its batch-mean control, which is above PPO too |"
         in (tmp_path / "README.md").read_text()
     )
 

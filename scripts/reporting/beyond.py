@@ -12,6 +12,7 @@ import numpy as np
 
 from reporting.cells import (
     CONTROL_MEANING,
+    control_against_ppo,
     Difference,
     Scored,
     chance_line,
@@ -125,6 +126,8 @@ def beyond_paragraph(args: Args, s: Scored, env_id: str) -> str:
         control = s.difference(env_id, "capo+ref", "capo-batch-mean+ref")
         rank = poi(s, "capo+ref", "capo-batch-mean+ref", [env_id], args.bootstrap) if control else None
         meaning = f": {CONTROL_MEANING[control.direction]}" if control and d.direction == 1 else ""
+        if control and d.direction == 1 and control.direction == 0:
+            meaning += control_against_ppo(s, env_id, "+ref")
         if control and d.direction == 0:
             edge = poi(s, "capo+ref", "ppo+ref", [env_id], args.bootstrap)
             against = {poi_side(edge): "on the same side", 0: "holds 0.5", -poi_side(edge): "lies on the other side"}

@@ -321,6 +321,19 @@ CONTROL_MEANING = {  # where CAPO beats PPO: what CAPO - capo-batch-mean says, b
 }
 
 
+def control_against_ppo(s: Scored, env_id: str, c: str) -> str:
+    """Where CAPO beats PPO and its batch-mean control cannot be told from CAPO: whether the control itself beats PPO
+    (then the batch's average omega already gives a gain), in a clause that follows CONTROL_MEANING[0]."""
+    v = s.difference(env_id, f"capo-batch-mean{c}", f"ppo{c}")
+    if v is None:
+        return ""
+    said = {1: "is itself above PPO beyond noise", 0: "cannot be told from PPO either", -1: "is below PPO beyond noise"}
+    return (
+        f"; the control {said[v.direction]}, batch-mean − PPO {v.diff:+.2f} {interval(v.lo, v.hi)} (n = {v.n_a}, "
+        f"{v.n_b}){': the batch-average omega already gives a gain over PPO' if v.direction == 1 else ''}"
+    )
+
+
 def control_needed(s: Scored, env_id: str, c: str) -> bool:
     """Whether CAPO - PPO excludes 0 in setting c, so that its batch-mean control is part of the grid."""
     d = s.difference(env_id, f"capo{c}", f"ppo{c}")

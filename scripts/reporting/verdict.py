@@ -96,6 +96,9 @@ def short_outcome(s: Scored, env_id: str, c: str, d: Difference) -> tuple[str, s
                 0: ", not told from its batch-mean control",
             }[control.direction]
         )
+        v = s.difference(env_id, f"capo-batch-mean{c}", f"ppo{c}") if control and control.direction == 0 else None
+        if v is not None and v.direction == 1:
+            control_words += ", which is above PPO too"
     return word, control_words
 
 
