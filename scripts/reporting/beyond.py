@@ -12,10 +12,10 @@ import numpy as np
 
 from reporting.cells import (
     CONTROL_MEANING,
-    control_against_ppo,
     Difference,
     Scored,
     chance_line,
+    control_against_ppo,
     control_needed,
     difference,
     fmt,
