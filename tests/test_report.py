@@ -358,8 +358,8 @@ def test_the_count_reads_each_cell_by_its_difference_and_by_p_capo_above_ppo(mon
 def test_readme_gets_the_short_verdict_between_its_markers(tmp_path, monkeypatch):
 
     # CAPO 20, 22 against PPO 10, 12: +10, Welch [3.92, 16.08] (4.303 x sqrt(2)); its batch-mean control 19, 21 is
-    # +2 [-4.08, 8.08] below CAPO: not told apart, and +9 [2.92, 15.08] above PPO. Under the reference PPO only CAPO has runs. The paper's
-    # 394.58 +- 4.90 against 371.73 +- 13.79 at 6 seeds: +22.85, se 5.97 at 6.2 df, [8.37, 37.33].
+    # +2 [-4.08, 8.08] below CAPO: not told apart, and +9 [2.92, 15.08] above PPO. Under the reference PPO only CAPO
+    # has runs. The paper's 394.58 +- 4.90 against 371.73 +- 13.79 at 6 seeds: +22.85, se 5.97 at 6.2 df, [8.37, 37.33].
     monkeypatch.setattr(sweep_store, "staleness", lambda run, path: None)
     res = tmp_path / "results"
     write_scores(res, "CartPole-v1", "capo", [20, 22])
