@@ -10,7 +10,7 @@ import numpy as np
 from omega.bias import listed
 from omega.estimator import ESTIMATORS
 from omega.measures import deciles, fisher_mean, nanmean, r_interval, t_interval, t_quantile
-from omega.settings import Args
+from omega.settings import FIRST_POINT, Args
 from omega.words import SHOWN, Answer, Fused, ci, fmt, rci, run_correlations, side, verdict
 
 
@@ -75,7 +75,13 @@ def settings_section(
     return L + [
         "",
         f"Seeds {', '.join(map(str, args.seeds))}; training points {', '.join(f'{p:.0%}' for p in points)} of the budget (the "
-        "first checkpoint at or after it). The issue's numbers (≥ 256 samples, ≥ 16 + 16 rollouts, h with γ^h ≤ 0.05, "
+        "first checkpoint at or after it"
+        + "".join(
+            f"; {e} only at those from {FIRST_POINT[e]:.0%} on, after its gain over PPO opens (about 40%)"
+            for e in envs
+            if e in FIRST_POINT
+        )
+        + "). The issue's numbers (≥ 256 samples, ≥ 16 + 16 rollouts, h with γ^h ≤ 0.05, "
         "≥ 3 environments × 3 seeds × 4 points) are "
         + (
             "met"
@@ -172,7 +178,7 @@ def cost_table(args: "Args", settings: dict, cost: dict) -> list[str]:
     """The measured cost per environment and stage, beside --estimate's projection at this study's M where its output
     was kept (args.estimate_files: their rows in core-minutes at their M, continuations in proportion to M); – for an
     environment the estimate timed at other samples x rollouts, or that it lacks."""
-    estimated, doubled, header = {}, {}, "Estimated at M = "
+    estimated, doubled, header, first = {}, {}, "Estimated at M = ", set()  # first: the environments M was chosen for
     rerun = any(c.get("rerun", 0.0) > 0 for c in cost.values())  # points whose triples were added by a rerun
     kept = [f for f in args.estimate_files if f.exists()]
     for f in kept:  # each file's rows at its own M and seeds
@@ -191,6 +197,8 @@ def cost_table(args: "Args", settings: dict, cost: dict) -> list[str]:
             t, b, mc, c = map(float, row[2:])
             estimated[e] = scale * (t + b + mc + c * ratio) if row[1].strip() == counts else math.nan
             doubled[e] = estimated[e] + scale * c * ratio
+            if f == kept[0]:
+                first.add(e)
     estimated = {e: v for e, v in estimated.items() if e in cost}
     if kept:
         header += f"{args.continuations}, {len(args.seeds)} seed{'s' * (len(args.seeds) > 1)}"
@@ -228,16 +236,27 @@ def cost_table(args: "Args", settings: dict, cost: dict) -> list[str]:
             + f" | {sum(c.values()) / 60:.1f} |"
             + ((f" {v:.1f} |" if math.isfinite(v := estimated.get(e, math.nan)) else " – |") if estimated else "")
         )
-    if estimated and math.isfinite(estimated["all"]) and args.continuations > 0:
-        at_2m = sum(doubled[e] for e in cost) / 60
+    chosen = [e for e in cost if e in first]  # M was chosen for the first file's environments, on their budget
+    at_m = sum(estimated.get(e, math.nan) for e in chosen) / 60
+    if chosen and math.isfinite(at_m) and args.continuations > 0:
+        at_2m = sum(doubled[e] for e in chosen) / 60
+        later = [e for e in cost if e not in first]
         L += [
             "",
-            f"Why M = {args.continuations}: the projection is {estimated['all'] / 60:.2f} core-hours at it and "
-            f"{at_2m:.2f} at {2 * args.continuations}, "
+            f"Why M = {args.continuations}: the projection is {at_m:.2f} core-hours at it and "
+            f"{at_2m:.2f} at {2 * args.continuations}"
+            + (f" for {', '.join(chosen)}" if later else "")
+            + ", "
             + (
-                f"so it is the largest power of two within the issue's budget of about {BUDGET_HOURS} core-hours."
-                if estimated["all"] / 60 <= BUDGET_HOURS < at_2m
-                else f"so it is not the largest power of two within the issue's budget of about {BUDGET_HOURS} core-hours."
+                f"so it is the largest power of two within the issue's budget of about {BUDGET_HOURS} core-hours"
+                if at_m <= BUDGET_HOURS < at_2m
+                else f"so it is not the largest power of two within the issue's budget of about {BUDGET_HOURS} core-hours"
+            )
+            + (
+                f"; {', '.join(later)}, added later on a budget of their own, were projected at the same M "
+                f"({sum(estimated.get(e, math.nan) for e in later) / 60:.2f} core-hours)."
+                if later
+                else "."
             ),
         ]
     return L + [""]
