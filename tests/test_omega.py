@@ -873,8 +873,8 @@ def test_the_measured_cost_is_set_beside_the_estimate_scaled_to_the_studys_m_and
     settings2 = settings | {"Acrobot-v1": {"samples": 256, "rollouts": 48}}
     assert omega_sections.cost_table(both, settings2, cost | {"Acrobot-v1": cost["CartPole-v1"]})[-2] == (
         "Why M = 32: the projection is 4.69 core-hours at it and 9.14 at 64 for CartPole-v1, so it is the largest power "
-        "of two within the issue's budget of about 6 core-hours; Acrobot-v1, added later on a budget of their own, "
-        "were projected at the same M (4.69 core-hours)."
+        "of two within the issue's budget of about 6 core-hours; Acrobot-v1, added later on a budget of its own, "
+        "was projected at the same M (4.69 core-hours)."
     )
     other = {"CartPole-v1": {"samples": 256, "rollouts": 192}}  # timed at other rollouts: no projection
     assert omega_sections.cost_table(args, other, cost)[5].endswith("| 15.1 | – |")

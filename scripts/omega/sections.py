@@ -240,7 +240,7 @@ def cost_table(args: "Args", settings: dict, cost: dict) -> list[str]:
     at_m = sum(estimated.get(e, math.nan) for e in chosen) / 60
     if chosen and math.isfinite(at_m) and args.continuations > 0:
         at_2m = sum(doubled[e] for e in chosen) / 60
-        later = [e for e in cost if e not in first]
+        later = [e for e in cost if e not in first and math.isfinite(estimated.get(e, math.nan))]
         L += [
             "",
             f"Why M = {args.continuations}: the projection is {at_m:.2f} core-hours at it and "
@@ -253,8 +253,9 @@ def cost_table(args: "Args", settings: dict, cost: dict) -> list[str]:
                 else f"so it is not the largest power of two within the issue's budget of about {BUDGET_HOURS} core-hours"
             )
             + (
-                f"; {', '.join(later)}, added later on a budget of their own, were projected at the same M "
-                f"({sum(estimated.get(e, math.nan) for e in later) / 60:.2f} core-hours)."
+                f"; {', '.join(later)}, added later on a budget of "
+                + ("their own, were" if len(later) > 1 else "its own, was")
+                + f" projected at the same M ({sum(estimated[e] for e in later) / 60:.2f} core-hours)."
                 if later
                 else "."
             ),
