@@ -1022,3 +1022,25 @@ def test_packing_section_holds_the_packed_store_against_the_one_seed_per_process
     assert "Not run yet" in section(
         run_report(tmp_path, beyond_envs=("Humanoid-v4",), packed_dir=tmp_path / "none"), "### Packing"
     )
+
+
+def test_a_cell_short_of_its_planned_seeds_is_read_as_interim_and_one_with_no_published_figure_stands_alone(
+    tmp_path, monkeypatch
+):
+    monkeypatch.setattr(sweep_store, "staleness", lambda run, path: None)
+    write_scores(tmp_path / "results", "CartPole-v1", "capo", [1, 2])
+    write_scores(tmp_path / "results", "CartPole-v1", "ppo", [1, 2])
+    write_scores(tmp_path / "results", "Ant-v4", "capo+ref", [20.0, 22.0, 21.0])
+    write_scores(tmp_path / "results", "Ant-v4", "ppo+ref", [10.0, 12.0, 11.0, 13.0])
+    text = run_report(tmp_path)
+    ant = next(x for x in text.splitlines() if x.startswith("**Ant-v4.**"))
+    assert "(n = 3, 4), CAPO is higher beyond noise;" in ant
+    assert "This is an interim reading: 3 of the 10 planned seeds per arm are in." in ant
+    assert (
+        "No published PPO figure matches Ant-v4 at 1M steps (CleanRL's only Ant-v4 PPO figure, on its RPO page, is at "
+        "8M steps; RL Zoo's at 1M is Ant-v3, one agent), so ours stands alone." in ant
+    )
+    write_scores(tmp_path / "results", "Ant-v4", "capo+ref", [20.0, 22.0, 21.0] * 4, first_seed=1)
+    write_scores(tmp_path / "results", "Ant-v4", "ppo+ref", [10.0, 12.0, 11.0, 13.0] * 3, first_seed=1)
+    full = next(x for x in run_report(tmp_path).splitlines() if x.startswith("**Ant-v4.**"))
+    assert "(n = 12, 12)" in full and "interim" not in full

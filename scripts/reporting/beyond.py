@@ -122,6 +122,8 @@ def beyond_paragraph(args: Args, s: Scored, env_id: str) -> str:
         )
     elif look and d.n_a <= 10:
         text.append(f"Seeds 11-20 are to come ({look}).")
+    elif min(d.n_a, d.n_b) < (target := BEYOND_SEEDS.get(env_id, 10)):
+        text.append(f"This is an interim reading: {min(d.n_a, d.n_b)} of the {target} planned seeds per arm are in.")
     if d.direction != 0 or env_id in BEYOND_ABLATIONS:
         control = s.difference(env_id, "capo+ref", "capo-batch-mean+ref")
         rank = poi(s, "capo+ref", "capo-batch-mean+ref", [env_id], args.bootstrap) if control else None
