@@ -1032,7 +1032,9 @@ def test_a_cell_short_of_its_planned_seeds_is_read_as_interim_and_one_with_no_pu
     write_scores(tmp_path / "results", "CartPole-v1", "ppo", [1, 2])
     write_scores(tmp_path / "results", "Ant-v4", "capo+ref", [20.0, 22.0, 21.0])
     write_scores(tmp_path / "results", "Ant-v4", "ppo+ref", [10.0, 12.0, 11.0, 13.0])
-    text = run_report(tmp_path)
+    readme = tmp_path / "README.md"
+    readme.write_text(f"{report_verdict.README_START}\n{report_verdict.README_END}\n")
+    text = run_report(tmp_path, readme=readme)
     ant = next(x for x in text.splitlines() if x.startswith("**Ant-v4.**"))
     assert "(n = 3, 4), CAPO is higher beyond noise;" in ant
     assert "This is an interim reading: 3 of the 10 planned seeds per arm are in." in ant
@@ -1042,5 +1044,8 @@ def test_a_cell_short_of_its_planned_seeds_is_read_as_interim_and_one_with_no_pu
     )
     write_scores(tmp_path / "results", "Ant-v4", "capo+ref", [20.0, 22.0, 21.0] * 4, first_seed=1)
     write_scores(tmp_path / "results", "Ant-v4", "ppo+ref", [10.0, 12.0, 11.0, 13.0] * 3, first_seed=1)
-    full = next(x for x in run_report(tmp_path).splitlines() if x.startswith("**Ant-v4.**"))
-    assert "(n = 12, 12)" in full and "interim" not in full
+    assert "(n = 3, 4), interim: 3 of 10 planned seeds | CAPO higher under the reference PPO" in readme.read_text()
+    write_scores(tmp_path / "results", "Ant-v4", "capo+ref", [20.0, 22.0, 21.0] * 4, first_seed=1)
+    write_scores(tmp_path / "results", "Ant-v4", "ppo+ref", [10.0, 12.0, 11.0, 13.0] * 3, first_seed=1)
+    full = next(x for x in run_report(tmp_path, readme=readme).splitlines() if x.startswith("**Ant-v4.**"))
+    assert "(n = 12, 12)" in full and "interim" not in full + readme.read_text()

@@ -122,8 +122,10 @@ def beyond_paragraph(args: Args, s: Scored, env_id: str) -> str:
         )
     elif look and d.n_a <= 10:
         text.append(f"Seeds 11-20 are to come ({look}).")
-    elif min(d.n_a, d.n_b) < (target := BEYOND_SEEDS.get(env_id, 10)):
-        text.append(f"This is an interim reading: {min(d.n_a, d.n_b)} of the {target} planned seeds per arm are in.")
+    elif interim(env_id, d):
+        text.append(
+            f"This is an interim reading: {min(d.n_a, d.n_b)} of the {BEYOND_SEEDS.get(env_id, 10)} planned seeds per arm are in."
+        )
     if d.direction != 0 or env_id in BEYOND_ABLATIONS:
         control = s.difference(env_id, "capo+ref", "capo-batch-mean+ref")
         rank = poi(s, "capo+ref", "capo-batch-mean+ref", [env_id], args.bootstrap) if control else None
@@ -210,6 +212,13 @@ def halves_text(args: Args, s: Scored, env_id: str, d: Difference) -> str:
         f"{text} `capo-shuffled+ref` (omega permuted across the batch) − CAPO is {shuffled.diff:+.2f} "
         f"{interval(shuffled.lo, shuffled.hi)} (n = {shuffled.n_a}, {shuffled.n_b}): it {told[shuffled.direction]}."
     )
+
+
+def interim(env_id: str, d: Difference) -> str:
+    """', interim: 5 of 10 planned seeds' while a cell without a look has fewer seeds than planned, else nothing."""
+    target = BEYOND_SEEDS.get(env_id, 10)
+    short = env_id not in EXTENDED_AFTER_LOOK and min(d.n_a, d.n_b) < target
+    return f", interim: {min(d.n_a, d.n_b)} of {target} planned seeds" if short else ""
 
 
 def in_so_far(env_id: str, d: Difference) -> str:
@@ -368,7 +377,7 @@ def beyond_readme_rows(args: Args, s: Scored, stale: dict) -> list[str]:
             rows.append(f"{head} {s.why_not_compared(env_id, 'capo+ref', 'ppo+ref')} | not measured yet |")
             continue
         rows.append(
-            f"{head} {d.diff:+.2f} {interval(d.lo, d.hi)} (n = {d.n_a}, {d.n_b}){old} | "
+            f"{head} {d.diff:+.2f} {interval(d.lo, d.hi)} (n = {d.n_a}, {d.n_b}){old}{interim(env_id, d)} | "
             "{} under the reference PPO{} |".format(*short_outcome(s, env_id, "+ref", d))
         )
     return rows
