@@ -118,7 +118,7 @@ def main(args: Args) -> None:
     lines += beyond_section(args, beyond, beyond_stale)
     lines += packing_section(args, beyond)
     lines += gain_section(args, beyond)
-    lines += count_section(every_cell(args, s, beyond))
+    lines += count_section(every_cell(args, s, beyond), args.beyond_envs)
     lines += [
         "",
         "## Runs",

@@ -353,6 +353,15 @@ def test_the_count_reads_each_cell_by_its_difference_and_by_p_capo_above_ppo(mon
     assert f"Seeds were extended after a look at n = 10 in {b}:" in lines[-1]
     short = report_cells.count_section([(*cells[1][:2], D(1, -1, 3, 10, 10), cells[1][3])])
     assert "Seeds were extended" not in short[-1] and "B-v0 (reference PPO) |" in "\n".join(short)
+    # a MuJoCo cell short of its 10 planned seeds is named as interim, in its row and in the reading; a paper cell
+    # at the same n (not in beyond_envs) is not
+    early = [("M-v4", "reference PPO", D(5, 1, 9, 5, 5), None), ("P-v0", "reference PPO", D(5, 1, 9, 5, 5), None)]
+    lines = report_cells.count_section(early, beyond_envs=("M-v4",))
+    m = "M-v4 (reference PPO; interim: 5 of 10 planned seeds)"
+    assert f"| above PPO beyond noise | 2 | {m}, P-v0 (reference PPO) |" in "\n".join(lines)
+    assert lines[-1].endswith(
+        f" Counted before all their planned seeds are in: {m}; such a cell may move when the rest are in."
+    )
 
 
 def test_readme_gets_the_short_verdict_between_its_markers(tmp_path, monkeypatch):

@@ -19,6 +19,7 @@ from reporting.cells import (
     control_needed,
     difference,
     fmt,
+    interim,
     interval,
     mean_std,
     outcome,
@@ -212,13 +213,6 @@ def halves_text(args: Args, s: Scored, env_id: str, d: Difference) -> str:
         f"{text} `capo-shuffled+ref` (omega permuted across the batch) − CAPO is {shuffled.diff:+.2f} "
         f"{interval(shuffled.lo, shuffled.hi)} (n = {shuffled.n_a}, {shuffled.n_b}): it {told[shuffled.direction]}."
     )
-
-
-def interim(env_id: str, d: Difference) -> str:
-    """', interim: 5 of 10 planned seeds' while a cell without a look has fewer seeds than planned, else nothing."""
-    target = BEYOND_SEEDS.get(env_id, 10)
-    short = env_id not in EXTENDED_AFTER_LOOK and min(d.n_a, d.n_b) < target
-    return f", interim: {min(d.n_a, d.n_b)} of {target} planned seeds" if short else ""
 
 
 def in_so_far(env_id: str, d: Difference) -> str:

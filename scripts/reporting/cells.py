@@ -21,6 +21,7 @@ from reporting.stats import (
     welch_from_stats,
 )
 from reporting.store import (
+    BEYOND_SEEDS,
     EXTENDED_AFTER_LOOK,
     FOLLOW_UPS,
     GRID_EXTRAS_ENV,
@@ -129,6 +130,14 @@ def every_cell(args, s: Scored, beyond: Scored) -> list[tuple[str, str, Differen
     ]
 
 
+def interim(env_id: str, d: Difference) -> str:
+    """', interim: 5 of 10 planned seeds' while a MuJoCo cell without a look has fewer seeds than planned, else
+    nothing."""
+    target = BEYOND_SEEDS.get(env_id, 10)
+    short = env_id not in EXTENDED_AFTER_LOOK and min(d.n_a, d.n_b) < target
+    return f", interim: {min(d.n_a, d.n_b)} of {target} planned seeds" if short else ""
+
+
 def count_line(cells: list[tuple[str, str, Difference, tuple | None]]) -> str:
     """The count of every_cell in one sentence, for the README."""
     n, up, down = len(cells), sum(c[2].direction == 1 for c in cells), sum(c[2].direction == -1 for c in cells)
@@ -145,9 +154,10 @@ def poi_side(p: tuple | None) -> int | None:
     return None if p is None else 1 if p[1] > 0.5 else -1 if p[2] < 0.5 else 0
 
 
-def count_section(cells: list[tuple[str, str, Difference, tuple | None]]) -> list[str]:
+def count_section(cells: list[tuple[str, str, Difference, tuple | None]], beyond_envs: tuple = ()) -> list[str]:
     """Every cell's CAPO - PPO, counted the way a reviewer weighing a change to PPO reads it: by the difference of means,
-    then by P(CAPO > PPO); a cell whose seeds were extended after a look at fewer says so."""
+    then by P(CAPO > PPO); a cell whose seeds were extended after a look at fewer says so, and a MuJoCo cell
+    (beyond_envs) short of its planned seeds says it is counted at an interim n."""
     lines = [
         "",
         "## Every CAPO − PPO cell, counted",
@@ -169,7 +179,8 @@ def count_section(cells: list[tuple[str, str, Difference, tuple | None]]) -> lis
 
     def named(e: str, setting: str, d: Difference) -> str:
         how = look(e, setting, d)
-        return f"{e} ({setting}{f'; seeds 11-20 {how}' if how else ''})"
+        short = interim(e, d)[2:] if e in beyond_envs and setting == SETTINGS["+ref"] else ""
+        return f"{e} ({setting}{f'; seeds 11-20 {how}' if how else ''}{f'; {short}' if short else ''})"
 
     lines += ["| outcome | by the difference of means | which | by P(CAPO > PPO) | which |", "|---|---|---|---|---|"]
     for name, direction in (("above PPO beyond noise", 1), ("within noise", 0), ("below PPO beyond noise", -1)):
@@ -180,6 +191,7 @@ def count_section(cells: list[tuple[str, str, Difference, tuple | None]]) -> lis
             f"{', '.join(by_rank) if direction else ''} |"
         )
     looked = [named(e, setting, d) for e, setting, d, _ in cells if look(e, setting, d)]
+    short = [named(e, st, d) for e, st, d, _ in cells if e in beyond_envs and st == SETTINGS["+ref"] and interim(e, d)]
     lines += [
         "",
         chance_line([c[2] for c in cells]),
@@ -194,6 +206,12 @@ def count_section(cells: list[tuple[str, str, Difference, tuple | None]]) -> lis
             "cell's data, but a cell is counted beyond noise at n = 20 only if it was beyond noise at n = 10 too, so "
             "extending only hits keeps each cell's chance of a false hit at or below its test's level."
             if looked
+            else ""
+        )
+        + (
+            f" Counted before all their planned seeds are in: {'; '.join(short)}; such a cell may move when the rest "
+            "are in."
+            if short
             else ""
         ),
     ]
