@@ -620,7 +620,8 @@ def test_mujoco_part_by_hand_apart_from_the_papers_tables(tmp_path):
     assert "| *beyond the paper: MuJoCo, reference PPO only* | *not in the paper; instead CleanRL's published" in readme
     # every CAPO - PPO cell counted: CartPole-v1 at the paper's settings (alike: within noise) and Hopper-v4 (above)
     count = section(text, "## Every CAPO − PPO cell, counted")
-    assert "| above PPO beyond noise | 1 | Hopper-v4 (reference PPO) |" in count and "| within noise | 1 |  |" in count
+    hopper = "Hopper-v4 (reference PPO; interim: 3 of 10 planned seeds)"  # 3 seeds of 10 planned
+    assert f"| above PPO beyond noise | 1 | {hopper} |" in count and "| within noise | 1 |  |" in count
     assert (
         "| below PPO beyond noise | 0 |  |" in count
         and "CAPO matches or beats PPO (within noise or above) in 2 of 2 cells" in count
