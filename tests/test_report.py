@@ -1052,8 +1052,6 @@ def test_a_cell_short_of_its_planned_seeds_is_read_as_interim_and_one_with_no_pu
         "No published PPO figure matches Ant-v4 at 1M steps (CleanRL's only Ant-v4 PPO figure, on its RPO page, is at "
         "8M steps; RL Zoo's at 1M is Ant-v3, one agent), so ours stands alone." in ant
     )
-    write_scores(tmp_path / "results", "Ant-v4", "capo+ref", [20.0, 22.0, 21.0] * 4, first_seed=1)
-    write_scores(tmp_path / "results", "Ant-v4", "ppo+ref", [10.0, 12.0, 11.0, 13.0] * 3, first_seed=1)
     assert "(n = 3, 4), interim: 3 of 10 planned seeds | CAPO higher under the reference PPO" in readme.read_text()
     write_scores(tmp_path / "results", "Ant-v4", "capo+ref", [20.0, 22.0, 21.0] * 4, first_seed=1)
     write_scores(tmp_path / "results", "Ant-v4", "ppo+ref", [10.0, 12.0, 11.0, 13.0] * 3, first_seed=1)

@@ -177,9 +177,12 @@ def count_section(cells: list[tuple[str, str, Difference, tuple | None]], beyond
         """How seeds 11-20 came to be added to this cell, once they are there."""
         return EXTENDED_AFTER_LOOK.get(e) if setting == SETTINGS["+ref"] and d.n_a > 10 else None
 
+    def pending(e: str, setting: str, d: Difference) -> str:
+        """'interim: 5 of 10 planned seeds' for a MuJoCo cell short of its planned seeds, else nothing."""
+        return interim(e, d)[2:] if e in beyond_envs and setting == SETTINGS["+ref"] else ""
+
     def named(e: str, setting: str, d: Difference) -> str:
-        how = look(e, setting, d)
-        short = interim(e, d)[2:] if e in beyond_envs and setting == SETTINGS["+ref"] else ""
+        how, short = look(e, setting, d), pending(e, setting, d)
         return f"{e} ({setting}{f'; seeds 11-20 {how}' if how else ''}{f'; {short}' if short else ''})"
 
     lines += ["| outcome | by the difference of means | which | by P(CAPO > PPO) | which |", "|---|---|---|---|---|"]
@@ -191,7 +194,7 @@ def count_section(cells: list[tuple[str, str, Difference, tuple | None]], beyond
             f"{', '.join(by_rank) if direction else ''} |"
         )
     looked = [named(e, setting, d) for e, setting, d, _ in cells if look(e, setting, d)]
-    short = [named(e, st, d) for e, st, d, _ in cells if e in beyond_envs and st == SETTINGS["+ref"] and interim(e, d)]
+    short = [named(e, setting, d) for e, setting, d, _ in cells if pending(e, setting, d)]
     lines += [
         "",
         chance_line([c[2] for c in cells]),
