@@ -16,7 +16,8 @@ speeds measured before; a live sweep prints its progress and an ETA after each p
 TensorBoard events, checkpoints and a log per process go under {run_dir} (not committed). Each process writes a
 checkpoint every `checkpoint_every` steps (the presets' value for the environment: about 5 minutes of training here);
 a sweep restarted after a kill, or a requeued SLURM task, resumes an interrupted process from its checkpoint
-(--resume) instead of starting it over, and its log says so.
+(--resume) instead of starting it over, and its log says so; its record keeps each stopped attempt's wall time
+(meta.process.earlier_attempts_s) beside its own, so that what a run cost is all in the store.
 
 Seeds of one (environment, arm) train together, up to --seeds-per-process consecutive seeds in one process
 (the scripts' --num-seeds); each seed is still its own run with its own result file, and a restart packs only the
@@ -278,8 +279,10 @@ def execute(group: tuple[Run, ...], args: Args) -> tuple[tuple[Run, ...], dict[R
                 old.unlink(missing_ok=True)
         (args.run_dir / group[0].name).mkdir(exist_ok=True)
         (args.run_dir / group[0].name / "process.json").write_text(
-            json.dumps({"seeds": [r.seed for r in group], "made": made})
+            json.dumps({"seeds": [r.seed for r in group], "made": made, "attempts_s": []})
         )
+    # the wall time of the attempts this one resumes, each stopped after its last checkpoint
+    earlier = [] if resumed_from is None else process_record(group, args).get("attempts_s", [])
     start = time.time()
     env = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
     preset = read_presets(args.presets).get(group[0].env_id)
@@ -299,10 +302,12 @@ def execute(group: tuple[Run, ...], args: Args) -> tuple[tuple[Run, ...], dict[R
         for run in group
         if code == SEED_FAILED and (args.run_dir / run.name / "failed.json").exists()
     }
-    if code == SEED_FAILED and not failed:
-        return group, {run: f"exit {code}, but no seed wrote its failed.json" for run in group}, log_path
-    if code not in (0, SEED_FAILED):
-        return group, {run: f"exit {code}" for run in group}, log_path
+    why = "" if code == 0 or code == SEED_FAILED and failed else f"exit {code}"
+    if why:  # no seed recorded: a resume continues from the checkpoint, and counts this attempt's time too
+        write_process_record(group, args, {"attempts_s": [*earlier, round(wall, 1)]})
+        if code == SEED_FAILED:
+            why += ", but no seed wrote its failed.json"
+        return group, {run: why for run in group}, log_path
     for run, fp in zip(group, made):
         if run in failed:
             continue
@@ -328,6 +333,7 @@ def execute(group: tuple[Run, ...], args: Args) -> tuple[tuple[Run, ...], dict[R
                 "seeds": [r.seed for r in group],
                 "wall_time_s": round(wall, 1),
                 "resumed_from_step": resumed_from,
+                "earlier_attempts_s": earlier,
                 "failed_seeds": sorted(r.seed for r in failed),
             },
             "wall_time_s": round(wall, 1),
@@ -359,14 +365,11 @@ def seed_failure(path: Path) -> str:
 def checkpoint_step(group: tuple[Run, ...], made: list[dict], args: Args) -> int | None:
     """The step of the group's checkpoint if --resume can continue it: the process that wrote it trained the same
     seeds with the same script and settings (its process.json says so). Any other checkpoint is removed."""
-    path, started = args.run_dir / group[0].name / "checkpoint.pt", args.run_dir / group[0].name / "process.json"
+    path = args.run_dir / group[0].name / "checkpoint.pt"
     if not path.exists():
         return None
-    try:
-        recorded = json.loads(started.read_text())
-    except (FileNotFoundError, UnicodeDecodeError, json.JSONDecodeError):  # no record of its process: not this group's
-        recorded = None
-    if recorded == {"seeds": [r.seed for r in group], "made": made}:
+    recorded = process_record(group, args)  # {} where there is none, or it cannot be read: not this group's
+    if [recorded.get("seeds"), recorded.get("made")] == [[r.seed for r in group], made]:
         import torch
 
         try:
@@ -379,6 +382,23 @@ def checkpoint_step(group: tuple[Run, ...], made: list[dict], args: Args) -> int
     print(f"note: {path} was not written by this group's process (other seeds, settings or script); it starts over.")
     path.unlink()
     return None
+
+
+def process_record(group: tuple[Run, ...], args: Args) -> dict:
+    """The group's process.json (the seeds and fingerprints its checkpoint was made with, and the wall time of the
+    attempts stopped after it), or {} where there is none or it cannot be read."""
+    try:
+        recorded = json.loads((args.run_dir / group[0].name / "process.json").read_text())
+    except (FileNotFoundError, UnicodeDecodeError, json.JSONDecodeError):
+        return {}
+    return recorded if isinstance(recorded, dict) else {}
+
+
+def write_process_record(group: tuple[Run, ...], args: Args, update: dict) -> None:
+    path = args.run_dir / group[0].name / "process.json"
+    if recorded := process_record(group, args):
+        path.with_suffix(".json.tmp").write_text(json.dumps({**recorded, **update}))
+        os.replace(path.with_suffix(".json.tmp"), path)
 
 
 def command(group: tuple[Run, ...], args: Args, resume: bool = False) -> list[str]:

@@ -403,7 +403,8 @@ def test_readme_gets_the_short_verdict_between_its_markers(tmp_path, monkeypatch
 
 def test_wall_time_counts_each_process_once_and_stale_ones_apart(tmp_path, monkeypatch):
 
-    # seeds 1 and 2 shared one process of an hour; seed 3 ran alone for half an hour, resumed: 2 processes, 1.5 h;
+    # seeds 1 and 2 shared one process of an hour; seed 3 ran alone for half an hour, resumed after a stopped attempt
+    # of a quarter of an hour: 2 processes, 1.75 h;
     # ppo's seed 1 (a process of 2 h) is stale: counted apart
     monkeypatch.setattr(
         sweep_store, "staleness", lambda run, path: "made by another version" if run.algo == "ppo" else None
@@ -424,7 +425,7 @@ def test_wall_time_counts_each_process_once_and_stale_ones_apart(tmp_path, monke
         "capo",
         3,
         [[900, 1.0]],
-        process={"seeds": [3], "wall_time_s": 1800.0, "resumed_from_step": 500},
+        process={"seeds": [3], "wall_time_s": 1800.0, "resumed_from_step": 500, "earlier_attempts_s": [900.0]},
     )
     write_run(
         res,
@@ -437,7 +438,7 @@ def test_wall_time_counts_each_process_once_and_stale_ones_apart(tmp_path, monke
     # not ours: not counted
     write_run(res, "CartPole-v1", "cleanrl-ppo", 1, [[900, 1.0]], external={"source": "CleanRL ppo.py"})
     text = run_report(tmp_path)
-    assert "| CartPole-v1 | 2 | 3 | 1.50 | 1 | 1, 2.00 |" in section(text, "## Wall time")
+    assert "| CartPole-v1 | 2 | 3 | 1.75 | 1 | 1, 2.00 |" in section(text, "## Wall time")
     # the runs' table says which run's wall time counts from a resume, and from which step
     runs = section(text, "## Runs")
     assert "| CartPole-v1 | capo | 3 | 1000 | 1.0 (from step 500) | 1000 | abcdef12 |" in runs

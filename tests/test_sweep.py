@@ -140,6 +140,8 @@ def test_checkpoint_is_removed_only_on_a_mismatch_and_kept_on_an_unexpected_erro
     ours = json.dumps({"seeds": [1], "made": made})
     for record, kept in [
         (ours, True),
+        (json.dumps({"seeds": [1], "made": made, "attempts_s": [12.5]}), True),  # an attempt was stopped after it
+        ("[1]", False),
         (json.dumps({"seeds": [1, 2], "made": made}), False),
         ("{not json", False),
         (b"\xff\xfe", False),
@@ -499,6 +501,7 @@ def test_sweep_killed_mid_run_resumes_that_run_from_its_checkpoint(tmp_path):
         "--workers",
         "1",
     ]
+    began = time.time()
     proc = run_benchmark(tmp_path, *flags, wait=False)
     checkpoint = tmp_path / "runs/CartPole-v1__ppo__seed1/checkpoint.pt"
     deadline = time.time() + 120
@@ -507,6 +510,7 @@ def test_sweep_killed_mid_run_resumes_that_run_from_its_checkpoint(tmp_path):
     time.sleep(0.5)
     proc.send_signal(signal.SIGTERM)
     proc.wait(timeout=60)
+    first_attempt = time.time() - began
     assert proc.returncode != 0 and results(tmp_path) == []
     r = run_benchmark(tmp_path, *flags)
     assert r.returncode == 0, r.stdout + r.stderr
@@ -516,6 +520,9 @@ def test_sweep_killed_mid_run_resumes_that_run_from_its_checkpoint(tmp_path):
     assert 0 < meta["process"]["resumed_from_step"] < 20480 and meta["command"].endswith(
         "--checkpoint-every 1024 --resume"
     )
+    # the stopped attempt's time is kept beside the resumed one's: one attempt, within what the test waited for it
+    (stopped,) = meta["process"]["earlier_attempts_s"]
+    assert 0.5 < stopped <= first_attempt, (stopped, first_attempt)
     for seed in (1, 2):  # the curve continues: every iteration's step once
         steps = [s for s, _ in read_scalars(tmp_path / f"runs/CartPole-v1__ppo__seed{seed}")["charts/learning_rate"]]
         assert steps == list(range(512, 20481, 512))

@@ -13,6 +13,7 @@ import numpy as np
 
 from reporting.cells import Difference, Scored, difference, fmt, interval, load, seed_list
 from reporting.figures import draw_curves, save
+from reporting.provenance import process_wall
 from reporting.store import BEYOND_ARMS
 from sweep.settings import ROOT
 
@@ -121,7 +122,7 @@ def packing_section(args, one: Scored) -> list[str]:
             )
         verdicts.append(verdict)
         processes = {
-            (a, tuple(r["meta"]["process"]["seeds"])): r["meta"]["process"]["wall_time_s"]
+            (a, tuple(r["meta"]["process"]["seeds"])): process_wall(r["meta"]["process"])
             for (e, a, _), r in packed.runs.items()
             if e == env_id and "wall_time_s" in r["meta"].get("process", {})
         }

@@ -98,6 +98,11 @@ def completeness_section(args: Args, s: Scored, expected: dict, stale: dict, pre
     return lines
 
 
+def process_wall(proc: dict) -> float:
+    """A process's wall time in seconds: its last attempt's, plus those of the stopped attempts it resumed."""
+    return proc["wall_time_s"] + sum(proc.get("earlier_attempts_s", []))
+
+
 def wall_time_section(args: Args, s: Scored, stale: dict, heading: str = "## Wall time") -> list[str]:
     """Per environment, what its reported runs cost: the processes that made them (seeds packed per process,
     meta.process) and their summed wall time, each process on one core; stale runs' processes apart, beside them."""
@@ -109,7 +114,7 @@ def wall_time_section(args: Args, s: Scored, stale: dict, heading: str = "## Wal
         proc = m.get("process") or {"seeds": [seed], "wall_time_s": m["wall_time_s"]}
         old = seed in stale.get((env_id, arm), {})
         processes[env_id, arm, tuple(proc["seeds"]), m["git_commit"], old] = (
-            proc["wall_time_s"],
+            process_wall(proc),
             proc.get("resumed_from_step"),
         )
     lines = [
@@ -117,7 +122,9 @@ def wall_time_section(args: Args, s: Scored, stale: dict, heading: str = "## Wal
         heading,
         "",
         "The reported runs' processes (one torch thread each; a sweep runs `--workers` of them "
-        "at once) and their summed wall time. A process resumed from a checkpoint counts from its resume only. "
+        "at once) and their summed wall time. A process resumed from a checkpoint counts the attempts it resumed "
+        "too where its record lists them (meta.process.earlier_attempts_s); one recorded before that, from its "
+        "resume only. "
         "Stale runs' processes (made by earlier scripts or settings) are counted apart.",
         "",
         "| environment | processes | runs | summed wall time (core-hours) | of them resumed | stale runs: processes, core-hours |",
