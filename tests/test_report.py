@@ -310,7 +310,7 @@ def test_chance_line_counts_the_cells_that_exclude_0_against_binomial_chance():
     # each side alone: P(X >= 1) for X ~ Binomial(3, 0.025) = 1 - 0.975^3 = 0.0731
     assert report_cells.chance_line([up, down, none]) == (
         "Of these 3 comparisons, 2 exclude 0 (1 with CAPO higher, 1 lower). Each is a 5% test, so were CAPO and PPO alike "
-        "everywhere about 0.15 would exclude 0 by chance, and 2 or more would with probability 0.01. Each side alone is "
+        "everywhere about 0.15 would exclude 0 by chance, and 2 or more would with probability 0.007. Each side alone is "
         "a 2.5% test: about 0.08 would lie above by chance and as many below, 1 or more above with probability 0.07 and "
         "1 or more below with probability 0.07."
     )
@@ -327,6 +327,12 @@ def test_chance_line_counts_the_cells_that_exclude_0_against_binomial_chance():
     )
     # 18 cells, 2 above: 1 - 0.975^18 - 18 x 0.025 x 0.975^17 = 0.0741
     assert report_cells.chance_line([up, up] + [none] * 16).endswith("2 or more above with probability 0.07.")
+    # below 0.01 the figure keeps a third decimal, and below 0.001 it says so, not "0.00": 8 cells, 3 above:
+    # 1 - 0.975^8 - 8 x 0.025 x 0.975^7 - 28 x 0.025^2 x 0.975^6 = 0.00080; 20 cells, 5 exclude 0 at 5%: 0.0026
+    assert report_cells.chance_line([up] * 3 + [none] * 5).endswith("3 or more above with probability below 0.001.")
+    assert "and 5 or more would with probability 0.003. " in report_cells.chance_line(
+        [up] * 3 + [down] * 2 + [none] * 15
+    )
     assert report_cells.chance_line([none] * 4).endswith(
         "0 exclude 0 (0 with CAPO higher, 0 lower). Each is a 5% test, so were CAPO and PPO alike everywhere about "
         "0.20 would exclude 0 by chance. Each side alone is a 2.5% test: about 0.10 would lie above by chance and as "

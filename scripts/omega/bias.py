@@ -25,9 +25,9 @@ from omega.measures import (
     fisher_mean,
     nanmean,
     placed,
-    prob,
     r_interval,
 )
+from reporting.stats import prob
 
 FIELDS = ("omega", "A_star", "se", *ESTIMATORS, *(f"{p}_{n}" for p in ("E", "Var") for n in ("omega", *ESTIMATORS)))
 CENTRED = tuple(f"Ec_{n}" for n in ESTIMATORS)

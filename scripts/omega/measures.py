@@ -130,10 +130,6 @@ def nanmean(x) -> float:
     return float(x.mean()) if len(x) else math.nan
 
 
-def prob(p: float) -> str:
-    return "below 0.001" if p < 0.001 else f"{p:.3f}" if p < 0.01 else f"{p:.2f}"
-
-
 def chance(hits: int, tested: int, level: float = 0.05) -> float:
     """P(hits or more of `tested` independent intervals exclude 0) were there nothing to find, each excluding it
     with probability `level`."""

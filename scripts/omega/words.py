@@ -7,8 +7,9 @@ from typing import NamedTuple
 import numpy as np
 
 from omega.estimator import ESTIMATORS
-from omega.measures import chance, deciles, fisher_mean, placed, prob, r_interval, t_quantile
+from omega.measures import chance, deciles, fisher_mean, placed, r_interval, t_quantile
 from omega.settings import ROOT, Args
+from reporting.stats import prob
 
 
 class Answer(NamedTuple):

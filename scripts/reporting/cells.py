@@ -16,6 +16,7 @@ from reporting.stats import (
     curve,
     final_stage_return,
     finite,
+    prob,
     seed_mean_curve,
     welch_ci,
     welch_from_stats,
@@ -89,7 +90,7 @@ def chance_line(diffs: list[Difference]) -> str:
     cells are separate runs, so with no difference anywhere the count is about Binomial(N, 0.05)."""
     n, up, down = len(diffs), sum(d.direction == 1 for d in diffs), sum(d.direction == -1 for d in diffs)
     k = up + down
-    odds = f", and {k} or more would with probability {at_least(k, n, 0.05):.2f}" if k else ""
+    odds = f", and {k} or more would with probability {prob(at_least(k, n, 0.05))}" if k else ""
     sides = " and ".join(one_sided(up, down, n))
     return (
         f"Of {'these' if n != 1 else 'this'} {n} comparison{'s' * (n != 1)}, {k} exclude{'s' * (k == 1)} 0 ({up} with CAPO "
@@ -102,7 +103,7 @@ def chance_line(diffs: list[Difference]) -> str:
 def one_sided(up: int, down: int, n: int) -> list[str]:
     """For each side with cells on it, how likely chance alone puts that many or more there (each side a 2.5% test)."""
     return [
-        f"{c} or more {where} with probability {at_least(c, n, 0.025):.2f}"
+        f"{c} or more {where} with probability {prob(at_least(c, n, 0.025))}"
         for c, where in ((up, "above"), (down, "below"))
         if c
     ]

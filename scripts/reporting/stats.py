@@ -132,3 +132,8 @@ def stratified_bootstrap_profile(
 def finite(vals) -> np.ndarray:
     vals = np.asarray(vals, dtype=float)
     return vals[np.isfinite(vals)]
+
+
+def prob(p: float) -> str:
+    """A probability in words for a sentence: two decimals, three below 0.01, and "below 0.001" below that."""
+    return "below 0.001" if p < 0.001 else f"{p:.3f}" if p < 0.01 else f"{p:.2f}"
