@@ -35,8 +35,9 @@ python scripts/benchmark.py --envs Humanoid-v4 --algos ppo+ref capo+ref --seeds 
 python scripts/benchmark.py --envs Humanoid-v4 --algos ppo+ref capo+ref --seeds "${seeds20[@]}" --seeds-per-process 1 "$@"
 python scripts/benchmark.py --envs Humanoid-v4 --algos capo-batch-mean+ref --seeds "${seeds10[@]}" "${seeds20[@]}" --seeds-per-process 5 "$@"
 python scripts/benchmark.py --envs Humanoid-v5 Ant-v4 --algos ppo+ref capo+ref --seeds "${seeds10[@]}" --seeds-per-process 5 "$@"
-# Ant-v4's batch-mean control: at seeds 1-5 CAPO - PPO was +969.37 [384.46, 1554.28], excluding 0
-python scripts/benchmark.py --envs Ant-v4 --algos capo-batch-mean+ref --seeds "${seeds10[@]}" --seeds-per-process 5 "$@"
+# their batch-mean controls: CAPO - PPO excluded 0 on Ant-v4 at seeds 1-5 (+969.37 [384.46, 1554.28]) and on
+# Humanoid-v5 at seeds 1-10 (+87.74 [11.51, 163.98])
+python scripts/benchmark.py --envs Ant-v4 Humanoid-v5 --algos capo-batch-mean+ref --seeds "${seeds10[@]}" --seeds-per-process 5 "$@"
 python scripts/benchmark.py --envs Humanoid-v4 --algos capo-adv-only+ref capo-clip-only+ref --seeds "${seeds10[@]}" --seeds-per-process 5 "$@"
 # the continuous reference check's own runs (RESULTS.md, "Reference PPO for continuous actions"): made by an earlier
 # ppo_continuous.py, before the code hash, and stale since; the same command as then, at 1M steps in a store of its own
