@@ -279,10 +279,10 @@ def execute(group: tuple[Run, ...], args: Args) -> tuple[tuple[Run, ...], dict[R
                 old.unlink(missing_ok=True)
         (args.run_dir / group[0].name).mkdir(exist_ok=True)
         (args.run_dir / group[0].name / "process.json").write_text(
-            json.dumps({"seeds": [r.seed for r in group], "made": made, "attempts_s": []})
+            json.dumps({"seeds": [r.seed for r in group], "made": made})
         )
-    # the wall time of the attempts this one resumes, each stopped after its last checkpoint
-    earlier = [] if resumed_from is None else process_record(group, args).get("attempts_s", [])
+    # the wall time of the attempts this one resumes, each stopped after its last checkpoint (none on a fresh start)
+    earlier = process_record(group, args).get("attempts_s", [])
     start = time.time()
     env = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
     preset = read_presets(args.presets).get(group[0].env_id)
@@ -397,8 +397,9 @@ def process_record(group: tuple[Run, ...], args: Args) -> dict:
 def write_process_record(group: tuple[Run, ...], args: Args, update: dict) -> None:
     path = args.run_dir / group[0].name / "process.json"
     if recorded := process_record(group, args):
-        path.with_suffix(".json.tmp").write_text(json.dumps({**recorded, **update}))
-        os.replace(path.with_suffix(".json.tmp"), path)
+        tmp = path.with_suffix(".json.tmp")
+        tmp.write_text(json.dumps({**recorded, **update}))
+        os.replace(tmp, path)
 
 
 def command(group: tuple[Run, ...], args: Args, resume: bool = False) -> list[str]:
