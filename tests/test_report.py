@@ -196,7 +196,7 @@ def test_verdict_table_and_paragraph_by_hand(tmp_path, monkeypatch):
     # the paper's 22.85 [8.37, 37.33] (test_welch_from_the_papers_mean_and_std)
     assert (
         "| CartPole-v1 | paper's settings | 22.85 [8.37, 37.33] | 10.00 | [5.47, 14.53] | 3, 3 | 1.00 [1.00, 1.00] | "
-        "2.00 [-2.53, 6.53] (n=3, 3) |"
+        "+2.00 [-2.53, 6.53] (n=3, 3) |"
     ) in verdict
     assert "| CartPole-v1 | reference PPO | 22.85 [8.37, 37.33] | not run | | 0, 0 | | |" in verdict
     assert (
@@ -644,9 +644,9 @@ def test_mujoco_part_by_hand_apart_from_the_papers_tables(tmp_path):
             res, "Hopper-v4", "capo-batch-mean+ref", seed, [[600 + i, float(i) + 1000.0 + extra] for i in range(150)]
         )
     text = run_report(tmp_path, readme=tmp_path / "README.md")
-    assert ("CAPO − `capo-batch-mean+ref` is 0.00 [-22.67, 22.67] (n=3, 3), P(CAPO > it) 0.50 [") in section(
-        text, "## Beyond the paper: MuJoCo locomotion"
-    )
+    assert (
+        "CAPO − `capo-batch-mean+ref` is +0.00 [-22.67, 22.67] (n=3, 3), interim: 3 of 10 planned seeds, P(CAPO > it) 0.50 ["
+    ) in section(text, "## Beyond the paper: MuJoCo locomotion")
     assert (
         "]: the batch-mean control cannot be told from CAPO, so these seeds do not show that the per-sample signal"
     ) in section(text, "## Beyond the paper: MuJoCo locomotion")
@@ -657,8 +657,8 @@ def test_mujoco_part_by_hand_apart_from_the_papers_tables(tmp_path):
         "the batch-average omega already gives a gain over PPO."
     ) in section(text, "## Beyond the paper: MuJoCo locomotion")
     assert (
-        "CAPO higher under the reference PPO, not told from its batch-mean control, which is above PPO too |"
-        in (tmp_path / "README.md").read_text()
+        "CAPO higher under the reference PPO, not told from its batch-mean control (interim: 3 of 10 planned seeds), "
+        "which is above PPO too |" in (tmp_path / "README.md").read_text()
     )
 
 
@@ -1062,5 +1062,37 @@ def test_a_cell_short_of_its_planned_seeds_is_read_as_interim_and_one_with_no_pu
     assert "(n = 3, 4), interim: 3 of 10 planned seeds | CAPO higher under the reference PPO" in readme.read_text()
     write_scores(tmp_path / "results", "Ant-v4", "capo+ref", [20.0, 22.0, 21.0] * 4, first_seed=1)
     write_scores(tmp_path / "results", "Ant-v4", "ppo+ref", [10.0, 12.0, 11.0, 13.0] * 3, first_seed=1)
+    # the batch-mean control at 5 of its 10 planned seeds: the arms are complete, the control is not
+    write_scores(tmp_path / "results", "Ant-v4", "capo-batch-mean+ref", [20.0, 22.0, 21.0, 20.0, 22.0])
     full = next(x for x in run_report(tmp_path, readme=readme).splitlines() if x.startswith("**Ant-v4.**"))
-    assert "(n = 12, 12)" in full and "interim" not in full + readme.read_text()
+    assert "(n = 12, 12), CAPO is higher beyond noise;" in full and "This is an interim reading" not in full
+    assert "(n=12, 5), interim: 5 of 10 planned seeds, P(CAPO > it)" in full
+    assert (
+        "| CAPO higher under the reference PPO, not told from its batch-mean control (interim: 5 of 10 planned seeds), "
+        "which is above PPO too |" in readme.read_text()
+    )
+    write_scores(tmp_path / "results", "Ant-v4", "capo-batch-mean+ref", [20.0, 22.0] * 5)
+    full = next(x for x in run_report(tmp_path, readme=readme).splitlines() if x.startswith("**Ant-v4.**"))
+    assert "(n=12, 10), P(CAPO > it)" in full and "interim" not in full + readme.read_text()
+
+
+def test_the_evaluations_sentence_says_whether_they_agree_with_the_final_stage_return(tmp_path, monkeypatch):
+    monkeypatch.setattr(sweep_store, "staleness", lambda run, path: None)
+    write_scores(tmp_path / "results", "CartPole-v1", "capo", [1, 2])
+    write_scores(tmp_path / "results", "CartPole-v1", "ppo", [1, 2])
+
+    def sentence(capo_eval, ppo_eval):
+        # final stage: CAPO 21 against PPO 11, beyond noise; the evaluations as given, one per seed
+        for arm, finals, evals in (("capo+ref", [20.0, 22.0], capo_eval), ("ppo+ref", [10.0, 12.0], ppo_eval)):
+            for seed, (v, e) in enumerate(zip(finals * 2, evals), 1):
+                write_run(tmp_path / "results", "Ant-v4", arm, seed, [[900, v]], evaluation=evaluation(e))
+        ant = next(x for x in run_report(tmp_path).splitlines() if x.startswith("**Ant-v4.**"))
+        return ant[ant.index("The deterministic evaluations") :].split(":")[0]
+
+    assert sentence([30, 32, 30, 32], [10, 12, 10, 12]) == "The deterministic evaluations agree"
+    # within noise while the final stage is beyond it: they do not confirm it, and they are not "otherwise"
+    assert sentence([10, 40, 10, 40], [10, 12, 10, 12]) == "The deterministic evaluations cannot tell them apart"
+    assert (
+        sentence([10, 12, 10, 12], [30, 32, 30, 32])
+        == "The deterministic evaluations point the other way, beyond noise"
+    )

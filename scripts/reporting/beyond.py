@@ -103,12 +103,14 @@ def beyond_paragraph(args: Args, s: Scored, env_id: str) -> str:
     ev = {a: [e["mean"] for e in s.evaluations(env_id, a)] for a in BEYOND_ARMS}
     if all(len(v) > 1 for v in ev.values()):
         e = difference(ev["capo+ref"], ev["ppo+ref"])
-        agree = (
-            "cannot tell them apart either"
-            if e.direction == d.direction == 0
-            else "agree"
-            if e.direction == d.direction
-            else "say otherwise"
+        agree = {
+            (0, 0): "cannot tell them apart either",
+            (0, 1): "cannot tell them apart",
+            (0, -1): "cannot tell them apart",
+            (1, 0): "put CAPO higher beyond noise",
+            (-1, 0): "put CAPO lower beyond noise",
+        }.get(
+            (e.direction, d.direction), "agree" if e.direction == d.direction else "point the other way, beyond noise"
         )
         text.append(
             f"The deterministic evaluations {agree}: CAPO − PPO {e.diff:+.2f} {interval(e.lo, e.hi)} (n = {e.n_a}, {e.n_b})."
@@ -146,6 +148,7 @@ def beyond_paragraph(args: Args, s: Scored, env_id: str) -> str:
             )
         text.append(
             f"CAPO − `capo-batch-mean+ref` is {control if control else s.why_not_compared(env_id, 'capo+ref', 'capo-batch-mean+ref')}"
+            f"{interim(env_id, control) if control else ''}"
             f"{f', P(CAPO > it) {rank[0]:.2f} {interval(rank[1], rank[2])}' if rank else ''}{meaning}."
         )
     if env_id in BEYOND_ABLATIONS:

@@ -76,7 +76,7 @@ class Difference:
     n_b: int
 
     def __str__(self) -> str:
-        return f"{self.diff:.2f} {interval(self.lo, self.hi)} (n={self.n_a}, {self.n_b})"
+        return f"{self.diff:+.2f} {interval(self.lo, self.hi)} (n={self.n_a}, {self.n_b})"
 
     @property
     def direction(self) -> int:
