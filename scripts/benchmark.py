@@ -42,6 +42,7 @@ import fcntl
 import importlib.util
 import json
 import os
+import platform
 import shlex
 import signal
 import subprocess
@@ -341,6 +342,7 @@ def execute(group: tuple[Run, ...], args: Args) -> tuple[tuple[Run, ...], dict[R
             "git_commit": git_commit(),
             "versions": {p: metadata.version(p) for p in ("torch", "gymnasium", "numpy")},
             "python": sys.version.split()[0],
+            "machine": machine(),
         }
         path = result_path(run, args.results_dir)
         path.parent.mkdir(parents=True, exist_ok=True)
@@ -433,6 +435,18 @@ def checkpoint_every(env_id: str, args: Args) -> int:
     if args.checkpoint_every is not None:
         return args.checkpoint_every
     return read_presets(args.presets).get(env_id, {}).get("checkpoint_every", 0)
+
+
+def machine() -> dict:
+    """The CPU that trained a run: its model, its cores and the vector instructions torch's kernels take on it (AVX2,
+    AVX512, ...). Floating-point sums can differ between kernels, so a rerun is bit for bit alike only where these match."""
+    import torch
+
+    try:
+        cpu = next(x.split(":", 1)[1].strip() for x in open("/proc/cpuinfo") if x.startswith("model name"))
+    except (OSError, StopIteration):
+        cpu = platform.processor() or platform.machine() or "unknown"
+    return {"cpu": cpu, "cpu_count": os.cpu_count(), "torch_cpu_capability": torch.backends.cpu.get_cpu_capability()}
 
 
 def git_commit() -> str:

@@ -58,7 +58,7 @@ from reporting.beyond import beyond_figure, beyond_readme_rows, beyond_section
 from reporting.cells import count_line, count_section, every_cell, expected_cells, load
 from reporting.figures import PROFILE_NOTE, plot, profile_figure
 from reporting.humanoid import gain_figure, gain_section, packing_section
-from reporting.provenance import completeness_section, python_line, wall_time_section
+from reporting.provenance import completeness_section, machine_line, python_line, wall_time_section
 from reporting.sections import (
     ablation_section,
     continuous_reference_section,
@@ -101,7 +101,7 @@ def main(args: Args) -> None:
     lines += [
         f"| {e} | {presets[e]['total_timesteps']} | {presets[e].get('budget', '')} |" for e in args.envs if e in presets
     ]
-    lines += python_line(runs)
+    lines += python_line(runs) + machine_line(runs)
     lines += verdict_section(args, s, stale)
     lines += table2_section(args, s, stale)
     lines += tables34_section(args, s)

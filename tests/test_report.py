@@ -577,6 +577,23 @@ def test_the_report_says_in_one_line_when_runs_were_made_under_more_than_one_pyt
     assert "made under Python 3.11.7 (" not in text
 
 
+def test_the_report_names_the_cpus_that_trained_the_runs_and_counts_those_that_record_none(tmp_path):
+    epyc = {"cpu": "AMD EPYC", "cpu_count": 2, "torch_cpu_capability": "AVX512"}
+    write_scores(tmp_path / "results", "CartPole-v1", "capo", [1, 2], machine=epyc)
+    write_scores(tmp_path / "results", "CartPole-v1", "ppo", [1, 2], machine=epyc)
+    assert "Every run that records its CPU was trained on AMD EPYC, AVX512 (4 runs)." in run_report(tmp_path)
+    write_scores(tmp_path / "results", "CartPole-v1", "ppo", [1], first_seed=3)  # recorded before the CPU was
+    write_scores(
+        tmp_path / "results", "CartPole-v1", "ppo", [1], first_seed=2, machine={**epyc, "torch_cpu_capability": "AVX2"}
+    )
+    text = run_report(tmp_path)
+    assert (
+        "Runs were trained on more than one kind of CPU: AMD EPYC, AVX2 (1 runs), AMD EPYC, AVX512 (3 runs); 1 runs, "
+        "made before the CPU was recorded, name none. Their kernels"
+    ) in text
+    assert "Every run that records its CPU" not in text
+
+
 def test_mujoco_part_by_hand_apart_from_the_papers_tables(tmp_path):
     res = tmp_path / "results"
     write_scores(res, "CartPole-v1", "capo", [1, 2])

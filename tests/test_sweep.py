@@ -3,6 +3,7 @@ arms and presets, the settings-checked store and its code hashes, the lock, the 
 
 import ast
 import json
+import os
 import re
 import shutil
 import signal
@@ -639,6 +640,12 @@ def test_record_carries_what_made_it_and_a_changed_setting_is_stale(tmp_path):
     assert len(meta["script_code_sha256"]) == 64 and meta["script_code_sha256"] != meta["script_sha256"]
     assert meta["preset"]["ppo_capo"] == {"num_envs": 4, "num_steps": 128} and meta["args"]["total_timesteps"] == 1024
     assert meta["args"]["truncation"] == "bootstrap" and meta["arm_settings"] == {}
+    model = [x.split(":", 1)[1].strip() for x in Path("/proc/cpuinfo").read_text().splitlines() if "model name" in x]
+    assert meta["machine"] == {
+        "cpu": model[0],
+        "cpu_count": os.cpu_count(),
+        "torch_cpu_capability": torch.backends.cpu.get_cpu_capability(),
+    }
     presets_copy(
         tmp_path,
         "[CartPole-v1.ppo_capo]\nnum_envs = 4\nnum_steps = 128",

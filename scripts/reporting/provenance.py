@@ -28,6 +28,29 @@ def python_line(runs: dict) -> list[str]:
     )
 
 
+def machine_line(runs: dict) -> list[str]:
+    """One line naming the CPUs (model and the vector instructions torch used) the reported runs were trained on, and
+    how many runs, recorded before this was kept, name none."""
+    made, unrecorded = {}, 0
+    for r in runs.values():
+        m = r["meta"].get("machine")
+        if not isinstance(m, dict):
+            unrecorded += 1
+            continue
+        kind = f"{m.get('cpu')}, {m.get('torch_cpu_capability')}"
+        made[kind] = made.get(kind, 0) + 1
+    if not made:
+        return []
+    kinds = ", ".join(f"{k} ({n} runs)" for k, n in sorted(made.items()))
+    rest = f"; {unrecorded} runs, made before the CPU was recorded, name none" if unrecorded else ""
+    if len(made) > 1:
+        return [
+            "",
+            f"Runs were trained on more than one kind of CPU: {kinds}{rest}. Their kernels can sum in another order, so such runs match in distribution, not bit for bit.",
+        ]
+    return ["", f"Every run that records its CPU was trained on {kinds}{rest}."]
+
+
 def completeness_section(args: Args, s: Scored, expected: dict, stale: dict, presets: dict) -> list[str]:
     """Per environment and arm: the seeds expected, present, stale and missing, so that no run is left out silently."""
     if args.seeds is not None:
