@@ -751,6 +751,34 @@ def test_halfcheetah_paragraph_says_whether_its_difference_stands_and_which_half
     assert "Which half: not known yet (`capo-clip-only+ref` not run)." in text
 
 
+def test_halves_short_of_their_planned_seeds_read_as_interim_and_humanoid_asks_for_no_shuffled_arm(
+    tmp_path, monkeypatch
+):
+    monkeypatch.setattr(sweep_store, "staleness", lambda run, path: None)
+    res = tmp_path / "results"
+    write_scores(res, "CartPole-v1", "capo", [1, 2])
+    write_scores(res, "CartPole-v1", "ppo", [1, 2])
+    hi, lo = [20.0, 22.0] * 10, [10.0, 12.0] * 10
+    for arm, scores in (("capo+ref", hi), ("ppo+ref", lo), ("capo-batch-mean+ref", hi)):
+        write_scores(res, "Humanoid-v4", arm, scores)
+    write_scores(res, "Humanoid-v4", "capo-adv-only+ref", hi[:5])
+    write_scores(res, "Humanoid-v4", "capo-clip-only+ref", lo[:6])
+
+    def humanoid():
+        return next(x for x in run_report(tmp_path).splitlines() if x.startswith("**Humanoid-v4.**"))
+
+    text = humanoid()
+    assert "only `capo-adv-only+ref` shows what CAPO shows (CAPO − PPO beyond noise) on its own (" in text
+    assert (
+        "each has its own seeds against PPO's). This is an interim reading: 5 of the 10 planned seeds per half are in."
+        in text
+    )
+    assert "capo-shuffled" not in text  # HalfCheetah-v4's arm, not asked of Humanoid-v4
+    write_scores(res, "Humanoid-v4", "capo-adv-only+ref", hi[:10])
+    write_scores(res, "Humanoid-v4", "capo-clip-only+ref", lo[:10])
+    assert "planned seeds per half" not in humanoid()
+
+
 def test_what_more_seeds_did_to_a_difference_in_words():
     beyond, within, below = (
         report_cells.Difference(d, lo, hi, 20, 20) for d, lo, hi in ((5, 1, 9), (1, -3, 5), (-5, -9, -1))

@@ -168,6 +168,7 @@ def beyond_paragraph(args: Args, s: Scored, env_id: str) -> str:
     return " ".join(text)
 
 
+HALF_SEEDS = 10  # each half of CAPO, and omega shuffled, run at seeds 1-10 where BEYOND_ABLATIONS asks for them
 HALVES = (
     ("capo-adv-only+ref", "the fused advantage alone (clip 0.2)"),
     ("capo-clip-only+ref", "the per-sample clip alone (GAE(0.95))"),
@@ -208,6 +209,10 @@ def halves_text(args: Args, s: Scored, env_id: str, d: Difference) -> str:
     else:
         verdict = f"neither half shows what CAPO shows ({effect} beyond noise) on its own (at fewer seeds, possibly for want of power)"
     text = f"Which half: {'; '.join(parts)}: {verdict}."
+    if (least := min(s.difference(env_id, a, "ppo+ref").n_a for a, _ in HALVES)) < HALF_SEEDS:
+        text += f" This is an interim reading: {least} of the {HALF_SEEDS} planned seeds per half are in."
+    if "capo-shuffled+ref" not in BEYOND_ABLATIONS.get(env_id, ()):
+        return text
     shuffled = s.difference(env_id, "capo-shuffled+ref", "capo+ref")
     if shuffled is None:
         return f"{text} `capo-shuffled+ref` (omega permuted across the batch): {s.why_not_compared(env_id, 'capo-shuffled+ref', 'capo+ref')}."
@@ -322,7 +327,7 @@ def beyond_section(args: Args, s: Scored, stale: dict) -> list[str]:
         for e in args.beyond_envs
         if control_needed(s, e, "+ref") or e in BEYOND_SEEDS
     }
-    expected |= {(e, a): tuple(range(1, 11)) for e in args.beyond_envs for a in BEYOND_ABLATIONS.get(e, ())}
+    expected |= {(e, a): tuple(range(1, HALF_SEEDS + 1)) for e in args.beyond_envs for a in BEYOND_ABLATIONS.get(e, ())}
     missing = [
         f"{e} {a} seeds {seed_list(m)}"
         for (e, a), want in expected.items()
