@@ -764,8 +764,11 @@ def test_halves_short_of_their_planned_seeds_read_as_interim_and_humanoid_asks_f
     write_scores(res, "Humanoid-v4", "capo-adv-only+ref", hi[:5])
     write_scores(res, "Humanoid-v4", "capo-clip-only+ref", lo[:6])
 
+    readme = tmp_path / "README.md"
+    readme.write_text(f"{report_verdict.README_START}\n{report_verdict.README_END}\n")
+
     def humanoid():
-        return next(x for x in run_report(tmp_path).splitlines() if x.startswith("**Humanoid-v4.**"))
+        return next(x for x in run_report(tmp_path, readme=readme).splitlines() if x.startswith("**Humanoid-v4.**"))
 
     text = humanoid()
     assert "only `capo-adv-only+ref` shows what CAPO shows (CAPO − PPO beyond noise) on its own (" in text
@@ -774,9 +777,14 @@ def test_halves_short_of_their_planned_seeds_read_as_interim_and_humanoid_asks_f
         in text
     )
     assert "capo-shuffled" not in text  # HalfCheetah-v4's arm, not asked of Humanoid-v4
+    row = "batch-mean control, which is above PPO too; of its halves only `capo-adv-only+ref` shows it alone"
+    assert f"{row} (interim: 5 of 10 planned seeds) |" in readme.read_text()
     write_scores(res, "Humanoid-v4", "capo-adv-only+ref", hi[:10])
     write_scores(res, "Humanoid-v4", "capo-clip-only+ref", lo[:10])
-    assert "planned seeds per half" not in humanoid()
+    assert "planned seeds per half" not in humanoid() and f"{row} |" in readme.read_text()
+    write_scores(res, "Humanoid-v4", "capo-clip-only+ref", hi[:10])  # now the clip alone shows it too
+    assert "each half shows what CAPO shows (CAPO − PPO beyond noise) on its own" in humanoid()
+    assert "too; each half shows it alone |" in readme.read_text()
 
 
 def test_what_more_seeds_did_to_a_difference_in_words():

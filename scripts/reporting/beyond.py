@@ -175,26 +175,38 @@ HALVES = (
 )
 
 
+def showing(args: Args, s: Scored, env_id: str, d: Difference) -> list[str]:
+    """The halves that show on their own what CAPO shows against PPO beyond noise (the difference of means where
+    Welch's interval excludes 0, else P(CAPO > PPO) where its interval excludes 0.5); both halves must be run."""
+    rank = poi(s, "capo+ref", "ppo+ref", [env_id], args.bootstrap)
+    return [
+        arm
+        for arm, _ in HALVES
+        if (d.direction and s.difference(env_id, arm, "ppo+ref").direction == d.direction)
+        or (
+            not d.direction
+            and poi_side(rank)
+            and poi_side(poi(s, arm, "ppo+ref", [env_id], args.bootstrap)) == poi_side(rank)
+        )
+    ]
+
+
 def halves_text(args: Args, s: Scored, env_id: str, d: Difference) -> str:
-    """Which half of CAPO shows, on its own, what CAPO shows against PPO beyond noise: the difference of means where
-    Welch's interval excludes 0, else P(CAPO > PPO) where its interval excludes 0.5; and omega shuffled across the batch."""
+    """Which half of CAPO shows, on its own, what CAPO shows against PPO beyond noise (showing), each half against
+    PPO by both measures; and omega shuffled across the batch where it is asked for."""
     missing = [a for a, _ in HALVES if s.difference(env_id, a, "ppo+ref") is None]
     if missing:
         why = [f"`{a}` {s.why_not_compared(env_id, a, 'ppo+ref')}" for a in missing]
         return f"Which half: not known yet ({'; '.join(why)})."
     rank = poi(s, "capo+ref", "ppo+ref", [env_id], args.bootstrap)
     effect = "CAPO − PPO" if d.direction else "P(CAPO > PPO)" if poi_side(rank) else None
-    parts, shows = [], []
+    parts, shows = [], showing(args, s, env_id, d)
     for arm, what in HALVES:
         h, p = s.difference(env_id, arm, "ppo+ref"), poi(s, arm, "ppo+ref", [env_id], args.bootstrap)
         parts.append(
             f"{what}, `{arm}` − PPO {h.diff:+.2f} {interval(h.lo, h.hi)} (n = {h.n_a}, {h.n_b}), "
             f"P(> PPO) {p[0]:.2f} {interval(p[1], p[2])}"
         )
-        if (d.direction and h.direction == d.direction) or (
-            not d.direction and poi_side(rank) and poi_side(p) == poi_side(rank)
-        ):
-            shows.append(arm)
     apart = "the halves are not compared with each other, and each has its own seeds against PPO's"
     if effect is None:
         alone = [f"`{arm}`" for arm, _ in HALVES if s.difference(env_id, arm, "ppo+ref").direction]
@@ -380,9 +392,27 @@ def beyond_readme_rows(args: Args, s: Scored, stale: dict) -> list[str]:
             continue
         rows.append(
             f"{head} {d.diff:+.2f} {interval(d.lo, d.hi)} (n = {d.n_a}, {d.n_b}){old}{interim(env_id, d)} | "
-            "{} under the reference PPO{} |".format(*short_outcome(s, env_id, "+ref", d))
+            "{} under the reference PPO{}{} |".format(
+                *short_outcome(s, env_id, "+ref", d), halves_short(args, s, env_id, d)
+            )
         )
     return rows
+
+
+def halves_short(args: Args, s: Scored, env_id: str, d: Difference) -> str:
+    """For the README row of a body whose halves are asked for, where CAPO differs from PPO: which half shows it alone."""
+    halves = [s.difference(env_id, a, "ppo+ref") for a, _ in HALVES]
+    if env_id not in BEYOND_ABLATIONS or not d.direction or None in halves:
+        return ""
+    shows, least = showing(args, s, env_id, d), min(h.n_a for h in halves)
+    said = (
+        "each half shows it alone"
+        if len(shows) == len(HALVES)
+        else f"of its halves only `{shows[0]}` shows it alone"
+        if shows
+        else "neither half shows it alone"
+    )
+    return f"; {said}{f' (interim: {least} of {HALF_SEEDS} planned seeds)' if least < HALF_SEEDS else ''}"
 
 
 def beyond_figure(args: Args, s: Scored) -> Path | None:
