@@ -263,8 +263,9 @@ def execute(group: tuple[Run, ...], args: Args) -> tuple[tuple[Run, ...], dict[R
     SEED_FAILED loses only the seeds that wrote failed.json; any other non-zero exit, all of them."""
     log_path = args.run_dir / f"{group_name(group)}.log"
     args.run_dir.mkdir(parents=True, exist_ok=True)
-    # before the run: the script and presets that are started are the ones recorded
-    made = [fingerprint(run) for run in group]
+    # before the run: the script, presets and commit that are started are the ones recorded, whatever the checkout is
+    # moved to while it trains
+    made, commit = [fingerprint(run) for run in group], git_commit()
     resumed_from = checkpoint_step(group, made, args)
     if resumed_from is None:
         # a killed attempt's events, failure or model, or a checkpoint left by another packing, would mix with this one's
@@ -339,7 +340,7 @@ def execute(group: tuple[Run, ...], args: Args) -> tuple[tuple[Run, ...], dict[R
             },
             "wall_time_s": round(wall, 1),
             "sps": result.pop("sps"),
-            "git_commit": git_commit(),
+            "git_commit": commit,
             "versions": {p: metadata.version(p) for p in ("torch", "gymnasium", "numpy")},
             "python": sys.version.split()[0],
             "machine": machine(),

@@ -878,3 +878,28 @@ def test_no_run_starts_once_the_sweep_is_stopping(tmp_path, monkeypatch):
     benchmark.STOPPING.set()
     assert benchmark.execute((run,), args) == ((run,), {run: "not started"}, tmp_path / "runs" / f"{run.name}.log")
     assert started == [] and not (tmp_path / "results").exists()
+
+
+def test_a_result_records_the_commit_its_process_started_from_not_the_one_checked_out_when_it_ends(
+    tmp_path, monkeypatch
+):
+    args = benchmark.Args(
+        envs=("CartPole-v1",),
+        algos=("ppo",),
+        seeds=(1,),
+        total_timesteps=1024,
+        results_dir=tmp_path / "results",
+        run_dir=tmp_path / "runs",
+    )
+    run = benchmark_plan.build_grid(args)[0]
+    head, popen = ["the commit it started from"], benchmark.subprocess.Popen
+
+    def start(*a, **k):  # the checkout moves to another commit once training has started
+        head[0] = "a commit checked out while it trained"
+        return popen(*a, **k)
+
+    monkeypatch.setattr(benchmark, "git_commit", lambda: head[0])
+    monkeypatch.setattr(benchmark.subprocess, "Popen", start)
+    assert benchmark.execute((run,), args)[1] == {}
+    meta = json.loads((tmp_path / "results/CartPole-v1/ppo/seed1.json").read_text())["meta"]
+    assert meta["git_commit"] == "the commit it started from"
