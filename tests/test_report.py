@@ -1040,6 +1040,24 @@ def test_episode_shape_reads_lengths_off_one_envs_episode_ends():
     assert report_humanoid.episode_shape(r, 0.6) == (200.0, 0.5 * 0.5 + 0.5 * 3.5)
 
 
+def test_episode_table_holds_every_arm_of_the_gain_the_halves_included(tmp_path, monkeypatch):
+    monkeypatch.setattr(sweep_store, "staleness", lambda run, path: None)
+    write_scores(tmp_path / "results", "CartPole-v1", "capo", [1, 2])
+    write_scores(tmp_path / "results", "CartPole-v1", "ppo", [1, 2])
+    # one env, budget 1000: each run's last episode ends at 800 after one ending at 400 (length 400), the final stage's
+    # only one; return 400 x (arm's per-step reward + seed's offset)
+    per_step = {"ppo+ref": 1.0, "capo+ref": 2.0, "capo-adv-only+ref": 1.5, "capo-clip-only+ref": 1.25}
+    for arm, r in per_step.items():
+        for seed, extra in ((1, 0.0), (2, 0.5)):
+            ends = [[400, 0.0], [800, 400 * (r + extra)]]
+            write_run(tmp_path / "results", "Humanoid-v4", arm, seed, ends, run_args={"num_envs": 1})
+    part = section(run_report(tmp_path), "### What the Humanoid-v4 gain is made of")
+    # per step: the arm's r and r + 0.5, mean r + 0.25, sample std 0.354
+    for arm, r in per_step.items():
+        assert f"| Humanoid-v4 | {arm} | 400.0 ± 0.0 | {r + 0.25:.3f} ± 0.354 | 1-2 |" in part
+    assert "capo-batch-mean+ref |" not in part  # not run: no row
+
+
 def test_mechanism_is_read_at_the_iteration_nearest_each_share_of_the_budget():
     rows = [[2048 * i, 0.1 * i, 0.3, 0.08 + 0.017 * i] for i in range(1, 6)]  # step, omega_mean, omega_std, eps_mean
     r = {"mechanism": {"rows": rows}, "meta": {"args": {"total_timesteps": 10240}}}

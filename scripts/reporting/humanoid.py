@@ -18,7 +18,8 @@ from reporting.store import BEYOND_ARMS
 from sweep.settings import ROOT
 
 GAIN_ENV = "Humanoid-v4"
-GAIN_ARMS = ("ppo+ref", "capo+ref", "capo-batch-mean+ref")
+GAIN_ARMS = ("ppo+ref", "capo+ref", "capo-batch-mean+ref")  # the figure's; the episode table adds the halves
+SHAPE_ARMS = (*GAIN_ARMS, "capo-adv-only+ref", "capo-clip-only+ref")
 POINTS = (0.1, 0.4, 0.7, 1.0)  # shares of the budget at which omega and eps_t are read
 
 
@@ -166,7 +167,7 @@ def gain_section(args, s: Scored) -> list[str]:
     one_env = {
         (e, a): [k for k in s.seeds(e, a) if s.runs[e, a, k]["meta"]["args"].get("num_envs") == 1]
         for e in args.beyond_envs
-        for a in GAIN_ARMS
+        for a in SHAPE_ARMS
     }
     if not any(one_env.values()):
         return lines + ["No one-env MuJoCo run yet."]
