@@ -873,6 +873,7 @@ def test_no_run_starts_once_the_sweep_is_stopping(tmp_path, monkeypatch):
     )
     run = benchmark_plan.build_grid(args)[0]
     started = []
+    monkeypatch.setattr(benchmark, "git_commit", lambda: "abc")  # read before the run, by git: not a run started
     monkeypatch.setattr(benchmark.subprocess, "Popen", lambda *a, **k: started.append(a))
     monkeypatch.setattr(benchmark, "STOPPING", benchmark.threading.Event())
     benchmark.STOPPING.set()
