@@ -263,9 +263,9 @@ def execute(group: tuple[Run, ...], args: Args) -> tuple[tuple[Run, ...], dict[R
     SEED_FAILED loses only the seeds that wrote failed.json; any other non-zero exit, all of them."""
     log_path = args.run_dir / f"{group_name(group)}.log"
     args.run_dir.mkdir(parents=True, exist_ok=True)
-    # before the run: the script, presets and commit that are started are the ones recorded, whatever the checkout is
-    # moved to while it trains
-    made, commit = [fingerprint(run) for run in group], git_commit()
+    # before the run: the script, presets, commit and machine that are started are the ones recorded, whatever the
+    # checkout is moved to while it trains
+    made, commit, host = [fingerprint(run) for run in group], git_commit(), machine()
     resumed_from = checkpoint_step(group, made, args)
     if resumed_from is None:
         # a killed attempt's events, failure or model, or a checkpoint left by another packing, would mix with this one's
@@ -343,7 +343,7 @@ def execute(group: tuple[Run, ...], args: Args) -> tuple[tuple[Run, ...], dict[R
             "git_commit": commit,
             "versions": {p: metadata.version(p) for p in ("torch", "gymnasium", "numpy")},
             "python": sys.version.split()[0],
-            "machine": machine(),
+            "machine": host,
         }
         path = result_path(run, args.results_dir)
         path.parent.mkdir(parents=True, exist_ok=True)

@@ -858,11 +858,8 @@ def test_arms_compose_switches_and_refuse_unknown_ones(tmp_path):
         assert r.returncode == 1 and r.stderr == f"error: {words}\n"
 
 
-def test_no_run_starts_once_the_sweep_is_stopping(tmp_path, monkeypatch):
-    """The SIGTERM race: a worker that reaches the start of its next run after the stop must not start it."""
-    import benchmark
-    from sweep import plan as benchmark_plan
-
+def one_cartpole_run(tmp_path: Path) -> tuple:
+    """In-process arguments for a one-seed CartPole-v1 ppo sweep into tmp_path, and its one run."""
     args = benchmark.Args(
         envs=("CartPole-v1",),
         algos=("ppo",),
@@ -871,7 +868,12 @@ def test_no_run_starts_once_the_sweep_is_stopping(tmp_path, monkeypatch):
         results_dir=tmp_path / "results",
         run_dir=tmp_path / "runs",
     )
-    run = benchmark_plan.build_grid(args)[0]
+    return args, benchmark_plan.build_grid(args)[0]
+
+
+def test_no_run_starts_once_the_sweep_is_stopping(tmp_path, monkeypatch):
+    """The SIGTERM race: a worker that reaches the start of its next run after the stop must not start it."""
+    args, run = one_cartpole_run(tmp_path)
     started = []
     monkeypatch.setattr(benchmark, "git_commit", lambda: "abc")  # read before the run, by git: not a run started
     monkeypatch.setattr(benchmark.subprocess, "Popen", lambda *a, **k: started.append(a))
@@ -884,15 +886,7 @@ def test_no_run_starts_once_the_sweep_is_stopping(tmp_path, monkeypatch):
 def test_a_result_records_the_commit_its_process_started_from_not_the_one_checked_out_when_it_ends(
     tmp_path, monkeypatch
 ):
-    args = benchmark.Args(
-        envs=("CartPole-v1",),
-        algos=("ppo",),
-        seeds=(1,),
-        total_timesteps=1024,
-        results_dir=tmp_path / "results",
-        run_dir=tmp_path / "runs",
-    )
-    run = benchmark_plan.build_grid(args)[0]
+    args, run = one_cartpole_run(tmp_path)
     head, popen = ["the commit it started from"], benchmark.subprocess.Popen
 
     def start(*a, **k):  # the checkout moves to another commit once training has started

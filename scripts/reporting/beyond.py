@@ -103,14 +103,14 @@ def beyond_paragraph(args: Args, s: Scored, env_id: str) -> str:
     ev = {a: [e["mean"] for e in s.evaluations(env_id, a)] for a in BEYOND_ARMS}
     if all(len(v) > 1 for v in ev.values()):
         e = difference(ev["capo+ref"], ev["ppo+ref"])
-        agree = {
-            (0, 0): "cannot tell them apart either",
-            (0, 1): "cannot tell them apart",
-            (0, -1): "cannot tell them apart",
-            (1, 0): "put CAPO higher beyond noise",
-            (-1, 0): "put CAPO lower beyond noise",
-        }.get(
-            (e.direction, d.direction), "agree" if e.direction == d.direction else "point the other way, beyond noise"
+        agree = (
+            ("agree" if e.direction else "cannot tell them apart either")
+            if e.direction == d.direction
+            else "cannot tell them apart"
+            if e.direction == 0
+            else f"put CAPO {'higher' if e.direction == 1 else 'lower'} beyond noise"
+            if d.direction == 0
+            else "point the other way, beyond noise"
         )
         text.append(
             f"The deterministic evaluations {agree}: CAPO − PPO {e.diff:+.2f} {interval(e.lo, e.hi)} (n = {e.n_a}, {e.n_b})."
